@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 
 TASKS = ("detector", "reid", "action")
 FEATURES = ("tokens", "colour", "geometry")
+# Action-head experiments only: inputs the run-time pipeline does not compute.
+EXTRA_FEATURES = ("halves", "scene")
 
 
 def register(sub: Any) -> None:
@@ -93,6 +95,12 @@ def _common(p: argparse.ArgumentParser, steps: int, batch: int, lr: float, eval_
     p.add_argument("--eval-every", type=int, default=eval_every, help="steps between evaluations")
     p.add_argument("--checkpoint-minutes", type=float, default=5.0)
     p.add_argument("--resume", action="store_true", help="continue OUT/last")
+    p.add_argument(
+        "--stop-at-step",
+        type=int,
+        default=0,
+        help="end after this step, the schedule still that of --steps (resume later)",
+    )
     p.add_argument("--threads", type=int, help="torch threads (default: free cores)")
     p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"))
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
@@ -128,11 +136,15 @@ def parse_size(text: str) -> tuple[int, int]:
     return h, w
 
 
-def parse_features(text: str) -> tuple[str, ...]:
+def parse_features(text: str, extras_allowed: bool = False) -> tuple[str, ...]:
     parts = tuple(p.strip() for p in text.split(",") if p.strip())
-    bad = [p for p in parts if p not in FEATURES]
-    if bad or not parts:
-        raise UsageError(f"--features {text!r}: choose from {', '.join(FEATURES)}")
+    allowed = FEATURES + (EXTRA_FEATURES if extras_allowed else ())
+    bad = [p for p in parts if p not in allowed]
+    if bad or not any(p in FEATURES for p in parts):
+        raise UsageError(
+            f"--features {text!r}: choose from {', '.join(allowed)} (at least one of "
+            f"{', '.join(FEATURES)})"
+        )
     return parts
 
 

@@ -59,6 +59,7 @@ def _reid(rec: Records, method: str) -> dict[str, Any]:
             nearest_distance=np.array([n[0] for n in nearest], dtype=np.float64),
             nearest_is_escortee=np.array([n[1] for n in nearest], dtype=bool),
             escortee_seen=np.array([n[2] for n in nearest], dtype=bool),
+            lookalike_seen=np.zeros(len(nearest), dtype=bool),  # not tracked by eval
         )
         threshold, best = scores.best_threshold()
         out["reid_precision_oracle_threshold"] = best  # threshold chosen on this split

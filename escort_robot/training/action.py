@@ -39,6 +39,9 @@ ACTION_HEAD_KIND = "action_head"
 @dataclass(frozen=True)
 class ActionConfig:
     features: tuple[str, ...] = ("tokens", "colour", "geometry")
+    # Experimental inputs the run-time pipeline does not compute ("halves", "scene"):
+    # an action head trained with them measures what they are worth, but is no model part.
+    extras: tuple[str, ...] = ()
     window: int = 60  # w frames (2 s at 30 fps)
     model_size: int = 192
     num_layers: int = 4
@@ -56,6 +59,7 @@ class ActionConfig:
     frame_drop: float = 0.1  # training: fraction of seen frames masked at random
     balance_classes: bool = True
     checkpoint_every_s: float = 300.0
+    stop_at_step: int = 0  # > 0: stop after this step of the schedule (resumable)
 
     def feature_spec(self) -> PersonFeatureSpec:
         unknown = set(self.features) - {"tokens", "colour", "geometry"}
@@ -104,8 +108,13 @@ class SubjectTracks:
         return self.actions[keys[:, 0], keys[:, 1]]
 
 
-def subject_tracks(table: PersonTable, spec: PersonFeatureSpec) -> SubjectTracks:
-    """Per sequence, the escortee's vector each frame (ground-truth identity)."""
+def subject_tracks(
+    table: PersonTable, spec: PersonFeatureSpec, extras: tuple[str, ...] = ()
+) -> SubjectTracks:
+    """Per sequence, the escortee's vector each frame (ground-truth identity).
+
+    ``extras`` ("halves", "scene"; see PersonTable.extra_vectors) are appended.
+    """
     seqs = torch.unique(table.sequence)
     if seqs.numel() == 0:
         raise ValueError("no frames to build action windows from")
@@ -113,15 +122,17 @@ def subject_tracks(table: PersonTable, spec: PersonFeatureSpec) -> SubjectTracks
     seq_pos = torch.full((int(seqs.max()) + 1,), -1, dtype=torch.long)
     seq_pos[seqs] = torch.arange(seqs.numel())
     s_of_frame = seq_pos[table.sequence]  # [F]
-    vectors_all = table.vectors(spec)
-    d = vectors_all.shape[1]
+    rows = torch.nonzero(table.is_escortee & table.seen()).flatten()
+    subject = table.vectors(spec, rows)  # [R, d] only the escortee's rows
+    if extras:
+        subject = torch.cat((subject, table.extra_vectors(extras, rows)), dim=-1)
+    d = subject.shape[1]
     vectors = torch.zeros(seqs.numel(), t_max, d)
     valid = torch.zeros(seqs.numel(), t_max, dtype=torch.bool)
     actions = torch.full((seqs.numel(), t_max), -1, dtype=torch.long)
     actions[s_of_frame, table.time_index] = table.action
-    rows = torch.nonzero(table.is_escortee & table.seen()).flatten()
     f = table.frame[rows]
-    vectors[s_of_frame[f], table.time_index[f]] = vectors_all[rows]
+    vectors[s_of_frame[f], table.time_index[f]] = subject
     valid[s_of_frame[f], table.time_index[f]] = True
     lengths = table.time_index.new_zeros(seqs.numel()).scatter_reduce_(
         0, s_of_frame, table.time_index + 1, "amax"
@@ -129,11 +140,16 @@ def subject_tracks(table: PersonTable, spec: PersonFeatureSpec) -> SubjectTracks
     return SubjectTracks(vectors=vectors, valid=valid, actions=actions, lengths=lengths)
 
 
-def action_head_config(head: ActionHead, features: PersonFeatureSpec) -> dict[str, Any]:
+def action_head_config(
+    head: ActionHead, features: PersonFeatureSpec, extras: tuple[str, ...] = ()
+) -> dict[str, Any]:
     f = asdict(features)
     f["token_samples_hw"] = list(features.token_samples_hw)
     f["colour_samples_hw"] = list(features.colour_samples_hw)
-    return {"kind": ACTION_HEAD_KIND, "spec": asdict(head.spec), "features": f}
+    config = {"kind": ACTION_HEAD_KIND, "spec": asdict(head.spec), "features": f}
+    if extras:
+        config["extra_features"] = list(extras)  # the pipeline cannot feed these
+    return config
 
 
 def load_action_head(path: Path | str) -> tuple[ActionHead, PersonFeatureSpec]:
@@ -219,8 +235,8 @@ def train_action(
     meta: dict[str, Any] | None = None,
 ) -> ActionHead:
     spec = config.feature_spec()
-    tracks = subject_tracks(train_table, spec)
-    dev_tracks = subject_tracks(dev_table, spec) if dev_table is not None else None
+    tracks = subject_tracks(train_table, spec, config.extras)
+    dev_tracks = subject_tracks(dev_table, spec, config.extras) if dev_table is not None else None
     sampler = WindowSampler(tracks, config.window, config.balance_classes)
     torch.manual_seed(config.seed)
     head_spec = ActionHeadSpec(
@@ -240,6 +256,7 @@ def train_action(
         warmup_steps=config.warmup_steps,
         eval_every=config.eval_every,
         checkpoint_every_s=config.checkpoint_every_s,
+        stop_at_step=config.stop_at_step,
         best_metric="action_mean_precision",
     )
     info = {
@@ -251,7 +268,7 @@ def train_action(
     trainer = Trainer(
         ctx,
         out_dir,
-        [Component("action_head", head, action_head_config(head, spec))],
+        [Component("action_head", head, action_head_config(head, spec, config.extras))],
         optimizer,
         loop_cfg,
         {**info, **(meta or {})},

@@ -80,6 +80,31 @@ def resolve_threads(requested: int | None, local_world_size: int = 1) -> int:
     return max(1, free_cores() // max(1, local_world_size))
 
 
+_M_MMAP_THRESHOLD = -3  # glibc mallopt parameter
+
+
+def limit_heap_growth(threshold_bytes: int = 1 << 20) -> bool:
+    """Have glibc serve allocations >= 1 MiB with mmap, always.
+
+    glibc raises its mmap threshold each time a large block is freed, after which image
+    batches come from the heap, between small long-lived tensors that stop it from
+    shrinking: extracting person vectors over 60k frames grew by ~11 MB a batch to 19 GB
+    (measured) before this. A fixed threshold returns every batch to the system. No-op
+    (False) where the C library is not glibc.
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, int(threshold_bytes)))
+    except (OSError, AttributeError):
+        return False
+
+
 def seed_everything(seed: int) -> None:
     """Seed Python, NumPy and torch (all devices)."""
     random.seed(seed)

@@ -91,6 +91,7 @@ class DetectorConfig:
     eval_every: int = 200
     eval_frames: int = 300  # dev frames per evaluation, evenly spaced over the split
     checkpoint_every_s: float = 300.0
+    stop_at_step: int = 0  # > 0: stop after this step of the schedule (resumable)
     augment: float = 1.0  # 0 disables flips and lighting jitter
     zoom: float = 0.0  # scale jitter: frames zoomed by 1/(1+zoom) .. 1+zoom (0: none)
     dense_weight: float = 1.0
@@ -313,6 +314,7 @@ def train_detector(
         grad_clip=config.grad_clip,
         eval_every=config.eval_every,
         checkpoint_every_s=config.checkpoint_every_s,
+        stop_at_step=config.stop_at_step,
         best_metric="ap50",
     )
     info = {"task": "detector", "config": asdict(config), "world_size": ctx.world_size}

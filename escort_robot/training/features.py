@@ -22,7 +22,7 @@ from escort_robot.perception.box_features import (
     pool_box_tokens,
 )
 from escort_robot.perception.box_ops import xyxy_to_cxcywh
-from escort_robot.perception.yolos import YolosBackbone, normalise_pixels
+from escort_robot.perception.yolos import YolosBackbone, YolosOutput, normalise_pixels
 from escort_robot.training.common import autocast
 from escort_robot.training.data import (
     MIN_HEIGHT_FRACTION,
@@ -49,6 +49,9 @@ class PersonTable:
     time_index: torch.Tensor  # [F] long, frame number within its sequence
     action: torch.Tensor  # [F] long
     gap_m: torch.Tensor  # [F]
+    # Extras beyond person_vectors (an experiment for the action head; None: not taken):
+    halves: torch.Tensor | None = None  # [M, 2, d] tokens pooled over upper / lower half
+    scene: torch.Tensor | None = None  # [F, d] mean of all patch tokens (camera motion)
 
     @property
     def num_frames(self) -> int:
@@ -66,6 +69,18 @@ class PersonTable:
             parts.append(xyxy_to_cxcywh(self.boxes[sel].float()))
         return torch.cat(parts, dim=-1)
 
+    def extra_vectors(self, extras: Sequence[str], rows: torch.Tensor) -> torch.Tensor:
+        """[M', k] unit-norm extras ("halves", "scene") of the rows, concatenated."""
+        parts = []
+        for name in extras:
+            if name == "halves" and self.halves is not None:
+                parts.append(F.normalize(self.halves[rows].float(), dim=-1).flatten(1))
+            elif name == "scene" and self.scene is not None:
+                parts.append(F.normalize(self.scene[self.frame[rows]].float(), dim=-1))
+            else:
+                raise ValueError(f"feature {name!r} is not in this person table")
+        return torch.cat(parts, dim=-1) if parts else torch.zeros(rows.numel(), 0)
+
     def seen(self) -> torch.Tensor:
         """[M] bool: people a detector is asked to find (the AP metric's non-ignored)."""
         height = self.boxes[:, 3] - self.boxes[:, 1]
@@ -77,7 +92,7 @@ class PersonTable:
     @classmethod
     def load(cls, path: Path) -> PersonTable:
         data = torch.load(path, map_location="cpu", weights_only=True)
-        return cls(**{f.name: data[f.name] for f in fields(cls)})
+        return cls(**{f.name: data.get(f.name) for f in fields(cls)})
 
 
 @torch.no_grad()
@@ -91,15 +106,19 @@ def extract_people(
     precision: str = "fp32",
     batch_size: int = 16,
     show_progress: bool = False,
+    extras: bool = False,
 ) -> PersonTable:
     """Person-vector parts of every labelled person in ``dataset[indices]``.
 
     ``frame_keys[k]`` is (sequence, time index) of ``indices[k]``. ``backbone`` None
-    leaves the token part zero (colour-only runs need no network).
+    leaves the token part zero (colour-only runs need no network). ``extras`` also keeps
+    the half-box tokens and the per-frame scene token.
     """
     parts: dict[str, list[torch.Tensor]] = {
         k: [] for k in ("tokens", "colour", "boxes", "frame", "identity", "esc", "vis")
     }
+    halves: list[torch.Tensor] = []
+    scene: list[torch.Tensor] = []
     per_frame: dict[str, list[torch.Tensor]] = {"action": [], "gap": []}
     device = torch.device("cpu")
     if backbone is not None:
@@ -115,10 +134,18 @@ def extract_people(
         chunk = list(indices[start : start + batch_size])
         batch = load_batch(dataset, chunk, size_hw)
         boxes, batch_index = _flat_boxes(batch)
-        if backbone is not None and boxes.shape[0]:
+        if backbone is not None:
             with autocast(device, precision):
                 out = backbone(normalise_pixels(batch.images.to(device)))
-            tokens = pool_box_tokens(out, boxes.to(device), batch_index.to(device)).float()
+            b_dev, i_dev = boxes.to(device), batch_index.to(device)
+            if boxes.shape[0]:
+                tokens = pool_box_tokens(out, b_dev, i_dev).float()
+            else:
+                tokens = torch.zeros(0, hidden, device=device)
+            if extras:
+                h = _halves(out, b_dev, i_dev) if boxes.shape[0] else tokens.new_zeros(0, 2, hidden)
+                halves.append(h.cpu().half())
+                scene.append(out.patch_tokens.float().mean((1, 2)).cpu().half())
         else:
             tokens = torch.zeros(boxes.shape[0], hidden)
         colour = colour_descriptor(
@@ -146,6 +173,18 @@ def extract_people(
         time_index=keys[:, 1],
         action=_cat(per_frame["action"], (0,)).long(),
         gap_m=_cat(per_frame["gap"], (0,)),
+        halves=torch.cat(halves) if halves else None,
+        scene=torch.cat(scene) if scene else None,
+    )
+
+
+def _halves(out: YolosOutput, boxes: torch.Tensor, batch_index: torch.Tensor) -> torch.Tensor:
+    """[N, 2, d] tokens pooled over the upper and the lower half of each box."""
+    mid = 0.5 * (boxes[:, 1] + boxes[:, 3])
+    upper = torch.stack((boxes[:, 0], boxes[:, 1], boxes[:, 2], mid), dim=-1)
+    lower = torch.stack((boxes[:, 0], mid, boxes[:, 2], boxes[:, 3]), dim=-1)
+    return torch.stack(
+        [pool_box_tokens(out, b, batch_index, (4, 4)).float() for b in (upper, lower)], dim=1
     )
 
 

@@ -40,7 +40,9 @@ from escort_robot.training.common import (
 log = logging.getLogger(__name__)
 
 # Settings a resumed run may change: how long it runs and how often it reports.
-RESUMABLE_CHANGES = frozenset({"steps", "eval_every", "eval_frames", "checkpoint_every_s"})
+RESUMABLE_CHANGES = frozenset(
+    {"steps", "eval_every", "eval_frames", "checkpoint_every_s", "stop_at_step"}
+)
 
 LossFn = Callable[[int], tuple[torch.Tensor, Mapping[str, float]]]
 EvalFn = Callable[[int], Mapping[str, float]]
@@ -56,6 +58,7 @@ class LoopConfig:
     eval_every: int = 200  # steps between evaluations; 0: only at the end
     checkpoint_every_s: float = 300.0  # wall seconds between resumable checkpoints
     log_every: int = 10
+    stop_at_step: int = 0  # > 0: end after this step (resumable), the schedule unchanged
     best_metric: str = ""  # key of the evaluation to keep the best weights by ("" none)
     higher_is_better: bool = True
 
@@ -165,8 +168,9 @@ class Trainer:
         cfg, ctx = self.config, self.ctx
         progress = Progress(self.out_dir, ctx, cfg.steps, self.start_step, self.desc)
         last_ckpt = time.monotonic()
+        end = min(cfg.steps, cfg.stop_at_step) if cfg.stop_at_step > 0 else cfg.steps
         try:
-            for step in range(self.start_step, cfg.steps):
+            for step in range(self.start_step, end):
                 train_mode(True)
                 lr = set_lr(
                     self.optimizer,
@@ -184,17 +188,17 @@ class Trainer:
                 done = step + 1
                 values = {"loss": float(loss.detach()), **{k: float(v) for k, v in parts.items()}}
                 progress.step(values)
-                if done % cfg.log_every == 0 or done == cfg.steps:
+                if done % cfg.log_every == 0 or done == end:
                     progress.log(
                         {"step": done, "lr": lr, "cpu_min": self.clock.cpu_s / 60, **values}
                     )
                 is_eval = evaluate is not None and (
-                    done == cfg.steps or (cfg.eval_every and done % cfg.eval_every == 0)
+                    done == end or (cfg.eval_every and done % cfg.eval_every == 0)
                 )
                 if is_eval and evaluate is not None:
                     self._evaluate(done, evaluate, values, progress, train_mode)
                 # Time-based on rank 0 alone: no collective, so the ranks need not agree.
-                if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s or done == cfg.steps:
+                if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s or done == end:
                     self.checkpoint(done)
                     last_ckpt = time.monotonic()
         finally:

@@ -62,6 +62,7 @@ class ReidConfig:
     seed: int = 0
     eval_every: int = 250
     checkpoint_every_s: float = 300.0
+    stop_at_step: int = 0  # > 0: stop after this step of the schedule (resumable)
     token_weight: float = 1.0
     colour_weight: float = 1.0
 
@@ -189,11 +190,17 @@ class ReidScores:
     nearest_distance: np.ndarray  # [F] L2 of the nearest person (inf: nobody seen)
     nearest_is_escortee: np.ndarray  # [F] bool
     escortee_seen: np.ndarray  # [F] bool
+    lookalike_seen: np.ndarray  # [F] bool: a look-alike of the escortee is in view too
 
-    def precision(self, threshold: float) -> float:
+    def correct(self, threshold: float) -> np.ndarray:
         said = self.nearest_distance < threshold
-        correct = np.where(self.escortee_seen, said & self.nearest_is_escortee, ~said)
-        return float(correct.mean()) if correct.size else 0.0
+        return np.where(self.escortee_seen, said & self.nearest_is_escortee, ~said)
+
+    def precision(self, threshold: float, frames: np.ndarray | None = None) -> float:
+        correct = self.correct(threshold)
+        if frames is not None:
+            correct = correct[frames]
+        return float(correct.mean()) if correct.size else float("nan")
 
     def rank1(self) -> float:
         """Nearest person is the escortee, over frames where they are seen (no threshold)."""
@@ -213,18 +220,42 @@ class ReidScores:
         return float(candidates[best]), float(values[best])
 
 
+def is_lookalike_of(identities: torch.Tensor, escortee: int) -> torch.Tensor:
+    """[N] bool: the synthetic world's look-alikes of ``escortee`` (identity.py numbering).
+
+    A real dataset has no such numbers: nobody is flagged and the subset stays empty.
+    """
+    from escort_robot.sim.identity import LOOKALIKE_BASE, LOOKALIKES_PER_IDENTITY
+
+    offset = identities - LOOKALIKE_BASE
+    return (offset >= 0) & (
+        torch.div(offset, LOOKALIKES_PER_IDENTITY, rounding_mode="floor") == escortee
+    )
+
+
 def reid_scores(embeddings: torch.Tensor, table: PersonTable) -> ReidScores:
     """Enrol per sequence, then score every later frame (see the module docstring).
 
     ``embeddings`` [M, e] belongs to the rows of ``table``.
     """
     seen = table.seen()
-    dist_out, esc_out, seen_out = [], [], []
-    frame_seq = table.sequence
-    for s in torch.unique(frame_seq).tolist():
-        frames = torch.nonzero(frame_seq == s).flatten()
-        frames = frames[torch.argsort(table.time_index[frames])]
-        rows_by_frame = [torch.nonzero((table.frame == f) & seen).flatten() for f in frames]
+    order = torch.argsort(table.frame, stable=True)
+    counts = torch.bincount(table.frame, minlength=table.num_frames)
+    starts = (torch.cumsum(counts, 0) - counts).tolist()
+    counts_list = counts.tolist()
+
+    def rows_of(f: int) -> torch.Tensor:
+        rows = order[starts[f] : starts[f] + counts_list[f]]
+        return rows[seen[rows]]
+
+    dist_out: list[float] = []
+    esc_out: list[bool] = []
+    seen_out: list[bool] = []
+    look_out: list[bool] = []
+    for s in torch.unique(table.sequence).tolist():
+        in_seq = torch.nonzero(table.sequence == s).flatten()
+        frames = in_seq[torch.argsort(table.time_index[in_seq])].tolist()
+        rows_by_frame = [rows_of(f) for f in frames]
         ref_row = None
         start = 0
         for n, rows in enumerate(rows_by_frame):
@@ -235,9 +266,11 @@ def reid_scores(embeddings: torch.Tensor, table: PersonTable) -> ReidScores:
         if ref_row is None:
             continue  # never shown well: the robot could not have enrolled them
         reference = embeddings[ref_row]
+        escortee_id = int(table.identity[ref_row])
         for rows in rows_by_frame[start:]:
             esc_here = table.is_escortee[rows]
             seen_out.append(bool(esc_here.any()))
+            look_out.append(bool(is_lookalike_of(table.identity[rows], escortee_id).any()))
             if rows.numel() == 0:
                 dist_out.append(float("inf"))
                 esc_out.append(False)
@@ -250,6 +283,7 @@ def reid_scores(embeddings: torch.Tensor, table: PersonTable) -> ReidScores:
         nearest_distance=np.asarray(dist_out, dtype=np.float64),
         nearest_is_escortee=np.asarray(esc_out, dtype=bool),
         escortee_seen=np.asarray(seen_out, dtype=bool),
+        lookalike_seen=np.asarray(look_out, dtype=bool),
     )
 
 
@@ -272,7 +306,10 @@ def evaluate_reid(
     """ReID precision at ``threshold`` (None: the best on this table) and rank-1."""
     scores = reid_scores(embed_table(head, table, spec), table)
     best_t, best_p = scores.best_threshold()
+    look = scores.lookalike_seen
     result = {
+        "lookalike_frames": float(look.sum()),
+        "precision_lookalike_best": scores.precision(best_t, look) if look.any() else float("nan"),
         "reid_precision_best": best_p,
         "best_threshold": best_t,
         "rank1": scores.rank1(),
@@ -285,6 +322,8 @@ def evaluate_reid(
     if threshold is not None:
         result["reid_precision"] = scores.precision(threshold)
         result["threshold"] = threshold
+        if look.any():
+            result["precision_lookalike"] = scores.precision(threshold, look)
     return result
 
 
@@ -329,6 +368,7 @@ def train_reid(
         warmup_steps=config.warmup_steps,
         eval_every=config.eval_every,
         checkpoint_every_s=config.checkpoint_every_s,
+        stop_at_step=config.stop_at_step,
         best_metric="reid_precision_best",
         grad_clip=0.0,
     )

@@ -23,6 +23,7 @@ from escort_robot.training.common import (
     BEST_DIR,
     DistContext,
     init_distributed,
+    limit_heap_growth,
     resolve_precision,
     resolve_threads,
     seed_everything,
@@ -41,6 +42,7 @@ def train_from_args(args: argparse.Namespace) -> Any:
     from escort_robot.commands.train import parse_features, parse_size
 
     size_hw = parse_size(args.size)
+    limit_heap_growth()
     ctx = init_distributed(args.device)
     try:
         threads = resolve_threads(args.threads, ctx.local_world_size)
@@ -52,7 +54,7 @@ def train_from_args(args: argparse.Namespace) -> Any:
         meta = {"threads": threads, "argv": _argv(args), "data": _data_desc(args)}
         if args.task == "detector":
             return _detector(args, size_hw, ctx, meta)
-        features = parse_features(args.features)
+        features = parse_features(args.features, extras_allowed=args.task == "action")
         if args.task == "reid":
             return _reid(args, size_hw, ctx, features, meta)
         return _action(args, size_hw, ctx, features, meta)
@@ -107,6 +109,7 @@ def _detector(
         eval_every=args.eval_every,
         eval_frames=args.eval_frames,
         checkpoint_every_s=60 * args.checkpoint_minutes,
+        stop_at_step=args.stop_at_step,
         augment=0.0 if args.no_augment else 1.0,
         zoom=args.zoom,
         init=str(args.init) if args.init else "",
@@ -147,12 +150,14 @@ def people_table(
     cache_dir: Path,
     precision: str,
     show_progress: bool,
+    extras: bool = False,
 ) -> PersonTable:
     """Person-vector parts of every labelled person of a split, cached on disk."""
     spec = PersonFeatureSpec()
-    key = hashlib.sha256(
-        json.dumps([source.description, fingerprint, list(size_hw), spec.colour_bins]).encode()
-    ).hexdigest()[:16]
+    fields = [source.description, fingerprint, list(size_hw), spec.colour_bins]
+    if extras:
+        fields.append("extras")  # a table with extras serves everything, but costs more
+    key = hashlib.sha256(json.dumps(fields).encode()).hexdigest()[:16]
     path = cache_dir / f"people-{source.split}-{key}.pt"
     if path.is_file():
         return PersonTable.load(path)
@@ -167,6 +172,7 @@ def people_table(
         spec,
         precision=precision,
         show_progress=show_progress,
+        extras=extras,
     )
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
@@ -176,7 +182,11 @@ def people_table(
 
 
 def _tables(
-    args: argparse.Namespace, size_hw: tuple[int, int], ctx: DistContext, task: str
+    args: argparse.Namespace,
+    size_hw: tuple[int, int],
+    ctx: DistContext,
+    task: str,
+    extras: bool = False,
 ) -> tuple[PersonTable, dict[str, PersonTable], int]:
     backbone, fingerprint = _backbone(args.init)
     if backbone is None and "tokens" in args.features:
@@ -194,7 +204,7 @@ def _tables(
                 raise
             continue  # a dataset without dev or test: train without evaluation
         tables[split] = people_table(
-            source, backbone, fingerprint, size_hw, cache, precision, ctx.is_main
+            source, backbone, fingerprint, size_hw, cache, precision, ctx.is_main, extras
         )
     hidden = backbone.spec.hidden_size if backbone is not None else 0
     return tables.pop("train"), tables, hidden
@@ -218,6 +228,7 @@ def _reid(
         seed=args.seed,
         eval_every=args.eval_every,
         checkpoint_every_s=60 * args.checkpoint_minutes,
+        stop_at_step=args.stop_at_step,
     )
     head, threshold = train_reid(
         config, train, held_out.get("dev"), args.out, ctx, hidden, args.resume, meta
@@ -242,9 +253,14 @@ def _action(
     features: tuple[str, ...],
     meta: dict[str, Any],
 ) -> Any:
-    train, held_out, _ = _tables(args, size_hw, ctx, "action")
+    from escort_robot.commands.train import EXTRA_FEATURES
+
+    extras = tuple(f for f in features if f in EXTRA_FEATURES)
+    features = tuple(f for f in features if f not in EXTRA_FEATURES)
+    train, held_out, _ = _tables(args, size_hw, ctx, "action", bool(extras))
     config = ActionConfig(
         features=features,
+        extras=extras,
         window=args.window,
         batch_size=args.batch_size,
         steps=args.steps,
@@ -252,12 +268,13 @@ def _action(
         seed=args.seed,
         eval_every=args.eval_every,
         checkpoint_every_s=60 * args.checkpoint_minutes,
+        stop_at_step=args.stop_at_step,
     )
     head = train_action(config, train, held_out.get("dev"), args.out, ctx, args.resume, meta)
     if ctx.is_main:
         spec = config.feature_spec()
         report = {
-            split: evaluate_action(head, subject_tracks(t, spec), config.window, 1)
+            split: evaluate_action(head, subject_tracks(t, spec, extras), config.window, 1)
             for split, t in held_out.items()
         }
         write_json_atomic(args.out / "report.json", {"features": list(features), **report})

@@ -7,6 +7,8 @@ import math
 import pytest
 import torch
 
+from escort_robot.sim.identity import lookalike_identity
+from escort_robot.training.features import PersonTable
 from escort_robot.training.metrics import (
     ImageDetections,
     ImageTruth,
@@ -15,6 +17,7 @@ from escort_robot.training.metrics import (
     average_precision,
     reid_precision,
 )
+from escort_robot.training.reid import reid_scores
 
 
 def _det(boxes: list[list[float]], scores: list[float]) -> ImageDetections:
@@ -100,3 +103,48 @@ def test_action_precision_of_a_never_predicted_class_is_undefined() -> None:
 def test_action_precision_rejects_out_of_range_classes() -> None:
     with pytest.raises(ValueError, match="class indices"):
         action_precision([3], [0])
+
+
+def _table(rows: list[tuple[int, int, bool]], frames: int) -> PersonTable:
+    """rows: (frame, identity, is_escortee); everyone fully visible and 40 % of the height."""
+    m = len(rows)
+    return PersonTable(
+        tokens=torch.zeros(m, 2).half(),
+        colour=torch.zeros(m, 2).half(),
+        boxes=torch.tensor([[0.1, 0.1, 0.3, 0.5]] * m),
+        frame=torch.tensor([r[0] for r in rows]),
+        identity=torch.tensor([r[1] for r in rows]),
+        is_escortee=torch.tensor([r[2] for r in rows]),
+        visible_fraction=torch.ones(m),
+        sequence=torch.zeros(frames, dtype=torch.long),
+        time_index=torch.arange(frames),
+        action=torch.zeros(frames, dtype=torch.long),
+        gap_m=torch.ones(frames),
+    )
+
+
+def test_reid_scores_enrol_on_the_first_frame_then_judge_the_rest() -> None:
+    escortee, other = 5, lookalike_identity(5, 0)
+    table = _table(
+        [
+            (0, escortee, True),  # enrolment
+            (1, escortee, True),
+            (1, other, False),  # escortee nearest: correct
+            (2, escortee, True),
+            (2, other, False),  # look-alike nearer: wrong person
+            (3, other, False),  # escortee gone, look-alike far: "absent" is correct
+        ],
+        frames=4,
+    )
+    emb = torch.tensor([[0.0], [0.1], [1.0], [0.9], [0.2], [3.0]])
+    scores = reid_scores(emb, table)
+    assert scores.escortee_seen.tolist() == [True, True, False]
+    assert scores.nearest_is_escortee.tolist() == [True, False, False]
+    assert scores.precision(threshold=1.5) == pytest.approx(2 / 3)
+    assert scores.rank1() == pytest.approx(0.5)
+    assert scores.lookalike_seen.tolist() == [True, True, True]
+    # A threshold under the escortee's own distance says "absent" everywhere: 1/3.
+    assert scores.precision(threshold=0.05) == pytest.approx(1 / 3)
+    threshold, best = scores.best_threshold()
+    assert best == pytest.approx(2 / 3)
+    assert 0.1 < threshold <= 3.0  # any threshold in (0.1, 3] gets frames 1 and 3 right
