@@ -26,6 +26,9 @@ log = logging.getLogger(__name__)
 
 TASKS = ("detector", "reid", "action")
 FEATURES = ("tokens", "colour", "geometry")
+# Action head only: the robot's own forward speed (odometry) at each frame. Box geometry
+# alone cannot tell "stopped" from "lagging" while the robot moves; with ego speed it can.
+ACTION_FEATURES = ("ego",)
 # Action-head experiments only: inputs the run-time pipeline does not compute.
 EXTRA_FEATURES = ("halves", "scene")
 
@@ -138,7 +141,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def parse_features(text: str, extras_allowed: bool = False) -> tuple[str, ...]:
     parts = tuple(p.strip() for p in text.split(",") if p.strip())
-    allowed = FEATURES + (EXTRA_FEATURES if extras_allowed else ())
+    allowed = FEATURES + (ACTION_FEATURES + EXTRA_FEATURES if extras_allowed else ())
     bad = [p for p in parts if p not in allowed]
     if bad or not any(p in FEATURES for p in parts):
         raise UsageError(

@@ -74,6 +74,7 @@ def prepare_gru(
             split=source.split,
             description=f"{source.description}:first{max_sequences}",
             keys=[source.keys[i] for i in rows],
+            ego_speed=None if source.ego_speed is None else [source.ego_speed[i] for i in rows],
         )
     table = people_table(
         source,

@@ -116,6 +116,7 @@ class Truth:
     escortee: int | None  # row of the escortee among them, None: no visible pixel
     escortee_visible: float
     action: int
+    ego_speed_mps: float | None = None  # the robot's speed (a dataset may leave it out)
 
     @property
     def escortee_in_view(self) -> int | None:
@@ -144,6 +145,7 @@ def truth_of(frame: Any) -> Truth:
         escortee=escortee,
         escortee_visible=float(people[escortee].visible_fraction) if escortee is not None else 0.0,
         action=ACTION_NAMES.index(frame.action),
+        ego_speed_mps=frame.robot.speed_mps if frame.robot is not None else None,
     )
 
 
@@ -192,7 +194,8 @@ class SequenceRun:
         chosen: dict[str, int | None] = {}
         actions: dict[str, tuple[float, float, float] | None] = {}
 
-        obs = self.perception.observe(found, 0.0, t)
+        ego = truth.ego_speed_mps
+        obs = self.perception.observe(found, 0.0, t, ego_speed_mps=ego)
         rec.time("escorte_reid", self.perception.last_timing.reid_s)
         if obs.action_probs is not None:
             rec.time("escorte_action", self.perception.last_timing.action_s)
@@ -200,7 +203,7 @@ class SequenceRun:
         paper_index = None if obs.subject is None else obs.people.index(obs.subject)
 
         predicted = self.predictor.predict(t)
-        gated_obs = self.gated.observe(found, 0.0, t, predicted_box=predicted)
+        gated_obs = self.gated.observe(found, 0.0, t, predicted_box=predicted, ego_speed_mps=ego)
         rec.time("escorte_gated_reid", self.gated.last_timing.reid_s)
         self.predictor.update(t, gated_obs.subject.box if gated_obs.subject else None)
         chosen["escorte_gated"] = self._index(gated_obs.subject, truth)
@@ -212,7 +215,9 @@ class SequenceRun:
         hist_box = _box(found, hist.index)
         chosen["histogram_reid"] = self._index_box(hist_box, truth)
         vector = (
-            self.perception.action_vector(found, hist.index) if hist.index is not None else None
+            self.perception.action_vector(found, hist.index, ego)
+            if hist.index is not None
+            else None
         )
         probs = self.histogram_stream.push(vector)
         actions["histogram_reid"] = _probs(probs) if hist.index is not None else None
@@ -223,7 +228,9 @@ class SequenceRun:
         chosen["box_rule_action"], actions["box_rule_action"] = chosen["escorte"], rule
         if "escorte" in self.gru_streams:
             vector = (
-                None if paper_index is None else self.perception.action_vector(found, paper_index)
+                None
+                if paper_index is None
+                else self.perception.action_vector(found, paper_index, ego)
             )
             t0 = self.timer()
             probs = self.gru_streams["escorte"].push(vector)
@@ -258,7 +265,7 @@ class SequenceRun:
             box = BoxPx(*(float(v) for v in b.tolist()))
             box_n = (b / found.scale_px).clamp(0, 1)[None]
             vector = self.perception.vectors_for(
-                found, box_n, self.perception.parts.action_features
+                found, box_n, self.perception.parts.action_features, truth.ego_speed_mps
             )[0]
         results = {name: stream.push(vector) for name, stream in self.gt_streams.items()}
         results["box_rule_action"] = self.rules["gt"].push(box)

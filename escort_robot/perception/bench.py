@@ -78,7 +78,7 @@ def _ready_pipeline(
         raise RuntimeError("bench: enrolment found nobody (max_people / min score)")
     # Fill the action window first: the head runs from half a window of seen frames.
     for i in range(WARMUP_FRAMES + perception.stream.min_valid_frames):
-        perception.process(image, i / 30, i)
+        perception.process(image, i / 30, i, ego_speed_mps=1.0)
     return perception
 
 
@@ -91,7 +91,7 @@ def bench_pipeline(
     reid, action, total = [], [], []
     t0 = time.perf_counter()
     for i in range(frames):
-        obs = perception.process(image, i / 30, i)
+        obs = perception.process(image, i / 30, i, ego_speed_mps=1.0)
         timing = perception.last_timing
         reid.append(timing.reidentification_s)
         total.append(timing.total_s)
@@ -128,7 +128,7 @@ def bench_two_stage(
     runs, joint_s = [], []
     for i in range(frames):
         runs.append(pipeline.step(image, boxes))
-        joint.process(image, i / 30, i)
+        joint.process(image, i / 30, i, ego_speed_mps=1.0)
         joint_s.append(joint.last_timing.total_s)
     two_stage_ms = float(np.median([r["total_s"] for r in runs])) * 1e3
     joint_ms = float(np.median(joint_s)) * 1e3

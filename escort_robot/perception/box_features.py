@@ -25,6 +25,7 @@ from escort_robot.perception.box_ops import cxcywh_to_xyxy, xyxy_to_cxcywh
 from escort_robot.perception.yolos import YolosOutput
 
 GEOMETRY_SIZE = 4  # (cx, cy, w, h) of the box, normalised
+EGO_SIZE = 1  # the robot's forward speed (m/s, from odometry) when the frame was taken
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,7 @@ class PersonFeatureSpec:
     use_tokens: bool = True  # box-pooled patch tokens
     use_colour: bool = True  # colour histograms of the whole / upper / lower box
     use_geometry: bool = True  # the box itself
+    use_ego: bool = False  # the robot's own speed (action head: moving away vs. left behind)
     token_samples_hw: tuple[int, int] = (8, 4)  # bilinear samples per box on the token grid
     colour_samples_hw: tuple[int, int] = (32, 16)  # samples per box on the image
     colour_bins: int = 4  # per channel; the joint RGB histogram has bins**3 cells
@@ -41,6 +43,8 @@ class PersonFeatureSpec:
     def __post_init__(self) -> None:
         if not (self.use_tokens or self.use_colour or self.use_geometry):
             raise ValueError("PersonFeatureSpec: at least one of tokens/colour/geometry needed")
+        if not isinstance(self.use_ego, bool):
+            raise ValueError(f"PersonFeatureSpec.use_ego = {self.use_ego!r}: must be a bool")
         if self.colour_bins < 1:
             raise ValueError(f"PersonFeatureSpec.colour_bins = {self.colour_bins}: must be >= 1")
         for name in ("token_samples_hw", "colour_samples_hw"):
@@ -59,6 +63,7 @@ class PersonFeatureSpec:
             (hidden_size if self.use_tokens else 0)
             + (self.colour_size() if self.use_colour else 0)
             + (GEOMETRY_SIZE if self.use_geometry else 0)
+            + (EGO_SIZE if self.use_ego else 0)
         )
 
 
@@ -147,13 +152,15 @@ def person_vectors(
     batch_index: torch.Tensor | None = None,
     images_rgb01: torch.Tensor | None = None,
     spec: PersonFeatureSpec | None = None,
+    ego_speed_mps: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The dense path's person vectors [N, d_person] for boxes [N, 4] (xyxy, normalised).
 
     ``batch_index`` [N] says which frame of the batch each box is in (default: all in
     frame 0). ``images_rgb01`` [B, 3, H', W'] are the frames in [0, 1] RGB, at any size
-    (boxes are normalised); needed when the spec uses colour.
-    Layout: [tokens / |tokens| * token_weight, colour * colour_weight, cx, cy, w, h].
+    (boxes are normalised); needed when the spec uses colour. ``ego_speed_mps`` [B]: the
+    robot's forward speed per frame; needed when the spec uses ego.
+    Layout: [tokens / |tokens| * token_weight, colour * colour_weight, cx, cy, w, h, ego].
     """
     spec = spec or PersonFeatureSpec()
     if boxes_xyxy.ndim != 2 or boxes_xyxy.shape[-1] != 4:
@@ -179,6 +186,13 @@ def person_vectors(
         parts.append(colour * spec.colour_weight)
     if spec.use_geometry:
         parts.append(xyxy_to_cxcywh(boxes))
+    if spec.use_ego:
+        if ego_speed_mps is None:
+            raise ValueError("person_vectors: the spec uses ego, so ego_speed_mps is needed")
+        ego = torch.as_tensor(ego_speed_mps, dtype=torch.float32, device=boxes.device)
+        if not bool(torch.isfinite(ego).all()):
+            raise ValueError(f"person_vectors: ego_speed_mps must be finite, got {ego.tolist()}")
+        parts.append(ego.reshape(-1)[batch_index][:, None])
     return torch.cat(parts, dim=-1)
 
 

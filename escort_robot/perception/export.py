@@ -77,6 +77,8 @@ class ModelParts:
         p = self.backbone.spec.patch_size
         if h % p or w % p:
             raise ValueError(f"input size {h}x{w} px must be a multiple of the {p} px patch")
+        if self.reid_features.use_ego:
+            raise ValueError("ReID features cannot use ego (the robot's speed is no identity)")
         d = self.person_vector_size()
         if self.reid_head.spec.input_size != d:
             raise ValueError(f"ReID head takes {self.reid_head.spec.input_size}, vectors are {d}")
@@ -293,21 +295,25 @@ def random_parts(
     features: PersonFeatureSpec | None = None,
     window: int = 60,
     seed: int = 0,
+    action_features: PersonFeatureSpec | None = None,
 ) -> ModelParts:
-    """Random weights of a given shape: tests and benchmarks (the default: our model's)."""
+    """Random weights of a given shape: tests and benchmarks (the default: our model's).
+    ``action_features`` default to ``features``."""
     torch.manual_seed(seed)
     backbone = YolosBackbone.from_config(spec or YolosSpec(), seed=seed).eval()
     d = backbone.spec.hidden_size
     head = DensePersonHead(DenseHeadSpec(in_size=d, patch_size=backbone.spec.patch_size))
     features = features or PersonFeatureSpec()
+    action_features = action_features or features
     d_person = features.vector_size(d) if dense else d
+    d_action = action_features.vector_size(d) if dense else d
     return ModelParts(
         backbone=backbone,
         dense_head=head.eval() if dense else None,
         reid_head=ReidHead(ReidHeadSpec(input_size=d_person)).eval(),
         reid_features=features,
-        action_head=ActionHead(ActionHeadSpec(input_size=d_person, window=window)).eval(),
-        action_features=features,
+        action_head=ActionHead(ActionHeadSpec(input_size=d_action, window=window)).eval(),
+        action_features=action_features,
         input_size_hw=input_size_hw,
     )
 

@@ -324,6 +324,11 @@ class EscortPerception:
     def enrolled(self) -> bool:
         return self.gallery.enrolled
 
+    @property
+    def needs_ego_speed(self) -> bool:
+        """The action head takes the robot's own speed: pass ``ego_speed_mps`` each frame."""
+        return self.parts.action_features.use_ego
+
     def enrol(self, image_bgr: np.ndarray, box: BoxPx | None = None) -> bool:
         """Add one reference view: the person overlapping ``box`` (input-frame pixels) most,
         or the largest person. Several calls average into one reference. False when
@@ -347,10 +352,15 @@ class EscortPerception:
         stamp_s: float,
         frame_index: int,
         predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
     ) -> Observation:
         """One frame -> Observation; ``predicted_box`` (the tracker's prediction for this
-        frame, input-frame pixels) switches to the gated rule when the config allows."""
-        return self.observe(self.detect(image_bgr), stamp_s, frame_index, predicted_box)
+        frame, input-frame pixels) switches to the gated rule when the config allows;
+        ``ego_speed_mps`` is the robot's forward speed when the frame was taken (odometry),
+        needed when the action head takes it (:attr:`needs_ego_speed`)."""
+        return self.observe(
+            self.detect(image_bgr), stamp_s, frame_index, predicted_box, ego_speed_mps
+        )
 
     def detect(self, image_bgr: np.ndarray, min_score: float | None = None) -> FrameDetections:
         """Steps 1-3: the network pass, the people in it and their person vectors."""
@@ -366,6 +376,7 @@ class EscortPerception:
         stamp_s: float,
         frame_index: int,
         predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
     ) -> Observation:
         """Steps 4-6 on a frame's detections (each EscortPerception keeps its own state)."""
         t1 = self.timer()
@@ -375,7 +386,7 @@ class EscortPerception:
         if self.enrolled:
             action_vector = None
             if choice.index is not None:
-                action_vector = self.action_vector(found, choice.index)
+                action_vector = self.action_vector(found, choice.index, ego_speed_mps)
             pushed = self.stream.push(action_vector)
             if choice.index is not None and pushed is not None:
                 probs = (pushed[0], pushed[1], pushed[2])
@@ -399,12 +410,15 @@ class EscortPerception:
             latency_s=t3 - t0,
         )
 
-    def action_vector(self, found: FrameDetections, index: int) -> torch.Tensor:
+    def action_vector(
+        self, found: FrameDetections, index: int, ego_speed_mps: float | None = None
+    ) -> torch.Tensor:
         """The person vector the action head takes for person ``index`` of a frame."""
         parts = self.parts
         if parts.dense_head is None or parts.action_features == parts.reid_features:
             return found.vectors[index]
-        return self.vectors_for(found, found.boxes_n[index : index + 1], parts.action_features)[0]
+        boxes = found.boxes_n[index : index + 1]
+        return self.vectors_for(found, boxes, parts.action_features, ego_speed_mps)[0]
 
     def at_boxes(self, found: FrameDetections, boxes_px: torch.Tensor) -> FrameDetections:
         """The frame's pass with given boxes [K, 4] (input pixels) as its people, score 1:
@@ -421,11 +435,25 @@ class EscortPerception:
         )
 
     def vectors_for(
-        self, found: FrameDetections, boxes_n: torch.Tensor, spec: PersonFeatureSpec
+        self,
+        found: FrameDetections,
+        boxes_n: torch.Tensor,
+        spec: PersonFeatureSpec,
+        ego_speed_mps: float | None = None,
     ) -> torch.Tensor:
         """Person vectors [K, d] of any boxes [K, 4] (normalised xyxy) of a frame."""
+        ego = None
+        if spec.use_ego:
+            if ego_speed_mps is None:
+                raise ValueError(
+                    "this model's action head takes the robot's speed: pass ego_speed_mps "
+                    "(odometry's linear speed when the frame was taken)"
+                )
+            ego = torch.tensor([float(ego_speed_mps)])
         with torch.no_grad():
-            return person_vectors(found.out, boxes_n, images_rgb01=found.rgb01, spec=spec)
+            return person_vectors(
+                found.out, boxes_n, images_rgb01=found.rgb01, spec=spec, ego_speed_mps=ego
+            )
 
     # --- steps --------------------------------------------------------------------------
 

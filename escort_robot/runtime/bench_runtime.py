@@ -68,6 +68,7 @@ class StandInPerception:
         stamp_s: float,
         frame_index: int,
         predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
     ) -> Observation:
         if self.fail_at_frame is not None and frame_index >= self.fail_at_frame:
             raise RuntimeError(f"stand-in perception failed on purpose at frame {frame_index}")

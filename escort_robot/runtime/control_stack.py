@@ -103,6 +103,7 @@ class ControlStack:
         self.safety = SafetyLayer(limits, period_s, cfg.control.driver_ack_timeout_s)
         self.observations: Latest[Observation] = Latest()
         self.poses = PoseHistory()
+        self._poses_lock = threading.Lock()  # poses: written by the tick, read by perception
         self.counters = StackCounters()
         self.listeners: list[Callable[[TickRecord], None]] = []
         # Faults reported from outside the tick (camera, perception), as they arrive.
@@ -123,6 +124,14 @@ class ControlStack:
         self.last_record: TickRecord | None = None
 
     # ------------------------------------------------------------------ inputs
+
+    def speed_at(self, stamp_s: float) -> float:
+        """The base's forward speed at ``stamp_s`` from its odometry (interpolated; the
+        nearest end of the last two seconds outside them; 0.0 before the first report, when
+        the robot has not moved). Safe from any thread: perception asks it per frame."""
+        with self._poses_lock:
+            odom = self.poses.at(stamp_s)
+        return 0.0 if odom is None else odom.linear_mps
 
     def submit(self, obs: Observation) -> None:
         """Perception's hand-off: newest wins, older unread ones are counted as dropped."""
@@ -159,7 +168,8 @@ class ControlStack:
 
         odom = self._read_odometry(now, faults)
         if odom is not None:
-            self.poses.add(odom)
+            with self._poses_lock:
+                self.poses.add(odom)
             self._last_odom = odom
         pose = odom or self._last_odom
 

@@ -26,9 +26,11 @@ class FramePerception(Protocol):
         stamp_s: float,
         frame_index: int,
         predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
     ) -> Observation:
         """One frame -> its Observation (stamped ``stamp_s``). ``predicted_box``: where the
-        tracker expects the escortee in this frame (None: no prediction)."""
+        tracker expects the escortee in this frame (None: no prediction); ``ego_speed_mps``:
+        the base's forward speed when the frame was taken (odometry)."""
         ...
 
 
@@ -44,5 +46,6 @@ class NoSubjectPerception:
         stamp_s: float,
         frame_index: int,
         predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
     ) -> Observation:
         return Observation(stamp_s=stamp_s, frame_index=frame_index, subject=None)

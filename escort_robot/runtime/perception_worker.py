@@ -87,7 +87,11 @@ class PerceptionWorker:
     def _perceive(self, frame: Frame) -> None:
         self._enrol(frame)
         obs = self.perception.process(
-            frame.image, frame.stamp_s, frame.index, predicted_box=self._predicted_box()
+            frame.image,
+            frame.stamp_s,
+            frame.index,
+            predicted_box=self._predicted_box(),
+            ego_speed_mps=self.stack.speed_at(frame.stamp_s),
         )
         if not isinstance(obs, Observation):
             raise TypeError(f"process() returned {type(obs).__name__}, not an Observation")

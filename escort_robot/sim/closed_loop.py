@@ -48,8 +48,15 @@ class FramePerception(Protocol):
     """Turns one rendered frame into an observation (oracle or network)."""
 
     def observe_frame(
-        self, image_bgr: np.ndarray, labels: FrameLabels, stamp_s: float, frame_index: int
-    ) -> Observation: ...
+        self,
+        image_bgr: np.ndarray,
+        labels: FrameLabels,
+        stamp_s: float,
+        frame_index: int,
+        ego_speed_mps: float = 0.0,
+    ) -> Observation:
+        """``ego_speed_mps``: the base's forward speed at capture, from its odometry."""
+        ...
 
     def enrol(self, image_bgr: np.ndarray, labels: FrameLabels) -> bool:
         """Capture the escortee's reference; True when captured."""
@@ -61,7 +68,12 @@ class OracleFramePerception:
         self.oracle = oracle
 
     def observe_frame(
-        self, image_bgr: np.ndarray, labels: FrameLabels, stamp_s: float, frame_index: int
+        self,
+        image_bgr: np.ndarray,
+        labels: FrameLabels,
+        stamp_s: float,
+        frame_index: int,
+        ego_speed_mps: float = 0.0,
     ) -> Observation:
         return self.oracle.observe(labels, stamp_s, frame_index)
 
@@ -244,7 +256,8 @@ def run_scenario(
             if not cs.enrolled:
                 cs.enrolled = perception.enrol(image, labels)
                 stack.set_reference_captured(cs.enrolled)
-            obs = perception.observe_frame(image, labels, capture_s, cs.frame)
+            speed = stack.speed_at(capture_s)  # what the robot's own odometry says
+            obs = perception.observe_frame(image, labels, capture_s, cs.frame, speed)
             in_flight.append(obs)
             record = FrameRecord(capture_s, labels, obs)
             run.frames.append(record)

@@ -49,9 +49,14 @@ class NetworkFramePerception:
         return bool(self.perception.enrol(image_bgr, esc.box))
 
     def observe_frame(
-        self, image_bgr: np.ndarray, labels: FrameLabels, stamp_s: float, frame_index: int
+        self,
+        image_bgr: np.ndarray,
+        labels: FrameLabels,
+        stamp_s: float,
+        frame_index: int,
+        ego_speed_mps: float = 0.0,
     ) -> Observation:
-        obs = self.perception.process(image_bgr, stamp_s, frame_index)
+        obs = self.perception.process(image_bgr, stamp_s, frame_index, ego_speed_mps=ego_speed_mps)
         scale = self.camera_width_px / image_bgr.shape[1]
         visible = [p for p in labels.people if p.box is not None]
 

@@ -49,7 +49,7 @@ def image_tensor(image_bgr: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(rgb).float().div_(255.0)
 
 
-def target_from_labels(labels: FrameLabels) -> Target:
+def target_from_labels(labels: FrameLabels, robot_speed_mps: float | None = None) -> Target:
     visible = [p for p in labels.people if p.box is not None]
     boxes = [
         [p.box.x1_px, p.box.y1_px, p.box.x2_px, p.box.y2_px] for p in visible if p.box is not None
@@ -66,6 +66,10 @@ def target_from_labels(labels: FrameLabels) -> Target:
         "action": torch.tensor(int(labels.action), dtype=torch.int64),
         "gap_m": torch.tensor(labels.gap_m, dtype=torch.float32),
         "escortee_index": torch.tensor(escortee[0] if escortee else -1, dtype=torch.int64),
+        # The robot's forward speed when the frame was taken; NaN where the data lacks it.
+        "robot_speed_mps": torch.tensor(
+            float("nan") if robot_speed_mps is None else robot_speed_mps, dtype=torch.float32
+        ),
     }
 
 
@@ -92,7 +96,8 @@ class EscortFrames(Dataset[tuple[torch.Tensor, Target]]):
     def __getitem__(self, i: int) -> tuple[torch.Tensor, Target]:
         name, frame = self._index[i]
         image = load_frame(self.root, name, frame)
-        return image_tensor(image), target_from_labels(frame.to_labels())
+        speed = frame.robot.speed_mps if frame.robot is not None else None
+        return image_tensor(image), target_from_labels(frame.to_labels(), speed)
 
 
 class EscortSequences(Dataset[dict[str, object]]):
@@ -197,7 +202,10 @@ class SyntheticFrames(IterableDataset[tuple[torch.Tensor, Target]]):
                 rng, escortee, (lo, hi), self.frames_per_sequence, venue_pool=self.venue_pool
             )
             for frame in run_sequence(spec, self.camera, render_every=self.frame_stride):
-                yield image_tensor(frame.image), target_from_labels(frame.labels)
+                yield (
+                    image_tensor(frame.image),
+                    target_from_labels(frame.labels, frame.robot_speed_mps),
+                )
                 produced += 1
                 if quota is not None and produced >= quota:
                     return

@@ -62,15 +62,17 @@ class ActionConfig:
     stop_at_step: int = 0  # > 0: stop after this step of the schedule (resumable)
 
     def feature_spec(self) -> PersonFeatureSpec:
-        unknown = set(self.features) - {"tokens", "colour", "geometry"}
-        if unknown or not self.features:
+        unknown = set(self.features) - {"tokens", "colour", "geometry", "ego"}
+        if unknown or not set(self.features) - {"ego"}:
             raise ValueError(
-                f"features {list(self.features)}: choose from tokens, colour, geometry"
+                f"features {list(self.features)}: choose from tokens, colour, geometry "
+                "(at least one), and ego"
             )
         return PersonFeatureSpec(
             use_tokens="tokens" in self.features,
             use_colour="colour" in self.features,
             use_geometry="geometry" in self.features,
+            use_ego="ego" in self.features,
         )
 
 

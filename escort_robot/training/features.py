@@ -10,7 +10,7 @@ so that every feature choice of an ablation composes from one pass
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import torch
@@ -52,6 +52,9 @@ class PersonTable:
     # Extras beyond person_vectors (an experiment for the action head; None: not taken):
     halves: torch.Tensor | None = None  # [M, 2, d] tokens pooled over upper / lower half
     scene: torch.Tensor | None = None  # [F, d] mean of all patch tokens (camera motion)
+    # Per frame, the robot's forward speed (m/s; NaN: unknown). Read from the labels, not
+    # cached: see with_ego_speed.
+    ego_speed: torch.Tensor | None = None
 
     @property
     def num_frames(self) -> int:
@@ -67,7 +70,28 @@ class PersonTable:
             parts.append(self.colour[sel].float() * spec.colour_weight)
         if spec.use_geometry:
             parts.append(xyxy_to_cxcywh(self.boxes[sel].float()))
+        if spec.use_ego:
+            parts.append(self._ego(rows)[:, None])
         return torch.cat(parts, dim=-1)
+
+    def _ego(self, rows: torch.Tensor | None) -> torch.Tensor:
+        if self.ego_speed is None or self.ego_speed.shape[0] != self.num_frames:
+            raise ValueError("the ego feature needs the robot's speed per frame (with_ego_speed)")
+        frames = self.frame if rows is None else self.frame[rows]
+        ego = self.ego_speed[frames].float()
+        if not bool(torch.isfinite(ego).all()):
+            raise ValueError(
+                "the ego feature needs the robot's speed in every frame; this dataset's "
+                "labels leave it out for some (robot: null)"
+            )
+        return ego
+
+    def with_ego_speed(self, speeds: Sequence[float]) -> PersonTable:
+        """This table with the robot's speed per frame (one per frame, in frame order)."""
+        ego = torch.tensor(list(speeds), dtype=torch.float32)
+        if ego.shape[0] != self.num_frames:
+            raise ValueError(f"{ego.shape[0]} ego speeds for a table of {self.num_frames} frames")
+        return replace(self, ego_speed=ego)
 
     def extra_vectors(self, extras: Sequence[str], rows: torch.Tensor) -> torch.Tensor:
         """[M', k] unit-norm extras ("halves", "scene") of the rows, concatenated."""

@@ -152,7 +152,26 @@ def people_table(
     show_progress: bool,
     extras: bool = False,
 ) -> PersonTable:
-    """Person-vector parts of every labelled person of a split, cached on disk."""
+    """Person-vector parts of every labelled person of a split, cached on disk; with the
+    robot's speed per frame where the source has it (read from the labels, never cached)."""
+    table = _people_table(
+        source, backbone, fingerprint, size_hw, cache_dir, precision, show_progress, extras
+    )
+    if source.ego_speed is not None:
+        table = table.with_ego_speed(source.ego_speed)
+    return table
+
+
+def _people_table(
+    source: FrameSource,
+    backbone: YolosBackbone | None,
+    fingerprint: str,
+    size_hw: tuple[int, int],
+    cache_dir: Path,
+    precision: str,
+    show_progress: bool,
+    extras: bool,
+) -> PersonTable:
     spec = PersonFeatureSpec()
     fields = [source.description, fingerprint, list(size_hw), spec.colour_bins]
     if extras:

@@ -38,6 +38,7 @@ class FrameSource:
     split: str
     description: str  # identifies the frames (part of feature-cache keys)
     keys: list[tuple[int, int]]
+    ego_speed: list[float] | None = None  # per frame, the robot's speed (NaN: unknown)
 
     def frame_keys(self) -> list[tuple[int, int]]:
         return self.keys
@@ -79,7 +80,8 @@ def open_source(
         frame_stride=stride,
     )
     desc = f"synthetic:{split}:{seed}:{rank}:{n_seq}x{per_seq}/{stride}:{size_hw}"
-    return FrameSource(frames, split, desc, frames.keys)
+    speeds = [float(t["robot_speed_mps"]) for t in frames.targets]
+    return FrameSource(frames, split, desc, frames.keys, speeds)
 
 
 def _dataset_split(root: Path, split: str) -> FrameSource:
@@ -93,16 +95,19 @@ def _dataset_split(root: Path, split: str) -> FrameSource:
         names = manifest.sequences_in(split)
         if not names:
             raise FileNotFoundError(f"--data {root}: the {split!r} split has no sequences")
-        keys = []
+        keys: list[tuple[int, int]] = []
+        speeds: list[float] = []
         # EscortFrames indexes the split's sequences in manifest order, frames in order.
         for s, name in enumerate(names):
-            keys += [(s, f.index) for f in read_sequence(root, name).frames]
+            for f in read_sequence(root, name).frames:
+                keys.append((s, f.index))
+                speeds.append(f.robot.speed_mps if f.robot is not None else float("nan"))
         frames = EscortFrames(root, split)
     except DatasetFormatError as exc:
         raise ValueError(str(exc)) from exc
     if len(frames) != len(keys):
         raise ValueError(f"--data {root}: {split} has {len(frames)} frames but {len(keys)} labels")
-    return FrameSource(frames, split, f"data:{root.resolve()}:{split}", keys)
+    return FrameSource(frames, split, f"data:{root.resolve()}:{split}", keys, speeds)
 
 
 class SyntheticPool:

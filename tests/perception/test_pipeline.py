@@ -361,3 +361,32 @@ def test_two_stage_pipeline_crops_every_person_and_reports_each_stage() -> None:
     times = pipeline.step(_image(), boxes)
     assert set(times) == {"detector_s", "reid_cnn_s", "gru_s", "total_s"}
     assert pipeline.gru.state is not None and pipeline.gru.state.shape[0] == 2  # one per track
+
+
+def test_an_action_head_on_ego_speed_needs_the_robot_speed_and_gets_it() -> None:
+    # geometry + the robot's own speed: what tells "stopped" from "lagging" while moving.
+    ego = PersonFeatureSpec(use_tokens=False, use_colour=False, use_geometry=True, use_ego=True)
+    parts = random_parts(TINY, features=FEATURES, window=WINDOW, action_features=ego)
+    parts.dense_head = FixedPeople([A_CELL])
+    perception = EscortPerception(parts, PipelineConfig(min_person_score=0.0))
+    assert perception.needs_ego_speed
+    image = _image(seed=4)
+    assert perception.enrol(image)
+    with pytest.raises(ValueError, match="ego_speed_mps"):
+        perception.process(image, 0.0, 0)
+    found = perception.detect(image)
+    for speed in (0.0, 0.7, 1.3):
+        vector = perception.action_vector(found, 0, ego_speed_mps=speed)
+        assert vector.shape == (5,) and vector[-1].item() == pytest.approx(speed)
+    probs = None
+    for i in range(WINDOW):
+        probs = perception.process(image, i / 30, i, ego_speed_mps=1.0).action_probs
+    assert probs is not None and sum(probs) == pytest.approx(1.0, abs=1e-5)
+    with pytest.raises(ValueError, match="finite"):
+        perception.action_vector(found, 0, ego_speed_mps=float("nan"))
+
+
+def test_ego_speed_is_refused_as_an_identity_feature() -> None:
+    ego = PersonFeatureSpec(use_tokens=False, use_colour=False, use_geometry=True, use_ego=True)
+    with pytest.raises(ValueError, match="ReID features cannot use ego"):
+        random_parts(TINY, features=ego, window=WINDOW)

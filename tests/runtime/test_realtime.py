@@ -112,9 +112,11 @@ def test_escorts_a_subject_and_counts_every_hand_off(tmp_path: Path) -> None:
 
 
 class WatchfulPerception(StandInPerception):
-    """The stand-in, keeping the tracker's predicted box it was handed for each frame."""
+    """The stand-in, keeping the tracker's predicted box and the base's speed it was
+    handed for each frame."""
 
     predicted: list[BoxPx | None]
+    ego_speeds: list[float | None]
 
     def process(
         self,
@@ -122,15 +124,17 @@ class WatchfulPerception(StandInPerception):
         stamp_s: float,
         frame_index: int,
         predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
     ) -> Observation:
         self.predicted.append(predicted_box)
+        self.ego_speeds.append(ego_speed_mps)
         return super().process(image_bgr, stamp_s, frame_index, predicted_box)
 
 
 def test_the_operator_start_enrols_the_escortee_then_escorts(tmp_path: Path) -> None:
     cfg = load_config(overrides=SMALL)
     perception = WatchfulPerception(cfg.robot.camera)
-    perception.predicted = []
+    perception.predicted, perception.ego_speeds = [], []
     shown: list[tuple[np.ndarray, Observation | None]] = []
     rig = make_rig(
         tmp_path,
@@ -154,6 +158,10 @@ def test_the_operator_start_enrols_the_escortee_then_escorts(tmp_path: Path) -> 
     boxes = [b for b in perception.predicted if b is not None]
     assert boxes and abs(boxes[-1].centre_x_px - perception.box.centre_x_px) < 8.0
     assert abs(boxes[-1].y2_px - perception.box.y2_px) < 12.0
+    # And how fast the base was moving (the action head's ego input): at rest before
+    # START, moving once the escort was under way.
+    assert perception.ego_speeds[0] == 0.0
+    assert max(s for s in perception.ego_speeds if s is not None) > 0.1
 
 
 def stopping_ticks(cfg: Config, record: TickRecord, emergency: bool) -> int:

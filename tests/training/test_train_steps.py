@@ -275,3 +275,33 @@ def test_make_optimizer_leaves_embeddings_and_norms_undecayed() -> None:
         "backbone.vit.encoder.layer.0.intermediate.dense.weight"
     ]
     assert id(weight) in decayed
+
+
+def test_the_ego_feature_is_the_robots_speed_from_the_labels(
+    dataset: Path, train_source: FrameSource, table: PersonTable
+) -> None:
+    from escort_robot.sim.dataset_format import read_manifest, read_sequence
+
+    spec = ActionConfig(features=("geometry", "ego")).feature_spec()
+    with pytest.raises(ValueError, match="robot's speed per frame"):
+        table.vectors(spec)  # a table without speeds: refused, not zero-filled
+    assert train_source.ego_speed is not None
+    with_ego = table.with_ego_speed(train_source.ego_speed)
+    vectors = with_ego.vectors(spec)
+    assert vectors.shape == (table.boxes.shape[0], 5)
+    # Each row's last value is the robot's speed in that row's frame, as labelled.
+    manifest = read_manifest(dataset)
+    names = manifest.sequences_in("train")
+    labelled = {
+        (s, f.index): f.robot.speed_mps
+        for s, name in enumerate(names)
+        for f in read_sequence(dataset, name).frames
+        if f.robot is not None
+    }
+    for row in range(0, table.boxes.shape[0], 17):
+        frame = int(table.frame[row])
+        key = (int(table.sequence[frame]), int(table.time_index[frame]))
+        assert vectors[row, -1].item() == pytest.approx(labelled[key], abs=1e-6)
+    assert max(labelled.values()) > 0.3  # the stand-in robot does drive
+    with pytest.raises(ValueError, match="ego speeds for a table"):
+        table.with_ego_speed([0.0])
