@@ -22,11 +22,13 @@ from escort_robot.motion import HeadingSource, MotionSample, SpeedProfiler
 from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.pose_history import PoseHistory
 from escort_robot.safety import SafetyLayer
+from escort_robot.tracking.geometry import GeometryError
 from escort_robot.tracking.tracker import SubjectTracker
 from escort_robot.types import (
     MOVING_MODES,
     ZERO_TWIST,
     BehaviourInput,
+    BoxPx,
     Command,
     Decision,
     Estimate,
@@ -132,6 +134,20 @@ class ControlStack:
         with self._poses_lock:
             odom = self.poses.at(stamp_s)
         return 0.0 if odom is None else odom.linear_mps
+
+    def predicted_subject_box(self) -> BoxPx | None:
+        """Where the newest estimate puts the escortee in the camera image (camera pixels);
+        None when not tracking. Perception's motion gate takes it."""
+        last = self.last_record
+        est = None if last is None else last.estimate
+        if est is None or not est.seen or not self.reference_captured:
+            return None
+        camera = self.tracker.camera
+        try:
+            box = camera.project_person(est.x_m, est.y_m, self.cfg.tracking.person_height_m)
+        except GeometryError:
+            return None
+        return camera.clip(box)
 
     def submit(self, obs: Observation) -> None:
         """Perception's hand-off: newest wins, older unread ones are counted as dropped."""

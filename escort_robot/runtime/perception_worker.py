@@ -18,7 +18,6 @@ from escort_robot.hardware import Frame
 from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.perception_port import FramePerception
-from escort_robot.tracking.geometry import GeometryError, RearCamera
 from escort_robot.types import BoxPx, Observation, OperatorCommand
 
 log = logging.getLogger("escort_robot.runtime")
@@ -45,7 +44,6 @@ class PerceptionWorker:
         self.clock = stack.clock
         self.start = start
         self.max_frames = max_frames
-        self._camera_model = RearCamera.from_mount(stack.cfg.robot.camera)
         self._halt = halt  # set: the thread must end
         self._stop = stop  # set: a stop was requested, no more perception
         self._request_stop = request_stop
@@ -128,14 +126,4 @@ class PerceptionWorker:
 
     def _predicted_box(self) -> BoxPx | None:
         """Where the tracker's newest estimate puts the escortee in the image (or None)."""
-        last = self.stack.last_record
-        est = None if last is None else last.estimate
-        if est is None or not est.seen or not self.stack.reference_captured:
-            return None
-        try:
-            box = self._camera_model.project_person(
-                est.x_m, est.y_m, self.stack.cfg.tracking.person_height_m
-            )
-        except GeometryError:
-            return None
-        return self._camera_model.clip(box)
+        return self.stack.predicted_subject_box()

@@ -36,7 +36,7 @@ from escort_robot.sim.route import Route
 from escort_robot.sim.scenario import Scenario
 from escort_robot.sim.venue import Venue
 from escort_robot.sim.world import EscortScript, Segment, World
-from escort_robot.types import Mode, Observation, Odometry, OperatorCommand
+from escort_robot.types import BoxPx, Mode, Observation, Odometry, OperatorCommand
 
 FINAL_MODES = frozenset({Mode.ARRIVED, Mode.TERMINATED, Mode.FAULT})
 SETTLE_S = 0.5  # after the outcome, tick until stopped and this long more (the brake shows)
@@ -54,8 +54,10 @@ class FramePerception(Protocol):
         stamp_s: float,
         frame_index: int,
         ego_speed_mps: float = 0.0,
+        predicted_box: BoxPx | None = None,
     ) -> Observation:
-        """``ego_speed_mps``: the base's forward speed at capture, from its odometry."""
+        """``ego_speed_mps``: the base's forward speed at capture, from its odometry;
+        ``predicted_box``: where the tracker expects the escortee (camera pixels)."""
         ...
 
     def enrol(self, image_bgr: np.ndarray, labels: FrameLabels) -> bool:
@@ -74,6 +76,7 @@ class OracleFramePerception:
         stamp_s: float,
         frame_index: int,
         ego_speed_mps: float = 0.0,
+        predicted_box: BoxPx | None = None,
     ) -> Observation:
         return self.oracle.observe(labels, stamp_s, frame_index)
 
@@ -257,7 +260,8 @@ def run_scenario(
                 cs.enrolled = perception.enrol(image, labels)
                 stack.set_reference_captured(cs.enrolled)
             speed = stack.speed_at(capture_s)  # what the robot's own odometry says
-            obs = perception.observe_frame(image, labels, capture_s, cs.frame, speed)
+            predicted = stack.predicted_subject_box()  # as the runtime's perception thread
+            obs = perception.observe_frame(image, labels, capture_s, cs.frame, speed, predicted)
             in_flight.append(obs)
             record = FrameRecord(capture_s, labels, obs)
             run.frames.append(record)

@@ -55,9 +55,13 @@ class NetworkFramePerception:
         stamp_s: float,
         frame_index: int,
         ego_speed_mps: float = 0.0,
+        predicted_box: BoxPx | None = None,
     ) -> Observation:
-        obs = self.perception.process(image_bgr, stamp_s, frame_index, ego_speed_mps=ego_speed_mps)
         scale = self.camera_width_px / image_bgr.shape[1]
+        predicted = _scaled(predicted_box, 1.0 / scale) if predicted_box is not None else None
+        obs = self.perception.process(
+            image_bgr, stamp_s, frame_index, predicted_box=predicted, ego_speed_mps=ego_speed_mps
+        )
         visible = [p for p in labels.people if p.box is not None]
 
         def identify(d: PersonDetection) -> PersonDetection:
