@@ -76,6 +76,29 @@ def register(sub: Any) -> None:
     action.add_argument("--window", type=int, default=60, help="frames per window (w = 60)")
     action.set_defaults(func=run_train, task="action")
 
+    report = tsub.add_parser(
+        "report", help="curves (vs CPU-minutes) and a table of finished or running runs"
+    )
+    report.add_argument("runs", nargs="+", type=Path, help="`train ... --out` folders")
+    report.add_argument("--out", type=Path, required=True, help="folder for the PNG and table")
+    report.add_argument("--name", default="training-curves", help="file stem (default %(default)s)")
+    report.set_defaults(func=run_report)
+
+
+def run_report(args: argparse.Namespace) -> int:
+    from escort_robot.training.report import ReportError, load_run, markdown_table, plot_runs
+
+    try:
+        runs = [load_run(folder) for folder in args.runs]
+    except ReportError as exc:
+        raise UsageError(str(exc)) from None
+    png = plot_runs(runs, args.out / f"{args.name}.png")
+    table = markdown_table(runs)
+    (args.out / f"{args.name}.md").write_text(table)
+    print(table, end="")
+    print(f"wrote {png} and {args.out / (args.name + '.md')}")
+    return 0
+
 
 def _common(p: argparse.ArgumentParser, steps: int, batch: int, lr: float, eval_every: int) -> None:
     src = p.add_mutually_exclusive_group(required=True)
