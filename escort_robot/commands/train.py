@@ -74,6 +74,12 @@ def register(sub: Any) -> None:
     _common(action, steps=2000, batch=32, lr=5e-4, eval_every=250)
     _features(action, "tokens,colour,geometry")
     action.add_argument("--window", type=int, default=60, help="frames per window (w = 60)")
+    action.add_argument(
+        "--boxes",
+        choices=("truth", "detected"),
+        default="truth",
+        help="geometry from the labels' boxes or from the --init detector's (default truth)",
+    )
     action.set_defaults(func=run_train, task="action")
 
     report = tsub.add_parser(

@@ -42,6 +42,10 @@ class ActionConfig:
     # Experimental inputs the run-time pipeline does not compute ("halves", "scene"):
     # an action head trained with them measures what they are worth, but is no model part.
     extras: tuple[str, ...] = ()
+    # Where the geometry part comes from: the labels ("truth"), or the trained detector's
+    # box matched to the escortee ("detected": what the robot sees; frames it missed are
+    # masked, as at run time).
+    boxes: str = "truth"
     window: int = 60  # w frames (2 s at 30 fps)
     model_size: int = 192
     num_layers: int = 4
@@ -62,6 +66,8 @@ class ActionConfig:
     stop_at_step: int = 0  # > 0: stop after this step of the schedule (resumable)
 
     def feature_spec(self) -> PersonFeatureSpec:
+        if self.boxes not in ("truth", "detected"):
+            raise ValueError(f"boxes {self.boxes!r}: choose truth or detected")
         unknown = set(self.features) - {"tokens", "colour", "geometry", "ego"}
         if unknown or not set(self.features) - {"ego"}:
             raise ValueError(
@@ -111,11 +117,16 @@ class SubjectTracks:
 
 
 def subject_tracks(
-    table: PersonTable, spec: PersonFeatureSpec, extras: tuple[str, ...] = ()
+    table: PersonTable,
+    spec: PersonFeatureSpec,
+    extras: tuple[str, ...] = (),
+    detected: bool = False,
 ) -> SubjectTracks:
     """Per sequence, the escortee's vector each frame (ground-truth identity).
 
     ``extras`` ("halves", "scene"; see PersonTable.extra_vectors) are appended.
+    ``detected``: geometry from the detector's boxes; frames where it missed the escortee
+    are masked.
     """
     seqs = torch.unique(table.sequence)
     if seqs.numel() == 0:
@@ -124,8 +135,13 @@ def subject_tracks(
     seq_pos = torch.full((int(seqs.max()) + 1,), -1, dtype=torch.long)
     seq_pos[seqs] = torch.arange(seqs.numel())
     s_of_frame = seq_pos[table.sequence]  # [F]
-    rows = torch.nonzero(table.is_escortee & table.seen()).flatten()
-    subject = table.vectors(spec, rows)  # [R, d] only the escortee's rows
+    keep = table.is_escortee & table.seen()
+    if detected:
+        if table.detected_boxes is None:
+            raise ValueError("boxes=detected needs a person table extracted with the detector")
+        keep &= torch.isfinite(table.detected_boxes).all(dim=1)
+    rows = torch.nonzero(keep).flatten()
+    subject = table.vectors(spec, rows, detected=detected)  # [R, d] only the escortee's rows
     if extras:
         subject = torch.cat((subject, table.extra_vectors(extras, rows)), dim=-1)
     d = subject.shape[1]
@@ -237,8 +253,11 @@ def train_action(
     meta: dict[str, Any] | None = None,
 ) -> ActionHead:
     spec = config.feature_spec()
-    tracks = subject_tracks(train_table, spec, config.extras)
-    dev_tracks = subject_tracks(dev_table, spec, config.extras) if dev_table is not None else None
+    detected = config.boxes == "detected"
+    tracks = subject_tracks(train_table, spec, config.extras, detected)
+    dev_tracks = (
+        subject_tracks(dev_table, spec, config.extras, detected) if dev_table is not None else None
+    )
     sampler = WindowSampler(tracks, config.window, config.balance_classes)
     torch.manual_seed(config.seed)
     head_spec = ActionHeadSpec(

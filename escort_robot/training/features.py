@@ -21,7 +21,8 @@ from escort_robot.perception.box_features import (
     colour_descriptor,
     pool_box_tokens,
 )
-from escort_robot.perception.box_ops import xyxy_to_cxcywh
+from escort_robot.perception.box_ops import pairwise_iou, xyxy_to_cxcywh
+from escort_robot.perception.dense_head import DenseOutput, DensePersonHead
 from escort_robot.perception.yolos import YolosBackbone, YolosOutput, normalise_pixels
 from escort_robot.training.common import autocast
 from escort_robot.training.data import (
@@ -55,13 +56,23 @@ class PersonTable:
     # Per frame, the robot's forward speed (m/s; NaN: unknown). Read from the labels, not
     # cached: see with_ego_speed.
     ego_speed: torch.Tensor | None = None
+    # [M, 4] the trained detector's box matched to each labelled person (IoU >= 0.5,
+    # NaN: missed); None: not taken. An action head trained on these sees the boxes the
+    # robot will see (a detector's boxes are narrower and shorter than labels up close).
+    detected_boxes: torch.Tensor | None = None
 
     @property
     def num_frames(self) -> int:
         return int(self.sequence.shape[0])
 
-    def vectors(self, spec: PersonFeatureSpec, rows: torch.Tensor | None = None) -> torch.Tensor:
-        """[M', d_person] person vectors of the given rows, in ``person_vectors``' layout."""
+    def vectors(
+        self,
+        spec: PersonFeatureSpec,
+        rows: torch.Tensor | None = None,
+        detected: bool = False,
+    ) -> torch.Tensor:
+        """[M', d_person] person vectors of the given rows, in ``person_vectors``' layout.
+        ``detected``: the geometry part from the detector's boxes (rows it found only)."""
         sel = slice(None) if rows is None else rows
         parts = []
         if spec.use_tokens:
@@ -69,7 +80,15 @@ class PersonTable:
         if spec.use_colour:
             parts.append(self.colour[sel].float() * spec.colour_weight)
         if spec.use_geometry:
-            parts.append(xyxy_to_cxcywh(self.boxes[sel].float()))
+            boxes = self.boxes
+            if detected:
+                if self.detected_boxes is None:
+                    raise ValueError("this person table has no detector boxes (extract with one)")
+                boxes = self.detected_boxes
+            geometry = xyxy_to_cxcywh(boxes[sel].float())
+            if not bool(torch.isfinite(geometry).all()):
+                raise ValueError("rows without a detected box asked for their detected geometry")
+            parts.append(geometry)
         if spec.use_ego:
             parts.append(self._ego(rows)[:, None])
         return torch.cat(parts, dim=-1)
@@ -131,18 +150,22 @@ def extract_people(
     batch_size: int = 16,
     show_progress: bool = False,
     extras: bool = False,
+    dense_head: DensePersonHead | None = None,
+    min_score: float = 0.3,
 ) -> PersonTable:
     """Person-vector parts of every labelled person in ``dataset[indices]``.
 
     ``frame_keys[k]`` is (sequence, time index) of ``indices[k]``. ``backbone`` None
     leaves the token part zero (colour-only runs need no network). ``extras`` also keeps
-    the half-box tokens and the per-frame scene token.
+    the half-box tokens and the per-frame scene token. ``dense_head`` (with ``backbone``)
+    also records the detector's box matched to each person (``detected_boxes``).
     """
     parts: dict[str, list[torch.Tensor]] = {
         k: [] for k in ("tokens", "colour", "boxes", "frame", "identity", "esc", "vis")
     }
     halves: list[torch.Tensor] = []
     scene: list[torch.Tensor] = []
+    detected: list[torch.Tensor] = []
     per_frame: dict[str, list[torch.Tensor]] = {"action": [], "gap": []}
     device = torch.device("cpu")
     if backbone is not None:
@@ -170,6 +193,17 @@ def extract_people(
                 h = _halves(out, b_dev, i_dev) if boxes.shape[0] else tokens.new_zeros(0, 2, hidden)
                 halves.append(h.cpu().half())
                 scene.append(out.patch_tokens.float().mean((1, 2)).cpu().half())
+            if dense_head is not None:
+                with autocast(device, precision):
+                    dense = dense_head(out.patch_tokens)
+                found = dense_head.decode(
+                    DenseOutput(
+                        dense.heat_logits.float(), dense.ltrb_cells.float(), dense.stride_px
+                    ),
+                    size_hw,
+                    min_score=min_score,
+                )
+                detected.append(_matched_boxes(batch.boxes, [f.boxes_xyxy.cpu() for f in found]))
         else:
             tokens = torch.zeros(boxes.shape[0], hidden)
         colour = colour_descriptor(
@@ -199,7 +233,24 @@ def extract_people(
         gap_m=_cat(per_frame["gap"], (0,)),
         halves=torch.cat(halves) if halves else None,
         scene=torch.cat(scene) if scene else None,
+        detected_boxes=torch.cat(detected) if detected else None,
     )
+
+
+def _matched_boxes(
+    truths: Sequence[torch.Tensor], found: Sequence[torch.Tensor], min_iou: float = 0.5
+) -> torch.Tensor:
+    """[sum N_i, 4] per labelled box, the detection overlapping it most (NaN: none >= min_iou)."""
+    out = []
+    for gt, det in zip(truths, found, strict=True):
+        matched = torch.full((gt.shape[0], 4), float("nan"))
+        if gt.shape[0] and det.shape[0]:
+            iou = pairwise_iou(gt.float(), det.float())[0]  # [N, K]
+            best, index = iou.max(dim=1)
+            hit = best >= min_iou
+            matched[hit] = det[index[hit]].float()
+        out.append(matched)
+    return torch.cat(out) if out else torch.zeros(0, 4)
 
 
 def _halves(out: YolosOutput, boxes: torch.Tensor, batch_index: torch.Tensor) -> torch.Tensor:

@@ -17,6 +17,8 @@ import torch
 
 from escort_robot.perception.box_features import PersonFeatureSpec
 from escort_robot.perception.checkpoint import CheckpointError
+from escort_robot.perception.dense_head import DensePersonHead
+from escort_robot.perception.pipeline import PipelineConfig
 from escort_robot.perception.yolos import YolosBackbone
 from escort_robot.training.action import ActionConfig, evaluate_action, subject_tracks, train_action
 from escort_robot.training.common import (
@@ -30,7 +32,12 @@ from escort_robot.training.common import (
     teardown_distributed,
     write_json_atomic,
 )
-from escort_robot.training.detector import DetectorConfig, evaluate_detector, train_detector
+from escort_robot.training.detector import (
+    DetectorConfig,
+    evaluate_detector,
+    load_dense_head,
+    train_detector,
+)
 from escort_robot.training.features import PersonTable, extract_people
 from escort_robot.training.reid import ReidConfig, evaluate_reid, feature_baseline, train_reid
 from escort_robot.training.sources import FrameSource, open_source
@@ -142,6 +149,16 @@ def _backbone(init: Path | None) -> tuple[YolosBackbone | None, str]:
     raise ValueError(f"--init {init}: no backbone.safetensors there (nor in {init / BEST_DIR})")
 
 
+def _dense_head(init: Path | None) -> tuple[DensePersonHead, str]:
+    """The trained detector's dense head (for the boxes it finds) and its fingerprint."""
+    if init is None:
+        raise ValueError("--boxes detected needs --init with a trained detector folder")
+    for c in (init / BEST_DIR / "dense_head.safetensors", init / "dense_head.safetensors"):
+        if c.is_file():
+            return load_dense_head(c).eval(), hashlib.sha256(c.read_bytes()).hexdigest()[:16]
+    raise ValueError(f"--init {init}: no dense_head.safetensors there (nor in {init / BEST_DIR})")
+
+
 def people_table(
     source: FrameSource,
     backbone: YolosBackbone | None,
@@ -151,11 +168,20 @@ def people_table(
     precision: str,
     show_progress: bool,
     extras: bool = False,
+    dense_head: DensePersonHead | None = None,
 ) -> PersonTable:
     """Person-vector parts of every labelled person of a split, cached on disk; with the
     robot's speed per frame where the source has it (read from the labels, never cached)."""
     table = _people_table(
-        source, backbone, fingerprint, size_hw, cache_dir, precision, show_progress, extras
+        source,
+        backbone,
+        fingerprint,
+        size_hw,
+        cache_dir,
+        precision,
+        show_progress,
+        extras,
+        dense_head,
     )
     if source.ego_speed is not None:
         table = table.with_ego_speed(source.ego_speed)
@@ -171,6 +197,7 @@ def _people_table(
     precision: str,
     show_progress: bool,
     extras: bool,
+    dense_head: DensePersonHead | None,
 ) -> PersonTable:
     spec = PersonFeatureSpec()
     fields = [source.description, fingerprint, list(size_hw), spec.colour_bins]
@@ -192,6 +219,8 @@ def _people_table(
         precision=precision,
         show_progress=show_progress,
         extras=extras,
+        dense_head=dense_head,
+        min_score=PipelineConfig().min_person_score,
     )
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
@@ -206,8 +235,13 @@ def _tables(
     ctx: DistContext,
     task: str,
     extras: bool = False,
+    detections: bool = False,
 ) -> tuple[PersonTable, dict[str, PersonTable], int]:
     backbone, fingerprint = _backbone(args.init)
+    dense_head = None
+    if detections:
+        dense_head, head_print = _dense_head(args.init)
+        fingerprint = f"{fingerprint}+detections:{head_print}"
     if backbone is None and "tokens" in args.features:
         raise ValueError("--features uses tokens: give --init with a trained detector folder")
     precision = resolve_precision(args.precision, ctx.device)
@@ -223,7 +257,15 @@ def _tables(
                 raise
             continue  # a dataset without dev or test: train without evaluation
         tables[split] = people_table(
-            source, backbone, fingerprint, size_hw, cache, precision, ctx.is_main, extras
+            source,
+            backbone,
+            fingerprint,
+            size_hw,
+            cache,
+            precision,
+            ctx.is_main,
+            extras,
+            dense_head,
         )
     hidden = backbone.spec.hidden_size if backbone is not None else 0
     return tables.pop("train"), tables, hidden
@@ -276,10 +318,14 @@ def _action(
 
     extras = tuple(f for f in features if f in EXTRA_FEATURES)
     features = tuple(f for f in features if f not in EXTRA_FEATURES)
-    train, held_out, _ = _tables(args, size_hw, ctx, "action", bool(extras))
+    boxes = getattr(args, "boxes", "truth")
+    train, held_out, _ = _tables(
+        args, size_hw, ctx, "action", bool(extras), detections=boxes == "detected"
+    )
     config = ActionConfig(
         features=features,
         extras=extras,
+        boxes=boxes,
         window=args.window,
         batch_size=args.batch_size,
         steps=args.steps,
@@ -292,8 +338,11 @@ def _action(
     head = train_action(config, train, held_out.get("dev"), args.out, ctx, args.resume, meta)
     if ctx.is_main:
         spec = config.feature_spec()
+        detected = boxes == "detected"
         report = {
-            split: evaluate_action(head, subject_tracks(t, spec, extras), config.window, 1)
+            split: evaluate_action(
+                head, subject_tracks(t, spec, extras, detected), config.window, 1
+            )
             for split, t in held_out.items()
         }
         write_json_atomic(args.out / "report.json", {"features": list(features), **report})

@@ -305,3 +305,33 @@ def test_the_ego_feature_is_the_robots_speed_from_the_labels(
     assert max(labelled.values()) > 0.3  # the stand-in robot does drive
     with pytest.raises(ValueError, match="ego speeds for a table"):
         table.with_ego_speed([0.0])
+
+
+def test_action_windows_on_detected_boxes_mask_the_frames_the_detector_missed(
+    table: PersonTable,
+) -> None:
+    from escort_robot.training.features import _matched_boxes
+
+    gt = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.2, 0.8, 0.8]])
+    found = torch.tensor([[0.61, 0.22, 0.79, 0.75], [0.0, 0.0, 0.05, 0.05]])
+    matched = _matched_boxes([gt], [found])
+    assert torch.isnan(matched[0]).all()  # nothing overlaps the first person
+    assert torch.equal(matched[1], found[0])
+
+    spec = ActionConfig(features=("geometry",), boxes="detected").feature_spec()
+    with pytest.raises(ValueError, match="extracted with the detector"):
+        subject_tracks(table, spec, detected=True)
+    # A detector that narrows every box by 20 % and misses every third person.
+    det = table.boxes.clone()
+    cx = 0.5 * (det[:, 0] + det[:, 2])
+    half = 0.4 * (det[:, 2] - det[:, 0])
+    det[:, 0], det[:, 2] = cx - half, cx + half
+    det[::3] = float("nan")
+    with_det = replace(table, detected_boxes=det)
+    truth = subject_tracks(with_det, spec)
+    seen = subject_tracks(with_det, spec, detected=True)
+    assert seen.valid.sum() < truth.valid.sum()
+    assert bool((seen.valid <= truth.valid).all())
+    both = seen.valid & truth.valid
+    width_ratio = seen.vectors[..., 2][both] / truth.vectors[..., 2][both]
+    assert torch.allclose(width_ratio, torch.full_like(width_ratio, 0.8), atol=1e-4)
