@@ -149,6 +149,13 @@ def _backbone(init: Path | None) -> tuple[YolosBackbone | None, str]:
     raise ValueError(f"--init {init}: no backbone.safetensors there (nor in {init / BEST_DIR})")
 
 
+def _has_dense_head(init: Path | None) -> bool:
+    return init is not None and any(
+        c.is_file()
+        for c in (init / BEST_DIR / "dense_head.safetensors", init / "dense_head.safetensors")
+    )
+
+
 def _dense_head(init: Path | None) -> tuple[DensePersonHead, str]:
     """The trained detector's dense head (for the boxes it finds) and its fingerprint."""
     if init is None:
@@ -238,8 +245,10 @@ def _tables(
     detections: bool = False,
 ) -> tuple[PersonTable, dict[str, PersonTable], int]:
     backbone, fingerprint = _backbone(args.init)
+    # The detector's boxes cost one small head per frame on top of the backbone, so every
+    # table from a detector folder records them: ReID and action runs share one cache.
     dense_head = None
-    if detections:
+    if detections or _has_dense_head(args.init):
         dense_head, head_print = _dense_head(args.init)
         fingerprint = f"{fingerprint}+detections:{head_print}"
     if backbone is None and "tokens" in args.features:
