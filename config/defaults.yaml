@@ -51,6 +51,10 @@ perception:
   window_frames: 60            # action window w: 2 s at 30 fps
   gallery_size: 8
   use_motion_gate: true
+  min_person_score: 0.3        # detector score from which a box is a person
+  backend: torch               # torch | onnx | onnx-int8 (the model folder's ONNX files)
+  precision: bf16              # torch backend: fp32 | bf16 autocast
+  threads: null                # torch / ONNX Runtime threads; null: leave as is
 
 venue:
   name: generic

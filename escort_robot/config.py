@@ -160,6 +160,16 @@ class PerceptionConfig(_Section):
     window_frames: int = Field(60, ge=2, le=600, description="action window w")
     gallery_size: int = Field(8, ge=1, le=64)
     use_motion_gate: bool = True
+    min_person_score: float = Field(
+        0.3, gt=0.0, lt=1.0, description="detector score from which a box is a person"
+    )
+    backend: Literal["torch", "onnx", "onnx-int8"] = Field(
+        "torch", description="inference engine (onnx*: the model folder's ONNX files)"
+    )
+    precision: Literal["fp32", "bf16"] = Field("bf16", description="torch backend autocast")
+    threads: int | None = Field(
+        None, ge=1, le=64, description="torch / ONNX Runtime threads; null: leave as is"
+    )
 
 
 # ---------------------------------------------------------------------------- limits

@@ -87,6 +87,13 @@ def register(sub: Any) -> None:
     runtime.add_argument(
         "--priority", type=int, default=0, help="SCHED_FIFO priority for the control thread"
     )
+    runtime.add_argument(
+        "--model",
+        help="run this EscortE model folder ('default': the shipped one) instead of the stand-in",
+    )
+    runtime.add_argument("--backend", choices=("torch", "onnx", "onnx-int8"), help="with --model")
+    runtime.add_argument("--precision", choices=("fp32", "bf16"), help="with --model, torch")
+    runtime.add_argument("--threads", type=int, help="with --model: torch / ORT threads")
     runtime.set_defaults(func=run_runtime)
 
 
@@ -127,15 +134,37 @@ def run_runtime(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0 or args.perception_ms < 0:
         raise UsageError("--seconds must be positive and --perception-ms not negative")
+    model = None
+    overrides = {
+        k: v
+        for k, v in (
+            ("backend", args.backend),
+            ("precision", args.precision),
+            ("threads", args.threads),
+        )
+        if v is not None
+    }
+    if args.model is not None:
+        from escort_robot.shipped import resolve_model
+
+        model = resolve_model(args.model)
+        if model is None or not model.is_dir():
+            raise UsageError(f"--model {args.model}: no such model folder")
+    elif overrides:
+        raise UsageError("--backend, --precision and --threads need --model")
     try:
         result = bench_runtime(
             args.camera,
             duration_s=args.seconds,
             perception_cost_s=args.perception_ms * 1e-3,
             priority=args.priority,
+            model=model,
+            perception_overrides=overrides,
         )
-    except (HardwareError, StartError) as exc:
+    except (HardwareError, StartError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
+    except RuntimeError as exc:  # a corrupt model folder (CheckpointError)
+        raise UsageError(f"--model {args.model}: {exc}") from None
     result["machine"] = machine_info()
     _write(result, args.json_out)
     return 0

@@ -8,8 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.commands.sim import execute, network_perception
-
-SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "models" / "default"
+from escort_robot.shipped import resolve_model
 
 
 def register(sub: Any) -> None:
@@ -27,9 +26,9 @@ def run(args: argparse.Namespace) -> int:
     from escort_robot.sim.scenario import load_scenario
 
     scenario, path = load_scenario("demo")
-    model = args.model or (SHIPPED_MODEL if (SHIPPED_MODEL / "model.json").exists() else None)
+    model = resolve_model(args.model)
     if model is not None:
-        perception = network_perception(model)
+        perception = network_perception(model, scenario.venue)
         print(f"perception: EscortE network from {model}")
     else:
         perception = None

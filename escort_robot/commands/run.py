@@ -60,7 +60,9 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--base", required=True, metavar="SPEC", help="e.g. roboclaw:///dev/ttyACM0, mock://"
     )
-    parser.add_argument("--model", type=Path, help="trained perception model folder")
+    parser.add_argument(
+        "--model", type=Path, help="trained perception model folder (default: the shipped model)"
+    )
     parser.add_argument(
         "--perception",
         choices=("model", "scripted"),
@@ -190,26 +192,28 @@ def _serve(stack: Any, cfg: Config, view: Any, on_start: Any) -> Any:
 def _perception(args: argparse.Namespace, cfg: Config) -> FramePerception | None:
     """The perception to run, or None after logging why the model did not load."""
     from escort_robot.runtime.realtime import NoSubjectPerception
+    from escort_robot.shipped import resolve_model
 
     if args.perception == "scripted":
         return NoSubjectPerception()
-    if args.model is None:
+    model = resolve_model(args.model)
+    if model is None:
         raise UsageError(
-            "no --model given, and no trained model ships with escort-robot yet: pass "
+            "no --model given, and this installation ships no trained model: pass "
             "--model DIR, or --perception scripted for bring-up (it sees nobody, so the "
             "robot stays stopped)"
         )
-    if not args.model.is_dir():
-        raise UsageError(f"--model {args.model}: no such folder")
+    if not model.is_dir():
+        raise UsageError(f"--model {model}: no such folder")
     try:
         from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 
         settings = PipelineConfig.from_config(cfg.perception)
-        loaded: FramePerception = EscortPerception.load(args.model, settings)
+        loaded: FramePerception = EscortPerception.load(model, settings)
     except Exception as exc:  # any failure to load is a refusal to start, in one line
         log.error(
             "refusing to start: the model in %s failed to load: %s: %s",
-            args.model,
+            model,
             type(exc).__name__,
             exc,
         )

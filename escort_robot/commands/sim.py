@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
-from escort_robot.config_load import ConfigError
+from escort_robot.config_load import ConfigError, load_config
 
 VIDEO_WH = (640, 360)
 
@@ -43,20 +43,25 @@ def register(sub: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def network_perception(model: Path | None) -> Any:
-    """The EscortE pipeline for --perception network (raises UsageError when unusable)."""
-    try:
-        from escort_robot.sim.network_perception import NetworkFramePerception
-    except ImportError as exc:  # pragma: no cover - until the pipeline lands
-        raise UsageError(f"network perception is not available: {exc}") from None
+def network_perception(model: Path | None, venue: str | None = None) -> Any:
+    """The EscortE pipeline for --perception network, configured by the venue's
+    ``perception`` section as on the robot (raises UsageError when unusable)."""
     from escort_robot.perception.checkpoint import CheckpointError
+    from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
+    from escort_robot.shipped import resolve_model
+    from escort_robot.sim.network_perception import NetworkFramePerception
 
-    if model is None:
-        raise UsageError("--perception network needs --model DIR")
+    folder = resolve_model(model)
+    if folder is None:
+        raise UsageError("--perception network needs --model DIR (no model is shipped)")
     try:
-        return NetworkFramePerception.load(model)
+        settings = PipelineConfig.from_config(load_config(venue).perception)
+    except ConfigError as exc:
+        raise UsageError(f"bad configuration:\n  {exc}") from None
+    try:
+        return NetworkFramePerception(EscortPerception.load(folder, settings))
     except (CheckpointError, ValueError, OSError) as exc:
-        raise UsageError(f"--model {model}: cannot load the model: {exc}") from None
+        raise UsageError(f"--model {folder}: cannot load the model: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"bad scenario:\n  {exc}") from None
     if args.operator:
         return run_operator(scenario, args.port)
-    perception = network_perception(args.model) if args.perception == "network" else None
+    venue = args.venue or scenario.venue
+    perception = network_perception(args.model, venue) if args.perception == "network" else None
     summary = execute(
         scenario,
         path,

@@ -103,6 +103,10 @@ class PipelineConfig:
             "gallery_size": perception.gallery_size,
             "use_motion_gate": perception.use_motion_gate,
             "window_frames": perception.window_frames,
+            "min_person_score": perception.min_person_score,
+            "backend": perception.backend,
+            "precision": perception.precision,
+            "threads": perception.threads,
         }
         return cls(**{**values, **overrides})
 

@@ -15,6 +15,7 @@ the GIL) and reports:
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -100,10 +101,15 @@ def bench_runtime(
     duration_s: float = 10.0,
     perception_cost_s: float = 0.03,
     priority: int = 0,
+    model: Path | None = None,
+    perception_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run the runtime for ``duration_s`` on ``camera_spec`` and summarise its timing.
 
     ``priority`` > 0 runs the control thread under SCHED_FIFO (``run --rt-priority``).
+    ``model``: run that EscortE model (configured by the default ``perception`` section,
+    changed by ``perception_overrides``, e.g. backend / threads) instead of the stand-in;
+    it enrols the largest person in the first frames, as ``run --start auto`` does.
     """
     from escort_robot.hardware import folder_camera, opencv_camera
 
@@ -117,9 +123,22 @@ def bench_runtime(
     cfg = load_config(overrides=overrides)
     base = MockBase(MockBaseConfig.from_robot(cfg.robot), clock)
     stack = ControlStack(cfg, base, clock, ExternalHeading(), LogPrompter())
-    perception = StandInPerception(
-        cfg.robot.camera, cfg.tracking.person_height_m, cost_s=perception_cost_s
-    )
+    perception: Any
+    if model is None:
+        perception = StandInPerception(
+            cfg.robot.camera, cfg.tracking.person_height_m, cost_s=perception_cost_s
+        )
+        described = f"stand-in, {perception_cost_s * 1e3:g} ms of OpenCV work per frame"
+    else:
+        from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
+
+        settings = PipelineConfig.from_config(cfg.perception, **(perception_overrides or {}))
+        perception = EscortPerception.load(model, settings)
+        described = (
+            f"EscortE {model} ({settings.backend}"
+            f"{', ' + settings.precision if settings.backend == 'torch' else ''}, "
+            f"{settings.threads or 'default'} threads)"
+        )
     options = RuntimeOptions(measure=True, control_priority=priority)
     runtime = Runtime(stack, camera, perception, options=options)
     runtime.start()
@@ -147,7 +166,7 @@ def bench_runtime(
         "frame_size_px": f"{probe.width_px}x{probe.height_px}",
         "duration_s": duration_s,
         "rate_hz": cfg.control.rate_hz,
-        "perception": f"stand-in, {perception_cost_s * 1e3:g} ms of OpenCV work per frame",
+        "perception": described,
         "scheduler": runtime.scheduler,
         "latency_capture_to_command_p50_ms": _pct_ms(total, 50),
         "latency_capture_to_command_p99_ms": latency_p99,

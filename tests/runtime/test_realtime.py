@@ -260,8 +260,15 @@ def test_max_frames_ends_the_run_cleanly(
 
 
 def test_refuses_to_start_without_a_model(
-    tmp_path: Path, run_command: None, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path,
+    run_command: None,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    import escort_robot.shipped
+
+    # An installation without the shipped model (e.g. a slimmed wheel).
+    monkeypatch.setattr(escort_robot.shipped, "SHIPPED_MODEL_DIR", tmp_path / "none")
     assert cli.main(["run", "--camera", CAMERA, "--base", "mock://"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no --model given" in err[0] and "--perception scripted" in err[0]

@@ -88,3 +88,31 @@ def test_network_perception_needs_a_model(tmp_path: Path) -> None:
         )
         == 2
     )
+
+
+def test_bench_runtime_runs_a_model_folder_end_to_end(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    spec = YolosSpec(
+        hidden_size=32, num_layers=1, num_heads=2, mlp_size=64, image_size_hw=(96, 160)
+    )
+    untrained_model = tmp_path / "model"
+    write_model_dir(untrained_model, random_parts(spec, window=60))  # the configured w
+    out = tmp_path / "bench.json"
+    args = ["bench", "runtime", "--camera", "mock://?fps=30&width=320&height=192"]
+    args += ["--seconds", "2", "--model", str(untrained_model), "--threads", "1"]
+    assert main([*args, "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["perception"].startswith(f"EscortE {untrained_model} (torch")
+    assert result["frames_processed_per_s"] > 2.0
+    assert result["faults"] == []
+    # A corrupt model folder is a usage error naming the file, not a traceback.
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for f in untrained_model.iterdir():
+        (bad / f.name).write_bytes(f.read_bytes())
+    (bad / "backbone.safetensors").write_bytes(b"garbage")
+    capsys.readouterr()
+    assert main([*args[:-4], "--model", str(bad), "--seconds", "1"]) == 2
+    assert "backbone.safetensors" in capsys.readouterr().err
+    assert main([*args[:-4], "--threads", "1"]) == 2  # --threads without --model
