@@ -41,7 +41,7 @@ def untrained_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
         image_size_hw=(96, 160),
     )
     folder = tmp_path_factory.mktemp("model")
-    write_model_dir(folder, random_parts(spec, window=8))
+    write_model_dir(folder, random_parts(spec, window=60))  # the configured w
     return folder
 
 
