@@ -89,7 +89,10 @@ class BoxRuleAction:
     gap_m = fy_px * person_height_m / box height (pinhole, upright person); its rate is
     the least-squares slope over the last ``rate_window`` seen frames. Rule:
     gap <= follow_gap_m: following; else rate >= stop_rate_mps (the robot pulls away
-    from someone standing still): stopping; else lagging.
+    from someone standing still): stopping; else lagging. Given the robot's own speed
+    (odometry, as the EscortE head with the ego input gets it), the escortee's speed is
+    robot speed - rate, and the rule is the labels' own: under ``still_mps`` stopping,
+    else lagging beyond follow_gap_m, else following.
     """
 
     def __init__(
@@ -100,6 +103,7 @@ class BoxRuleAction:
         follow_gap_m: float = 2.0,
         stop_rate_mps: float = 0.6,
         rate_window: int = 30,
+        still_mps: float = 0.3,
     ) -> None:
         if fy_px <= 0 or fps <= 0 or rate_window < 2:
             raise ValueError("fy_px and fps must be > 0 and rate_window >= 2")
@@ -108,6 +112,7 @@ class BoxRuleAction:
         self.person_height_m = person_height_m
         self.follow_gap_m = follow_gap_m
         self.stop_rate_mps = stop_rate_mps
+        self.still_mps = still_mps
         self._history: deque[tuple[int, float]] = deque(maxlen=rate_window)
         self._frame = 0
 
@@ -118,7 +123,9 @@ class BoxRuleAction:
     def gap_m(self, box: BoxPx) -> float:
         return self.fy_px * self.person_height_m / max(box.height_px, 1.0)
 
-    def push(self, box: BoxPx | None) -> tuple[float, float, float] | None:
+    def push(
+        self, box: BoxPx | None, ego_speed_mps: float | None = None
+    ) -> tuple[float, float, float] | None:
         """One frame's subject box (None: not seen) -> one-hot probabilities or None."""
         self._frame += 1
         if box is None:
@@ -131,7 +138,14 @@ class BoxRuleAction:
             t = np.array([f for f, _ in self._history], dtype=np.float64) / self.fps
             g = np.array([v for _, v in self._history])
             rate = float(np.polyfit(t, g, 1)[0])
-        if gap <= self.follow_gap_m:
+        if ego_speed_mps is not None:
+            if ego_speed_mps - rate < self.still_mps:
+                action = Action.STOPPING
+            elif gap > self.follow_gap_m:
+                action = Action.LAGGING
+            else:
+                action = Action.FOLLOWING
+        elif gap <= self.follow_gap_m:
             action = Action.FOLLOWING
         elif rate >= self.stop_rate_mps:
             action = Action.STOPPING

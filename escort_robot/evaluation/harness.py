@@ -223,7 +223,7 @@ class SequenceRun:
         actions["histogram_reid"] = _probs(probs) if hist.index is not None else None
 
         t0 = self.timer()
-        rule = self.rules["escorte"].push(obs.subject.box if obs.subject else None)
+        rule = self.rules["escorte"].push(obs.subject.box if obs.subject else None, ego)
         rec.time("box_rule_action_action", self.timer() - t0)
         chosen["box_rule_action"], actions["box_rule_action"] = chosen["escorte"], rule
         if "escorte" in self.gru_streams:
@@ -268,7 +268,7 @@ class SequenceRun:
                 found, box_n, self.perception.parts.action_features, truth.ego_speed_mps
             )[0]
         results = {name: stream.push(vector) for name, stream in self.gt_streams.items()}
-        results["box_rule_action"] = self.rules["gt"].push(box)
+        results["box_rule_action"] = self.rules["gt"].push(box, truth.ego_speed_mps)
         if not scored:
             return
         for name, probs in results.items():

@@ -67,6 +67,23 @@ def test_box_rule_tells_following_lagging_and_stopping_apart() -> None:
     assert left_behind.push(None) is None
 
 
+def test_box_rule_with_the_robot_speed_tells_a_slow_walker_from_a_stopped_one() -> None:
+    fy, height = 160.0, 1.7  # gap_m = 272 / box height
+    # The robot at 1.2 m/s; the gap grows at 0.8 m/s: the escortee still walks at 0.4 m/s.
+    # Without the robot's speed the rule calls that stopping; with it, lagging.
+    boxes = [_box_of_height(272.0 / (2.5 + 0.8 * t / 30)) for t in range(30)]
+    blind, told = (
+        BoxRuleAction(fy, person_height_m=height),
+        BoxRuleAction(fy, person_height_m=height),
+    )
+    assert [blind.push(b) for b in boxes][-1] == (0.0, 0.0, 1.0)
+    assert [told.push(b, ego_speed_mps=1.2) for b in boxes][-1] == (0.0, 1.0, 0.0)
+    # The robot halted, the escortee standing 1.5 m behind: stopping, whatever the gap.
+    still = BoxRuleAction(fy, person_height_m=height)
+    out = [still.push(_box_of_height(272.0 / 1.5), ego_speed_mps=0.0) for _ in range(10)]
+    assert out[-1] == (0.0, 0.0, 1.0)
+
+
 def _tracks(sequences: int, frames: int, d: int, seed: int) -> SubjectTracks:
     """Each sequence holds one action; the vectors carry it (plus noise)."""
     g = torch.Generator().manual_seed(seed)
