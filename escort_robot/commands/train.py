@@ -68,6 +68,13 @@ def register(sub: Any) -> None:
     reid.add_argument("-P", "--identities-per-batch", type=int, default=16)
     reid.add_argument("-K", "--crops-per-identity", type=int, default=4)
     reid.add_argument("--margin", type=float, default=1.0, help="triplet margin (default 1)")
+    reid.add_argument(
+        "--wrong-person-cost",
+        type=float,
+        default=1.0,
+        help="calibrate the threshold so a wrong person costs this many misses (default 1: "
+        "the paper's precision)",
+    )
     reid.set_defaults(func=run_train, task="reid")
 
     action = tsub.add_parser("action", help="action head on ground-truth subject windows")

@@ -65,6 +65,10 @@ class ReidConfig:
     stop_at_step: int = 0  # > 0: stop after this step of the schedule (resumable)
     token_weight: float = 1.0
     colour_weight: float = 1.0
+    # The stored threshold minimises misses + this x wrong-person frames on dev; 1 is the
+    # paper's precision. A robot that follows someone else is worse off than one that
+    # briefly sees nobody (its tracker coasts), so a venue may prefer a higher cost.
+    wrong_person_cost: float = 1.0
 
     def feature_spec(self) -> PersonFeatureSpec:
         unknown = set(self.features) - {"tokens", "colour", "geometry"}
@@ -207,17 +211,42 @@ class ReidScores:
         seen = self.escortee_seen
         return float(self.nearest_is_escortee[seen].mean()) if seen.any() else 0.0
 
-    def best_threshold(self) -> tuple[float, float]:
-        """(threshold, precision) maximising precision over the observed distances."""
+    def wrong_person(self, threshold: float) -> np.ndarray:
+        """[F] bool: someone under the threshold who is not the escortee (or the escortee
+        is not in view at all)."""
+        said = self.nearest_distance < threshold
+        return said & ~(self.escortee_seen & self.nearest_is_escortee)
+
+    def _candidates(self) -> np.ndarray:
         finite = self.nearest_distance[np.isfinite(self.nearest_distance)]
-        if finite.size == 0:
-            return DEFAULT_THRESHOLD, self.precision(DEFAULT_THRESHOLD)
         candidates = np.unique(np.concatenate([finite, finite * 1.0001, [DEFAULT_THRESHOLD]]))
         if candidates.size > 2000:
             candidates = np.quantile(finite, np.linspace(0, 1, 2000))
+        return candidates
+
+    def best_threshold(self) -> tuple[float, float]:
+        """(threshold, precision) maximising precision over the observed distances."""
+        if not np.isfinite(self.nearest_distance).any():
+            return DEFAULT_THRESHOLD, self.precision(DEFAULT_THRESHOLD)
+        candidates = self._candidates()
         values = [self.precision(float(t)) for t in candidates]
         best = int(np.argmax(values))
         return float(candidates[best]), float(values[best])
+
+    def calibrated_threshold(self, wrong_person_cost: float = 1.0) -> float:
+        """The threshold minimising errors, a wrong person counting ``wrong_person_cost``
+        times a miss (1: the one maximising precision)."""
+        if wrong_person_cost <= 0:
+            raise ValueError(f"wrong_person_cost = {wrong_person_cost}: must be > 0")
+        if not np.isfinite(self.nearest_distance).any():
+            return DEFAULT_THRESHOLD
+        candidates = self._candidates()
+        costs = []
+        for t in candidates:
+            wrong = self.wrong_person(float(t))
+            missed = ~self.correct(float(t)) & ~wrong
+            costs.append(float(missed.sum()) + wrong_person_cost * float(wrong.sum()))
+        return float(candidates[int(np.argmin(costs))])
 
 
 def is_lookalike_of(identities: torch.Tensor, escortee: int) -> torch.Tensor:
@@ -302,16 +331,24 @@ def evaluate_reid(
     table: PersonTable,
     spec: PersonFeatureSpec,
     threshold: float | None = None,
+    wrong_person_cost: float = 1.0,
 ) -> dict[str, float]:
-    """ReID precision at ``threshold`` (None: the best on this table) and rank-1."""
+    """ReID precision at ``threshold`` (None: the best on this table) and rank-1; the
+    threshold calibrated with ``wrong_person_cost`` and its wrong-person rate."""
     scores = reid_scores(embed_table(head, table, spec), table)
     best_t, best_p = scores.best_threshold()
+    calibrated = scores.calibrated_threshold(wrong_person_cost)
     look = scores.lookalike_seen
     result = {
         "lookalike_frames": float(look.sum()),
         "precision_lookalike_best": scores.precision(best_t, look) if look.any() else float("nan"),
         "reid_precision_best": best_p,
         "best_threshold": best_t,
+        "calibrated_threshold": calibrated,
+        "precision_at_calibrated": scores.precision(calibrated),
+        "wrong_person_rate_at_calibrated": float(scores.wrong_person(calibrated).mean())
+        if scores.escortee_seen.size
+        else 0.0,
         "rank1": scores.rank1(),
         "precision_at_1.5": scores.precision(DEFAULT_THRESHOLD),
         "frames": float(scores.escortee_seen.size),
@@ -342,7 +379,8 @@ def train_reid(
 ) -> tuple[ReidHead, float]:
     """Train the head on a frozen backbone's person vectors; returns (head, threshold).
 
-    The threshold is the one that maximised dev precision (the paper's 1.5 without dev).
+    The threshold is calibrated on dev (``config.wrong_person_cost``; 1: the one that
+    maximised precision) -- the paper's 1.5 without dev.
     """
     spec = config.feature_spec()
     vectors = train_table.vectors(spec)
@@ -390,8 +428,8 @@ def train_reid(
 
     def evaluate(step: int) -> dict[str, float]:
         assert dev_table is not None
-        result = evaluate_reid(head, dev_table, spec)
-        state["threshold"] = result["best_threshold"]
+        result = evaluate_reid(head, dev_table, spec, wrong_person_cost=config.wrong_person_cost)
+        state["threshold"] = result["calibrated_threshold"]
         # The saved configuration carries the threshold calibrated now.
         trainer.components = components()
         return result

@@ -299,6 +299,7 @@ def _reid(
         eval_every=args.eval_every,
         checkpoint_every_s=60 * args.checkpoint_minutes,
         stop_at_step=args.stop_at_step,
+        wrong_person_cost=args.wrong_person_cost,
     )
     head, threshold = train_reid(
         config, train, held_out.get("dev"), args.out, ctx, hidden, args.resume, meta
@@ -308,7 +309,9 @@ def _reid(
         report: dict[str, Any] = {"features": list(features), "threshold": threshold}
         for split, table in held_out.items():
             report[split] = {
-                "head": evaluate_reid(head, table, spec, threshold),
+                "head": evaluate_reid(
+                    head, table, spec, threshold, wrong_person_cost=config.wrong_person_cost
+                ),
                 "no_head": feature_baseline(table, spec),
             }
         write_json_atomic(args.out / "report.json", report)

@@ -148,3 +148,24 @@ def test_reid_scores_enrol_on_the_first_frame_then_judge_the_rest() -> None:
     threshold, best = scores.best_threshold()
     assert best == pytest.approx(2 / 3)
     assert 0.1 < threshold <= 3.0  # any threshold in (0.1, 3] gets frames 1 and 3 right
+
+
+def test_a_costlier_wrong_person_calibrates_a_stricter_threshold() -> None:
+    import numpy as np
+
+    from escort_robot.training.reid import ReidScores
+
+    # 10 frames: the escortee nearest at 1.0 in 6, at 2.5 in 2 (hard views); someone
+    # else nearest at 2.0 in 2 (a look-alike while the escortee is hidden).
+    distance = np.array([1.0] * 6 + [2.5] * 2 + [2.0] * 2)
+    is_escortee = np.array([True] * 8 + [False] * 2)
+    seen = np.array([True] * 8 + [False] * 2)
+    scores = ReidScores(distance, is_escortee, seen, np.zeros(10, dtype=bool))
+    lenient = scores.calibrated_threshold(1.0)  # 2 misses vs 2 wrong: precision ties...
+    strict = scores.calibrated_threshold(4.0)  # ...a wrong person costs 4 misses
+    assert strict <= 2.0  # not above the look-alike
+    assert scores.wrong_person(strict).sum() == 0 and scores.correct(strict)[:6].all()
+    assert scores.wrong_person(2.6).sum() == 2
+    assert scores.precision(lenient) == pytest.approx(scores.best_threshold()[1])
+    with pytest.raises(ValueError, match="must be > 0"):
+        scores.calibrated_threshold(0.0)
