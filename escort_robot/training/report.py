@@ -57,9 +57,11 @@ class Run:
         r = self.report.get(split)
         if not isinstance(r, dict):
             return None
+        key = METRIC[self.task][0]
         if self.task == "reid":
             r = r.get("head", {})
-        value = r.get(METRIC[self.task][0]) if isinstance(r, dict) else None
+            key = "reid_precision"  # at the threshold stored with the head
+        value = r.get(key) if isinstance(r, dict) else None
         return float(value) if isinstance(value, int | float) else None
 
 
@@ -80,6 +82,10 @@ def load_run(folder: Path) -> Run:
         raise ReportError(f"{curve_path}: unknown task {task!r}")
     config = curve.get("config", {})
     features = list(config.get("features", [])) + list(config.get("extras", []))
+    if config.get("boxes") == "detected":
+        features.append("detected boxes")
+    if config.get("wrong_person_cost", 1.0) != 1.0:
+        features.append(f"wrong-person cost {config['wrong_person_cost']:g}")
     report = _read_json(folder / "report.json") if (folder / "report.json").is_file() else {}
     start, parent = 0.0, ""
     init = config.get("init") if task == "detector" else None

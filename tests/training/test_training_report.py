@@ -40,7 +40,12 @@ def test_report_draws_the_curves_and_tabulates_the_final_figures(
         features=["colour"],
     )
     (reid / "report.json").write_text(
-        json.dumps({"dev": {"head": {"reid_precision_best": 0.931}}, "test": {"head": {}}})
+        json.dumps(
+            {
+                "dev": {"head": {"reid_precision_best": 0.95, "reid_precision": 0.931}},
+                "test": {"head": {}},
+            }
+        )
     )
     out = tmp_path / "card"
     assert main(["train", "report", str(det), str(longer), str(reid), "--out", str(out)]) == 0
@@ -51,7 +56,9 @@ def test_report_draws_the_curves_and_tabulates_the_final_figures(
     assert "0.600" in rows["det_a"]
     # det_b continued det_a: its 3 CPU-minutes come after det_a's 2.
     assert "| 5.0 |" in rows["det_b"]
+    # The final figure is the one at the threshold stored with the head.
     assert "colour" in rows["reid_c"] and "0.931" in rows["reid_c"] and "–" in rows["reid_c"]
+    assert "0.950" not in rows["reid_c"]
 
 
 def test_report_names_a_folder_that_is_not_a_run(
