@@ -5,10 +5,7 @@ their ground-truth box (the operator pointing at the escortee at START). Boxes c
 back in render pixels and are scaled to the robot camera's pixel frame, which the
 tracker's intrinsics describe. Each detection is matched to the frame's labels by box
 overlap only to *score* the run (identity switches); perception never sees labels
-after enrolment. The matching is one-to-one and maximises the total overlap (Hungarian,
-as CLEAR-MOT scoring does), pairs under IoU 0.3 left unmatched: where people overlap, a
-detection is not given to a passer-by just because that box overlaps it a little more
-when another detection covers the passer-by better.
+after enrolment.
 """
 
 from __future__ import annotations
@@ -16,10 +13,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from escort_robot.perception.pipeline import EscortPerception
-from escort_robot.sim.labels import FrameLabels, PersonLabel
+from escort_robot.sim.labels import FrameLabels
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
 CAMERA_WIDTH_PX = 1280.0  # robot camera frame the tracker works in (config default)
@@ -35,24 +31,6 @@ def _iou(a: BoxPx, b: BoxPx) -> float:
 
 def _scaled(box: BoxPx, s: float) -> BoxPx:
     return BoxPx(box.x1_px * s, box.y1_px * s, box.x2_px * s, box.y2_px * s)
-
-
-MIN_MATCH_IOU = 0.3
-
-
-def match_identities(boxes: list[BoxPx], labelled: list[PersonLabel]) -> list[int | None]:
-    """Per detected box, the identity of the labelled person assigned to it (or None)."""
-    if not boxes or not labelled:
-        return [None] * len(boxes)
-    iou = np.array(
-        [[_iou(b, p.box) if p.box is not None else 0.0 for p in labelled] for b in boxes]
-    )
-    rows, cols = linear_sum_assignment(-iou)
-    out: list[int | None] = [None] * len(boxes)
-    for r, c in zip(rows, cols, strict=True):
-        if iou[r, c] >= MIN_MATCH_IOU:
-            out[r] = labelled[c].identity
-    return out
 
 
 class NetworkFramePerception:
@@ -86,14 +64,15 @@ class NetworkFramePerception:
         )
         visible = [p for p in labels.people if p.box is not None]
 
-        identities = match_identities([d.box for d in obs.people], visible)
-        people = tuple(
-            PersonDetection(_scaled(d.box, scale), d.score, d.reid_distance, identity)
-            for d, identity in zip(obs.people, identities, strict=True)
-        )
-        subject = None
-        if obs.subject is not None:
-            subject = people[obs.people.index(obs.subject)]
+        def identify(d: PersonDetection) -> PersonDetection:
+            best = max(visible, key=lambda p: _iou(d.box, p.box), default=None)  # type: ignore[arg-type]
+            identity = None
+            if best is not None and best.box is not None and _iou(d.box, best.box) >= 0.3:
+                identity = best.identity
+            return PersonDetection(_scaled(d.box, scale), d.score, d.reid_distance, identity)
+
+        people = tuple(identify(d) for d in obs.people)
+        subject = identify(obs.subject) if obs.subject is not None else None
         return Observation(
             stamp_s=obs.stamp_s,
             frame_index=obs.frame_index,

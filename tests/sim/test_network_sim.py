@@ -116,17 +116,3 @@ def test_bench_runtime_runs_a_model_folder_end_to_end(
     assert main([*args[:-4], "--model", str(bad), "--seconds", "1"]) == 2
     assert "backbone.safetensors" in capsys.readouterr().err
     assert main([*args[:-4], "--threads", "1"]) == 2  # --threads without --model
-
-
-def test_scoring_matches_detections_to_people_one_to_one() -> None:
-    from escort_robot.sim.labels import PersonLabel
-    from escort_robot.sim.network_perception import match_identities
-    from escort_robot.types import BoxPx
-
-    escortee = PersonLabel(1, BoxPx(100, 0, 200, 300), 0.6, 2.0, True)
-    passer = PersonLabel(2, BoxPx(130, 0, 230, 300), 1.0, 1.5, False)
-    on_escortee = BoxPx(120, 0, 220, 300)  # IoU 0.67 with the escortee, 0.82 the passer...
-    on_passer = BoxPx(130, 0, 230, 300)  # ...but this one is the passer-by
-    assert match_identities([on_escortee, on_passer], [escortee, passer]) == [1, 2]
-    assert match_identities([BoxPx(400, 0, 450, 100)], [escortee, passer]) == [None]
-    assert match_identities([], [escortee]) == []
