@@ -64,7 +64,9 @@ def register(sub: Any) -> None:
     )
     perception.add_argument("--json", dest="json_out", type=Path, help="write results here")
     perception.add_argument(
-        "--model", type=Path, help="model folder (default: random weights, default spec)"
+        "--model",
+        help="model folder, or 'default' for the shipped one (default: random weights of the "
+        "default spec)",
     )
     perception.add_argument("--backend", default="torch", choices=("torch", "onnx", "onnx-int8"))
     perception.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
@@ -176,9 +178,16 @@ def run_perception(args: argparse.Namespace) -> int:
 
     if args.frames <= 0 or args.threads <= 0:
         raise UsageError("--frames and --threads must be positive")
+    model_dir = None
+    if args.model is not None:
+        from escort_robot.shipped import resolve_model
+
+        model_dir = resolve_model(args.model)
+        if model_dir is None or not model_dir.is_dir():
+            raise UsageError(f"--model {args.model}: no such model folder")
     try:
         result = bench_perception(
-            model_dir=args.model,
+            model_dir=model_dir,
             backend=args.backend,
             precision=args.precision,
             threads=args.threads,

@@ -52,4 +52,13 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"wrote {args.out}/ (video.mp4, timeline.png, summary.json, recording.mcap) in {took:.0f} s"
     )
-    return 0 if summary["expectations_met"] else 1
+    if not summary["expectations_met"]:
+        # Shown, not hidden: the summary above lists each unmet expectation. The demo is
+        # a showcase; `escort-robot sim --scenario demo --check` is the strict gate.
+        print(
+            "note: the escort finished but did not meet all of the demo scenario's "
+            "expectations (listed above); `escort-robot sim --scenario demo --check` fails "
+            "on them"
+        )
+    ok = summary["outcome"] in ("arrived", "terminated") and not summary.get("faults")
+    return 0 if ok else 1

@@ -55,7 +55,8 @@ def network_perception(model: Path | None, venue: str | None = None) -> Any:
     if folder is None:
         raise UsageError("--perception network needs --model DIR (no model is shipped)")
     try:
-        settings = PipelineConfig.from_config(load_config(venue).perception)
+        # Offline, as fast as it can: every core (the thread budget is the robot's).
+        settings = PipelineConfig.from_config(load_config(venue).perception, threads=None)
     except ConfigError as exc:
         raise UsageError(f"bad configuration:\n  {exc}") from None
     try:

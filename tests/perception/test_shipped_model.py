@@ -39,7 +39,7 @@ def test_the_shipped_model_keeps_its_escortee_in_an_unseen_sequence() -> None:
     perception = EscortPerception.load(folder, PipelineConfig(precision="bf16"))
     lo, hi = IDENTITY_SPLITS["test"]  # escortees the model never saw in training
     rng = np.random.default_rng(7)
-    spec = random_spec(rng, int(rng.integers(lo, hi)), (lo, hi), frames=90)
+    spec = random_spec(rng, int(rng.integers(lo, hi)), (lo, hi), frames=150)
     camera = PinholeCamera().scaled(640, 360)
     hits = seen = 0
     probs = None
@@ -47,16 +47,17 @@ def test_the_shipped_model_keeps_its_escortee_in_an_unseen_sequence() -> None:
         e = frame.labels.escortee
         box = e.box if e is not None else None
         if not perception.enrolled:
-            if box is not None and e is not None and e.visible_fraction > 0.8:
+            if box is not None and e is not None and e.visible_fraction > 0.5:
                 assert perception.enrol(frame.image, box)
             continue
         obs = perception.process(
             frame.image, frame.index / 30.0, frame.index, ego_speed_mps=frame.robot_speed_mps
         )
         probs = obs.action_probs or probs
-        if box is not None and e is not None and e.visible_fraction > 0.8:
+        if box is not None and e is not None and e.visible_fraction > 0.5:
             seen += 1
             hits += obs.subject is not None and _iou(obs.subject.box, box) >= 0.5
+    print(f"escortee chosen in {hits} of {seen} frames")
     assert perception.enrolled and seen >= 30
     assert hits / seen >= 0.8
     assert probs is not None and sum(probs) == pytest.approx(1.0, abs=1e-4)

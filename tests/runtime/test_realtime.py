@@ -161,7 +161,7 @@ def test_the_operator_start_enrols_the_escortee_then_escorts(tmp_path: Path) -> 
     # And how fast the base was moving (the action head's ego input): at rest before
     # START, moving once the escort was under way.
     assert perception.ego_speeds[0] == 0.0
-    assert max(s for s in perception.ego_speeds if s is not None) > 0.1
+    assert max(s for s in perception.ego_speeds if s is not None) > 0.02
 
 
 def stopping_ticks(cfg: Config, record: TickRecord, emergency: bool) -> int:

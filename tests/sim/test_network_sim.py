@@ -72,8 +72,15 @@ def test_sim_command_with_the_network(untrained_model: Path, tmp_path: Path) -> 
     assert summary["frames"] >= 100 and summary["observations"] > 0
 
 
-def test_network_perception_needs_a_model(tmp_path: Path) -> None:
+def test_network_perception_needs_a_model(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import escort_robot.shipped
+
+    # An installation without the shipped model: --model is needed.
+    monkeypatch.setattr(escort_robot.shipped, "SHIPPED_MODEL_DIR", tmp_path / "none")
     assert main(["sim", "--scenario", "follow_to_goal", "--perception", "network"]) == 2
+    assert "needs --model DIR" in capsys.readouterr().err
     assert (
         main(
             [
