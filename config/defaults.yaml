@@ -54,8 +54,9 @@ perception:
   min_person_score: 0.3        # detector score from which a box is a person
   backend: torch               # torch | onnx | onnx-int8 (the model folder's ONNX files)
   precision: bf16              # torch backend: fp32 | bf16 autocast
-  threads: 1                   # torch / ORT threads; 1 is fastest end to end on 2 cores beside
-                               # the capture and control threads (bench runtime); null: all
+  threads: 1                   # torch / ORT / OpenCV threads; 1 is fastest end to end on 2
+                               # cores beside the capture and control threads; null: all
+  max_people: 20               # people per frame given person vectors (best scores first)
 
 venue:
   name: generic

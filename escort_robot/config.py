@@ -168,7 +168,10 @@ class PerceptionConfig(_Section):
     )
     precision: Literal["fp32", "bf16"] = Field("bf16", description="torch backend autocast")
     threads: int | None = Field(
-        None, ge=1, le=64, description="torch / ONNX Runtime threads; null: leave as is"
+        None, ge=1, le=64, description="torch / ONNX Runtime / OpenCV threads; null: all"
+    )
+    max_people: int = Field(
+        20, ge=1, le=64, description="people per frame given person vectors, best scores first"
     )
 
 

@@ -390,3 +390,15 @@ def test_ego_speed_is_refused_as_an_identity_feature() -> None:
     ego = PersonFeatureSpec(use_tokens=False, use_colour=False, use_geometry=True, use_ego=True)
     with pytest.raises(ValueError, match="ReID features cannot use ego"):
         random_parts(TINY, features=ego, window=WINDOW)
+
+
+def test_the_thread_setting_also_holds_opencv_to_it() -> None:
+    import cv2
+
+    before_cv, before_torch = cv2.getNumThreads(), torch.get_num_threads()
+    try:
+        EscortPerception(_parts(), PipelineConfig(threads=1))
+        assert cv2.getNumThreads() == 1 and torch.get_num_threads() == 1
+    finally:
+        cv2.setNumThreads(before_cv)
+        torch.set_num_threads(before_torch)
