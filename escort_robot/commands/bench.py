@@ -129,6 +129,16 @@ def run_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _model_folder(arg: str) -> Path:
+    """A --model argument (a folder, or 'default' for the shipped model) as a folder."""
+    from escort_robot.shipped import resolve_model
+
+    model = resolve_model(arg)
+    if model is None or not model.is_dir():
+        raise UsageError(f"--model {arg}: no such model folder")
+    return model
+
+
 def run_runtime(args: argparse.Namespace) -> int:
     from escort_robot.hardware import HardwareError
     from escort_robot.runtime.bench_runtime import bench_runtime
@@ -147,11 +157,7 @@ def run_runtime(args: argparse.Namespace) -> int:
         if v is not None
     }
     if args.model is not None:
-        from escort_robot.shipped import resolve_model
-
-        model = resolve_model(args.model)
-        if model is None or not model.is_dir():
-            raise UsageError(f"--model {args.model}: no such model folder")
+        model = _model_folder(args.model)
     elif overrides:
         raise UsageError("--backend, --precision and --threads need --model")
     try:
@@ -178,13 +184,7 @@ def run_perception(args: argparse.Namespace) -> int:
 
     if args.frames <= 0 or args.threads <= 0:
         raise UsageError("--frames and --threads must be positive")
-    model_dir = None
-    if args.model is not None:
-        from escort_robot.shipped import resolve_model
-
-        model_dir = resolve_model(args.model)
-        if model_dir is None or not model_dir.is_dir():
-            raise UsageError(f"--model {args.model}: no such model folder")
+    model_dir = _model_folder(args.model) if args.model is not None else None
     try:
         result = bench_perception(
             model_dir=model_dir,

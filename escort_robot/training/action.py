@@ -25,6 +25,7 @@ from escort_robot.perception.checkpoint import (
     load_checkpoint,
     read_config,
 )
+from escort_robot.perception.export import features_from_json, features_to_json
 from escort_robot.training.common import Component, DistContext, generator_for, wrap_ddp
 from escort_robot.training.features import PersonTable
 from escort_robot.training.loop import LoopConfig, Trainer
@@ -161,10 +162,11 @@ def subject_tracks(
 def action_head_config(
     head: ActionHead, features: PersonFeatureSpec, extras: tuple[str, ...] = ()
 ) -> dict[str, Any]:
-    f = asdict(features)
-    f["token_samples_hw"] = list(features.token_samples_hw)
-    f["colour_samples_hw"] = list(features.colour_samples_hw)
-    config = {"kind": ACTION_HEAD_KIND, "spec": asdict(head.spec), "features": f}
+    config = {
+        "kind": ACTION_HEAD_KIND,
+        "spec": asdict(head.spec),
+        "features": features_to_json(features),
+    }
     if extras:
         config["extra_features"] = list(extras)  # the pipeline cannot feed these
     return config
@@ -176,10 +178,7 @@ def load_action_head(path: Path | str) -> tuple[ActionHead, PersonFeatureSpec]:
         raise CheckpointError(path, f"configuration is not an {ACTION_HEAD_KIND}")
     try:
         head = ActionHead(ActionHeadSpec(**config["spec"]))
-        f = dict(config["features"])
-        f["token_samples_hw"] = tuple(f["token_samples_hw"])
-        f["colour_samples_hw"] = tuple(f["colour_samples_hw"])
-        features = PersonFeatureSpec(**f)
+        features = features_from_json(config["features"], Path(path))
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(path, f"bad action head configuration ({exc})") from exc
     load_checkpoint(path, head)

@@ -30,6 +30,7 @@ from escort_robot.perception.checkpoint import (
     load_checkpoint,
     read_config,
 )
+from escort_robot.perception.export import features_from_json, features_to_json
 from escort_robot.perception.reid import (
     DEFAULT_THRESHOLD,
     ReidHead,
@@ -88,13 +89,10 @@ class ReidConfig:
 def reid_head_config(
     head: ReidHead, features: PersonFeatureSpec, threshold: float, backbone_hidden: int
 ) -> dict[str, Any]:
-    f = asdict(features)
-    f["token_samples_hw"] = list(features.token_samples_hw)
-    f["colour_samples_hw"] = list(features.colour_samples_hw)
     return {
         "kind": REID_HEAD_KIND,
         "spec": asdict(head.spec),
-        "features": f,
+        "features": features_to_json(features),
         "threshold": float(threshold),
         "backbone_hidden_size": int(backbone_hidden),
     }
@@ -107,10 +105,7 @@ def load_reid_head(path: Path | str) -> tuple[ReidHead, PersonFeatureSpec, float
         raise CheckpointError(path, f"configuration is not a {REID_HEAD_KIND}")
     try:
         head = ReidHead(ReidHeadSpec(**config["spec"]))
-        f = dict(config["features"])
-        f["token_samples_hw"] = tuple(f["token_samples_hw"])
-        f["colour_samples_hw"] = tuple(f["colour_samples_hw"])
-        features = PersonFeatureSpec(**f)
+        features = features_from_json(config["features"], Path(path))
         threshold = float(config.get("threshold", DEFAULT_THRESHOLD))
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(path, f"bad ReID head configuration ({exc})") from exc

@@ -149,20 +149,18 @@ def _backbone(init: Path | None) -> tuple[YolosBackbone | None, str]:
     raise ValueError(f"--init {init}: no backbone.safetensors there (nor in {init / BEST_DIR})")
 
 
-def _has_dense_head(init: Path | None) -> bool:
-    return init is not None and any(
-        c.is_file()
-        for c in (init / BEST_DIR / "dense_head.safetensors", init / "dense_head.safetensors")
-    )
-
-
-def _dense_head(init: Path | None) -> tuple[DensePersonHead, str]:
-    """The trained detector's dense head (for the boxes it finds) and its fingerprint."""
+def _dense_head(init: Path | None, required: bool) -> tuple[DensePersonHead, str] | None:
+    """The trained detector's dense head (for the boxes it finds) and its fingerprint;
+    None when ``init`` has none and it is not ``required``."""
+    if init is not None:
+        for c in (init / BEST_DIR / "dense_head.safetensors", init / "dense_head.safetensors"):
+            if c.is_file():
+                digest = hashlib.sha256(c.read_bytes()).hexdigest()[:16]
+                return load_dense_head(c).eval(), digest
+    if not required:
+        return None
     if init is None:
         raise ValueError("--boxes detected needs --init with a trained detector folder")
-    for c in (init / BEST_DIR / "dense_head.safetensors", init / "dense_head.safetensors"):
-        if c.is_file():
-            return load_dense_head(c).eval(), hashlib.sha256(c.read_bytes()).hexdigest()[:16]
     raise ValueError(f"--init {init}: no dense_head.safetensors there (nor in {init / BEST_DIR})")
 
 
@@ -179,7 +177,7 @@ def people_table(
 ) -> PersonTable:
     """Person-vector parts of every labelled person of a split, cached on disk; with the
     robot's speed per frame where the source has it (read from the labels, never cached)."""
-    table = _people_table(
+    table = _cached_or_extracted(
         source,
         backbone,
         fingerprint,
@@ -190,12 +188,10 @@ def people_table(
         extras,
         dense_head,
     )
-    if source.ego_speed is not None:
-        table = table.with_ego_speed(source.ego_speed)
-    return table
+    return table if source.ego_speed is None else table.with_ego_speed(source.ego_speed)
 
 
-def _people_table(
+def _cached_or_extracted(
     source: FrameSource,
     backbone: YolosBackbone | None,
     fingerprint: str,
@@ -247,9 +243,10 @@ def _tables(
     backbone, fingerprint = _backbone(args.init)
     # The detector's boxes cost one small head per frame on top of the backbone, so every
     # table from a detector folder records them: ReID and action runs share one cache.
+    found = _dense_head(args.init, required=detections)
     dense_head = None
-    if detections or _has_dense_head(args.init):
-        dense_head, head_print = _dense_head(args.init)
+    if found is not None:
+        dense_head, head_print = found
         fingerprint = f"{fingerprint}+detections:{head_print}"
     if backbone is None and "tokens" in args.features:
         raise ValueError("--features uses tokens: give --init with a trained detector folder")
