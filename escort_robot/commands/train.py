@@ -49,6 +49,13 @@ def register(sub: Any) -> None:
         default=0,
         help="YOLOS detection tokens trained with the Hungarian set loss (default 0: dense only)",
     )
+    det.add_argument(
+        "--stem-width",
+        type=int,
+        default=0,
+        help="convolutional stem beside the patch projection, W/2W/4W channels (default 0: "
+        "none); with --init of a stem-less detector the stem is added, starting at zero",
+    )
     det.add_argument("--eval-frames", type=int, default=300, help="dev frames per evaluation")
     det.add_argument(
         "--synthetic-refresh-steps",

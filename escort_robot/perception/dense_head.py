@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -33,11 +33,21 @@ class DenseHeadSpec:
     patch_size: int = 16  # stride of the token grid, pixels
     upsample: int = 2  # 16 px -> 8 px cells
     prior_prob: float = 0.1  # initial heatmap probability (CenterNet's bias -2.19)
+    # Channels of the backbone's stride-8 stem map joined to the upsampled tokens
+    # (YolosSpec.fine_channels; 0: tokens only).
+    fine_channels: int = 0
 
     def __post_init__(self) -> None:
         for name in ("in_size", "channels", "patch_size", "upsample"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DenseHeadSpec.{name} = {getattr(self, name)}: must be >= 1")
+        if self.fine_channels < 0:
+            raise ValueError(f"DenseHeadSpec.fine_channels = {self.fine_channels}: must be >= 0")
+        if self.fine_channels and self.patch_size // self.upsample != 8:
+            raise ValueError(
+                "DenseHeadSpec.fine_channels needs 8 px cells (patch_size / upsample = "
+                f"{self.patch_size}/{self.upsample}): the stem's map has stride 8"
+            )
         if self.patch_size % self.upsample:
             raise ValueError(
                 f"DenseHeadSpec.upsample = {self.upsample}: must divide patch_size "
@@ -80,7 +90,7 @@ class DensePersonHead(nn.Module):
         self.spec = spec = spec or DenseHeadSpec()
         c, u = spec.channels, spec.upsample
         self.upsample = nn.ConvTranspose2d(spec.in_size, c, kernel_size=u, stride=u)
-        self.neck = nn.Conv2d(c, c, 3, padding=1)
+        self.neck = nn.Conv2d(c + spec.fine_channels, c, 3, padding=1)
         self.heat = nn.Sequential(nn.Conv2d(c, c, 3, padding=1), nn.ReLU(), nn.Conv2d(c, 1, 1))
         self.box = nn.Sequential(nn.Conv2d(c, c, 3, padding=1), nn.ReLU(), nn.Conv2d(c, 4, 1))
         heat_out = self.heat[-1]
@@ -90,15 +100,40 @@ class DensePersonHead(nn.Module):
         nn.init.constant_(heat_out.bias, -math.log((1 - spec.prior_prob) / spec.prior_prob))
         nn.init.constant_(box_out.bias, 2.0)  # softplus(2) ~ 2 cells: a small box to start
 
-    def forward(self, patch_tokens: torch.Tensor) -> DenseOutput:
-        """patch_tokens [B, h, w, d] (YolosOutput.patch_tokens) -> maps at [B, *, u*h, u*w]."""
-        x = patch_tokens.permute(0, 3, 1, 2)  # [B, d, h, w]
-        x = F.relu(self.neck(F.relu(self.upsample(x))))  # [B, c, u*h, u*w]
+    def forward(self, patch_tokens: torch.Tensor, fine: torch.Tensor | None = None) -> DenseOutput:
+        """patch_tokens [B, h, w, d] (YolosOutput.patch_tokens) -> maps at [B, *, u*h, u*w].
+
+        ``fine`` is YolosOutput.fine_features, required when the head was built for it
+        and ignored otherwise."""
+        x = F.relu(self.upsample(patch_tokens.permute(0, 3, 1, 2)))  # [B, c, u*h, u*w]
+        if self.spec.fine_channels:
+            if fine is None or fine.shape[1] != self.spec.fine_channels:
+                got = "none" if fine is None else f"{fine.shape[1]} channels"
+                raise ValueError(
+                    f"dense head expects the backbone's {self.spec.fine_channels}-channel "
+                    f"stem map, got {got}: load it with the backbone it was trained with"
+                )
+            x = torch.cat((x, fine.to(x.dtype)), dim=1)
+        x = F.relu(self.neck(x))
         return DenseOutput(
             heat_logits=self.heat(x),
             ltrb_cells=F.softplus(self.box(x)),
             stride_px=self.spec.stride_px,
         )
+
+    def with_fine_channels(self, fine_channels: int) -> DensePersonHead:
+        """A copy that also reads a stem map of ``fine_channels``; the new inputs start
+        with zero weight, so the copy computes exactly what this head does at first."""
+        if self.spec.fine_channels:
+            raise ValueError(f"the head already reads {self.spec.fine_channels} stem channels")
+        head = DensePersonHead(replace(self.spec, fine_channels=fine_channels))
+        state = dict(self.state_dict())
+        c = self.spec.channels
+        neck = torch.zeros_like(head.neck.weight)
+        neck[:, :c] = state["neck.weight"]
+        state["neck.weight"] = neck
+        head.load_state_dict(state, strict=True)
+        return head
 
     def decode(
         self,

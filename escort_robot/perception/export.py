@@ -77,6 +77,13 @@ class ModelParts:
         p = self.backbone.spec.patch_size
         if h % p or w % p:
             raise ValueError(f"input size {h}x{w} px must be a multiple of the {p} px patch")
+        if self.dense_head is not None:
+            fine = self.backbone.spec.fine_channels
+            if self.dense_head.spec.fine_channels not in (0, fine):
+                raise ValueError(
+                    f"dense head reads {self.dense_head.spec.fine_channels} stem channels, "
+                    f"the backbone's stem gives {fine}"
+                )
         if self.reid_features.use_ego:
             raise ValueError("ReID features cannot use ego (the robot's speed is no identity)")
         d = self.person_vector_size()
@@ -302,7 +309,13 @@ def random_parts(
     torch.manual_seed(seed)
     backbone = YolosBackbone.from_config(spec or YolosSpec(), seed=seed).eval()
     d = backbone.spec.hidden_size
-    head = DensePersonHead(DenseHeadSpec(in_size=d, patch_size=backbone.spec.patch_size))
+    head = DensePersonHead(
+        DenseHeadSpec(
+            in_size=d,
+            patch_size=backbone.spec.patch_size,
+            fine_channels=backbone.spec.fine_channels,
+        )
+    )
     features = features or PersonFeatureSpec()
     action_features = action_features or features
     d_person = features.vector_size(d) if dense else d

@@ -89,7 +89,7 @@ class FrameGraph(nn.Module):
     def forward(self, pixels_rgb01: torch.Tensor) -> tuple[torch.Tensor, ...]:
         bb, spec = self.backbone, self.backbone.spec
         emb = bb.vit.embeddings
-        patches = emb.patch_embeddings.projection(normalise_pixels(pixels_rgb01))  # [1, d, h, w]
+        patches, fine = emb.embed(normalise_pixels(pixels_rgb01))  # [1, d, h, w]
         tokens = patches.flatten(2).transpose(1, 2)  # [1, h*w, d]
         b = pixels_rgb01.shape[0]
         pieces = [emb.cls_token.expand(b, -1, -1), tokens]
@@ -108,7 +108,7 @@ class FrameGraph(nn.Module):
         grid = x[:, 1 : 1 + n_patch].reshape(b, gh, gw, spec.hidden_size)  # [1, h, w, d]
         outputs: list[torch.Tensor] = [grid]
         if self.dense_head is not None:
-            dense = self.dense_head(grid)
+            dense = self.dense_head(grid, fine)
             outputs += [dense.heat_logits.sigmoid(), dense.ltrb_cells]
         if spec.num_detection_tokens > 0:
             det = x[:, 1 + n_patch :]  # [1, D, d]

@@ -125,7 +125,7 @@ class TwoStagePipeline:
         pixels = rgb.float().div_(255.0)[None]
         with torch.autocast("cpu", torch.bfloat16, self.bf16):
             out = self.backbone(normalise_pixels(pixels))
-            dense = self.dense_head(out.patch_tokens)
+            dense = self.dense_head(out.patch_tokens, out.fine_features)
         self.dense_head.decode(dense, self.input_size_hw)
         t1 = self.timer()
         full = torch.from_numpy(np.ascontiguousarray(image_bgr[..., ::-1].transpose(2, 0, 1)))

@@ -15,7 +15,7 @@ One forward pass gives both paths EscortE uses:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -82,6 +82,8 @@ class YolosOutput:
     person_class_index: int
     input_size_hw: tuple[int, int]  # pixels of the input; boxes are relative to it
     patch_size: int
+    # [B, 4W, 2h, 2w]: the convolutional stem's stride-8 map (None without a stem).
+    fine_features: torch.Tensor | None = None
 
     def person_scores(self) -> torch.Tensor:
         """[B, D] probability that each detection token is a person."""
@@ -95,6 +97,47 @@ class _PatchEmbeddings(nn.Module):
         self.projection = nn.Conv2d(spec.num_channels, spec.hidden_size, kernel_size=p, stride=p)
 
 
+def _conv_bn_relu(n_in: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(n_in, n_out, 3, stride=2, padding=1, bias=False),
+        nn.BatchNorm2d(n_out),
+        nn.ReLU(),
+    )
+
+
+class ConvStem(nn.Module):
+    """Early convolutions beside the patch projection (Xiao et al. 2021, "Early
+    convolutions help transformers see better"): stride 2, 4, 8 (the fine map) and 16,
+    then a 1x1 convolution to the token width. Its last layer starts at zero, so a stem
+    added to a trained backbone leaves the backbone's output unchanged at first."""
+
+    def __init__(self, spec: YolosSpec) -> None:
+        super().__init__()
+        w = spec.conv_stem_width
+        self.fine = nn.Sequential(
+            _conv_bn_relu(spec.num_channels, w),
+            _conv_bn_relu(w, 2 * w),
+            _conv_bn_relu(2 * w, 4 * w),
+        )
+        self.coarse = _conv_bn_relu(4 * w, 8 * w)
+        self.to_tokens = nn.Conv2d(8 * w, spec.hidden_size, 1)
+
+    def zero_output(self) -> None:
+        nn.init.zeros_(self.to_tokens.weight)
+        if self.to_tokens.bias is not None:
+            nn.init.zeros_(self.to_tokens.bias)
+
+    def forward(
+        self, pixel_values: torch.Tensor, grid_hw: tuple[int, int]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> (token increments [B, d, h, w], fine map [B, 4W, 2h, 2w]) on the patch grid."""
+        gh, gw = grid_hw
+        fine = self.fine(pixel_values)
+        tokens = self.to_tokens(self.coarse(fine))
+        # Sizes that are not multiples of 16: the projection floors, the stem rounds up.
+        return tokens[:, :, :gh, :gw], fine[:, :, : 2 * gh, : 2 * gw]
+
+
 class _Embeddings(nn.Module):
     def __init__(self, spec: YolosSpec) -> None:
         super().__init__()
@@ -103,6 +146,15 @@ class _Embeddings(nn.Module):
         self.detection_tokens = nn.Parameter(torch.zeros(1, spec.num_detection_tokens, d))
         self.patch_embeddings = _PatchEmbeddings(spec)
         self.position_embeddings = nn.Parameter(torch.zeros(1, spec.num_position_embeddings, d))
+        self.conv_stem = ConvStem(spec) if spec.conv_stem_width > 0 else None
+
+    def embed(self, pixel_values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Normalised pixels -> (patch embeddings [B, d, h, w], stem's fine map or None)."""
+        patches = self.patch_embeddings.projection(pixel_values)  # [B, d, h, w]
+        if self.conv_stem is None:
+            return patches, None
+        extra, fine = self.conv_stem(pixel_values, (int(patches.shape[-2]), int(patches.shape[-1])))
+        return patches + extra, fine
 
 
 class _SelfAttention(nn.Module):
@@ -228,6 +280,21 @@ class YolosBackbone(nn.Module):
             _trunc_normal(p, generator)
         if model.spec.use_mid_position_embeddings:
             _trunc_normal(model.vit.encoder.mid_position_embeddings, generator)
+        if emb.conv_stem is not None:
+            emb.conv_stem.zero_output()
+        return model
+
+    def with_conv_stem(self, width: int, seed: int | None = None) -> YolosBackbone:
+        """A copy of this backbone with a new convolutional stem of ``width`` (see
+        ConvStem): every existing weight is kept and the stem adds zero at first, so
+        the copy computes exactly what this one does until it is trained."""
+        if self.spec.conv_stem_width:
+            raise ValueError(f"the backbone already has a stem (width {self.spec.conv_stem_width})")
+        spec = replace(self.spec, conv_stem_width=width)
+        model = YolosBackbone.from_config(spec, seed=seed)
+        missing, unexpected = model.load_state_dict(self.state_dict(), strict=False)
+        if unexpected or any(not k.startswith("vit.embeddings.conv_stem.") for k in missing):
+            raise ValueError(f"stem expansion: unexpected {unexpected}, missing {missing}")
         return model
 
     @classmethod
@@ -336,7 +403,7 @@ class YolosBackbone(nn.Module):
         if h_px < spec.patch_size or w_px < spec.patch_size:
             raise ValueError(f"input {h_px}x{w_px} px is smaller than one {spec.patch_size} patch")
         emb = self.vit.embeddings
-        patches = emb.patch_embeddings.projection(pixel_values)  # [B, d, h, w]
+        patches, fine = emb.embed(pixel_values)  # [B, d, h, w], [B, 4W, 2h, 2w] | None
         gh, gw = patches.shape[-2:]
         tokens = patches.flatten(2).transpose(1, 2)  # [B, h*w, d]
         cls_tok = emb.cls_token.expand(b, -1, -1)
@@ -366,6 +433,7 @@ class YolosBackbone(nn.Module):
             person_class_index=spec.person_class_index,
             input_size_hw=(int(h_px), int(w_px)),
             patch_size=spec.patch_size,
+            fine_features=fine,
         )
 
 

@@ -55,6 +55,10 @@ class YolosSpec:
     num_channels: int = 3
     dropout: float = 0.0  # after the embeddings and every residual branch
     attention_dropout: float = 0.0
+    # 0: YOLOS's patch projection alone. W > 0: a convolutional stem beside it (W, 2W,
+    # 4W channels at strides 2, 4, 8, then hidden_size at 16) whose output is added to
+    # the projection's; its stride-8 map goes to the dense head (small people).
+    conv_stem_width: int = 0
 
     def __post_init__(self) -> None:
         for name in ("hidden_size", "num_layers", "num_heads", "mlp_size", "patch_size"):
@@ -92,10 +96,21 @@ class YolosSpec:
             self.hidden_act in SUPPORTED_ACTIVATIONS,
             f"one of {SUPPORTED_ACTIVATIONS}",
         )
+        _require(
+            "conv_stem_width",
+            self.conv_stem_width,
+            self.conv_stem_width >= 0 and (self.conv_stem_width == 0 or self.patch_size == 16),
+            "an integer >= 0 (> 0 only with patch_size 16: the stem halves the size four times)",
+        )
         _require("layer_norm_eps", self.layer_norm_eps, self.layer_norm_eps > 0, "a number > 0")
         for name in ("dropout", "attention_dropout"):
             value = getattr(self, name)
             _require(name, value, 0.0 <= value < 1.0, "in [0, 1)")
+
+    @property
+    def fine_channels(self) -> int:
+        """Channels of the stride-8 map the stem hands the dense head (0: no stem)."""
+        return 4 * self.conv_stem_width
 
     @property
     def grid_hw(self) -> tuple[int, int]:

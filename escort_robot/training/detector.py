@@ -80,6 +80,7 @@ class DetectorConfig:
     patch_size: int = 16
     det_tokens: int = 0  # YOLOS detection tokens trained with the set loss (0: none)
     head_channels: int = 64
+    stem_width: int = 0  # YolosSpec.conv_stem_width (0: the patch projection alone)
     batch_size: int = 8  # frames per rank per step
     steps: int = 2000
     lr: float = 1e-3
@@ -107,6 +108,7 @@ class DetectorConfig:
             patch_size=self.patch_size,
             num_detection_tokens=self.det_tokens,
             image_size_hw=self.size_hw,
+            conv_stem_width=self.stem_width,
         )
 
 
@@ -125,7 +127,7 @@ class PersonDetector(nn.Module):
 
     def forward(self, images_rgb01: torch.Tensor) -> tuple[YolosOutput, DenseOutput]:
         out = self.backbone(normalise_pixels(images_rgb01))
-        return out, self.head(out.patch_tokens)
+        return out, self.head(out.patch_tokens, out.fine_features)
 
     def components(self) -> list[Component]:
         return [
@@ -182,15 +184,25 @@ def build_detector(config: DetectorConfig) -> PersonDetector:
         raise CheckpointError(
             init, "not a Hugging Face YOLOS folder, a training folder or a backbone checkpoint"
         )
+    stem = backbone.spec.conv_stem_width
+    if config.stem_width and stem != config.stem_width:
+        if stem:
+            raise CheckpointError(
+                init or "", f"has a stem of width {stem}, the run asks for {config.stem_width}"
+            )
+        backbone = backbone.with_conv_stem(config.stem_width, seed=config.seed)
     torch.manual_seed(config.seed)
     head_spec = DenseHeadSpec(
         in_size=backbone.spec.hidden_size,
         channels=config.head_channels,
         patch_size=backbone.spec.patch_size,
+        fine_channels=backbone.spec.fine_channels,
     )
     head = DensePersonHead(head_spec)
     if init is not None and init.is_dir() and (init / "dense_head.safetensors").is_file():
         head = load_dense_head(init / "dense_head.safetensors")
+        if backbone.spec.fine_channels and not head.spec.fine_channels:
+            head = head.with_fine_channels(backbone.spec.fine_channels)
     return PersonDetector(backbone.train(), head)
 
 

@@ -195,7 +195,7 @@ def extract_people(
                 scene.append(out.patch_tokens.float().mean((1, 2)).cpu().half())
             if dense_head is not None:
                 with autocast(device, precision):
-                    dense = dense_head(out.patch_tokens)
+                    dense = dense_head(out.patch_tokens, out.fine_features)
                 found = dense_head.decode(
                     DenseOutput(
                         dense.heat_logits.float(), dense.ltrb_cells.float(), dense.stride_px

@@ -108,6 +108,7 @@ def _detector(
         num_heads=args.heads,
         mlp_size=args.mlp,
         det_tokens=args.det_tokens,
+        stem_width=args.stem_width,
         batch_size=args.batch_size,
         steps=args.steps,
         lr=args.lr,
