@@ -26,7 +26,7 @@ heights; a pitch error of 1° biases the second by ~7 % at 4 m and grows with ra
 so when both are valid they are fused by inverse variance. A box whose top is cut by
 the image border uses the floor estimate only; one whose bottom is cut uses the head
 row with the assumed height; a box cut at both ends uses its width with an assumed
-shoulder width. The box's centre column is the projection of the person's mid-height
+box width (0.5 m). The box's centre column is the projection of the person's mid-height
 point, which fixes the lateral offset without iteration:
 
     y = a · Xn · k,   Xn = (u_centre - cx) / fx,   k = Zc_mid / a = cos θ - sin θ · r_z / a
@@ -46,11 +46,17 @@ from dataclasses import dataclass
 from escort_robot.config import CameraMount
 from escort_robot.types import BoxPx
 
-PERSON_WIDTH_M = 0.45  # shoulder width used to draw boxes and for the width fallback
+PERSON_WIDTH_M = 0.50  # box width of a walking adult (arms in): drawing and the width fallback
 PERSON_HEIGHT_SIGMA_M = 0.07  # spread of adult heights around the assumed height
 PIXEL_SIGMA_PX = 2.0  # detector jitter of a box edge
 PITCH_SIGMA_RAD = math.radians(1.0)  # mount tolerance plus the base rocking
 BORDER_MARGIN_PX = 3.0 * PIXEL_SIGMA_PX  # an edge this close to the border counts as cut
+# A standing adult's box is ~3.4 times as high as wide (1.7 m / 0.5 m). One squatter than
+# this is missing part of the body: a network's box edge can stop well short of the
+# border (a fraction of a cell at its input size), so such a box counts as cut at every
+# end that lies within NEAR_BORDER_FRACTION of the image height of its border.
+SQUAT_ASPECT = 2.5
+NEAR_BORDER_FRACTION = 0.1
 _MIN_TAN = 1e-3  # rays closer than ~0.06° to the horizontal carry no range
 
 
@@ -115,7 +121,7 @@ class RearCamera:
     def project_person(self, x_m: float, y_m: float, person_height_m: float) -> BoxPx:
         """The ideal (unclipped) box of a person standing at (x_m, y_m) in the robot frame.
 
-        Rows: head and feet. Columns: the mid-height point ± half the shoulder width
+        Rows: head and feet. Columns: the mid-height point ± half the box width
         at that depth. Use :meth:`clip` for what a detector would report.
         """
         if not person_height_m > 0.0:
@@ -152,12 +158,12 @@ class RearCamera:
     def _cut(self, box: BoxPx) -> tuple[bool, bool, bool, bool]:
         """(left, top, right, bottom): which box edges lie on the image border."""
         m = BORDER_MARGIN_PX
-        return (
-            box.x1_px <= m,
-            box.y1_px <= m,
-            box.x2_px >= self.width_px - m,
-            box.y2_px >= self.height_px - m,
-        )
+        top, bottom = box.y1_px <= m, box.y2_px >= self.height_px - m
+        if not (top and bottom) and box.height_px < SQUAT_ASPECT * box.width_px:
+            near = NEAR_BORDER_FRACTION * self.height_px
+            top = top or box.y1_px <= near
+            bottom = bottom or box.y2_px >= self.height_px - near
+        return (box.x1_px <= m, top, box.x2_px >= self.width_px - m, bottom)
 
     def range_from_box(self, box: BoxPx, person_height_m: float) -> RangeEstimate:
         """Depth behind the camera (metres along -x), choosing the methods the box allows."""
@@ -210,7 +216,7 @@ class RearCamera:
         depth = (zc + math.sin(self.pitch_rad) * rz_mid) / math.cos(self.pitch_rad)
         if not depth > 0.0:
             raise GeometryError(f"box {_fmt(box)} is too wide for a person in front of the camera")
-        return RangeEstimate(depth, 0.3 * depth, "width")  # shoulders vary by ~30 %
+        return RangeEstimate(depth, 0.3 * depth, "width")  # widths vary by ~30 %
 
     def _k(self, box: BoxPx, depth_m: float, person_height_m: float) -> float:
         """Zc of the person's mid-height point per metre of depth: k = cos θ - sin θ r_z/a.
