@@ -20,11 +20,15 @@ tracker's predicted box P for this frame:
     motion_i = |c_i - c_P| / h_P + |log(h_i / h_P)|          (centre offset in body heights)
     a_i      = min over the gallery of |e_i - g|            (gallery: reference + recent)
     cost_i   = a_i + motion_weight * motion_i,   only for a_i < threshold, motion_i <= gate
+                                                  and h_i / h_P within 1/height_gate..height_gate
 
-The subject is the cheapest candidate. Its embedding joins the gallery (FIFO of
-``gallery_size``, the enrolment reference is never evicted) only when the match is
-confident: a_i well under the threshold, still near the original reference, near the
-prediction, clearly nearer than anyone else, and not too soon after the last addition.
+The subject is the cheapest candidate; without a prediction (before the track starts,
+or once it is lost) it is the one with the smallest a_i under the threshold, so the
+recent views re-find an escortee whose look has drifted from the enrolment. Its
+embedding joins the gallery (FIFO of ``gallery_size``, the enrolment reference is never
+evicted) only when the match is confident: a_i well under the threshold, still near the
+original reference, near the prediction, clearly nearer than anyone else, and not too
+soon after the last addition.
 A far-away person never enters the gallery: the motion gate rules them out first.
 """
 
@@ -67,6 +71,10 @@ class PipelineConfig:
     gallery_size: int = 8  # recent confident embeddings kept beside the reference
     motion_weight: float = 0.5  # cost (L2 units) of one body height of centre offset
     motion_gate: float = 1.5  # offset (body heights) beyond which a person is not the subject
+    # A box this many times shorter or taller than the predicted one is not the subject:
+    # a part of the escortee's body (a torso boxed alone when they are too close to be
+    # boxed whole), or someone at another range.
+    height_gate: float = 1.8
     confident_fraction: float = 0.6  # gallery update: a_i under this fraction of threshold
     confident_margin: float = 0.3  # ... and everyone else at least this much farther
     confident_motion: float = 0.5  # ... and within this many body heights of the prediction
@@ -94,6 +102,8 @@ class PipelineConfig:
         for name in ("motion_weight", "motion_gate", "confident_margin", "confident_motion"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)}: must be >= 0")
+        if not self.height_gate > 1.0:
+            raise ValueError(f"height_gate = {self.height_gate}: must be > 1 (a ratio)")
 
     @classmethod
     def from_config(cls, perception: Any, **overrides: Any) -> PipelineConfig:
@@ -204,6 +214,17 @@ def motion_costs(boxes_px: torch.Tensor, predicted: BoxPx) -> torch.Tensor:
     centres = 0.5 * (boxes_px[:, :2] + boxes_px[:, 2:])  # [N, 2]
     heights = (boxes_px[:, 3] - boxes_px[:, 1]).clamp(min=1.0)
     return (centres - centre).norm(dim=-1) / h_pred + (heights / h_pred).log().abs()
+
+
+def gated_motion_costs(
+    boxes_px: torch.Tensor, predicted: BoxPx, height_gate: float
+) -> torch.Tensor:
+    """motion_costs, infinite (never the subject) where a box's height is off the
+    predicted one's by more than the factor ``height_gate``."""
+    heights = (boxes_px[:, 3] - boxes_px[:, 1]).clamp(min=1.0)
+    off = (heights / max(predicted.height_px, 1.0)).log().abs()
+    motion = motion_costs(boxes_px, predicted)
+    return torch.where(off > math.log(height_gate), torch.inf, motion)
 
 
 @dataclass(frozen=True)
@@ -492,7 +513,11 @@ class EscortPerception:
             torch.autocast("cpu", torch.bfloat16, self.config.precision == "bf16"),
         ):
             out = parts.backbone(normalise_pixels(rgb01))
-            dense = parts.dense_head(out.patch_tokens) if parts.dense_head is not None else None
+            dense = (
+                parts.dense_head(out.patch_tokens, out.fine_features)
+                if parts.dense_head is not None
+                else None
+            )
         out.patch_tokens = out.patch_tokens.float()
         out.det_tokens, out.logits = out.det_tokens.float(), out.logits.float()
         out.pred_boxes = out.pred_boxes.float()
@@ -534,10 +559,15 @@ class EscortPerception:
             return SubjectChoice(None, torch.zeros(0))
         emb = self._embed(vectors)
         reference_d = self.gallery.reference_distances(emb)
-        gated = self.config.use_motion_gate and predicted_box is not None
-        if not gated or predicted_box is None or not predicted_box.is_finite():
+        if not self.config.use_motion_gate:
             return choose_paper(reference_d, self.threshold)
-        motion = motion_costs(boxes_px, predicted_box)
+        if predicted_box is None or not predicted_box.is_finite():
+            # No prediction (not tracking yet, or the track was lost): the nearest under
+            # the threshold to any gallery view. The recent views are what re-finds an
+            # escortee whose appearance has drifted from the enrolment (light, pose,
+            # range); they joined the gallery only as confident, motion-consistent matches.
+            return choose_paper(self.gallery.gallery_distances(emb), self.threshold)
+        motion = gated_motion_costs(boxes_px, predicted_box, self.config.height_gate)
         choice = choose_gated(
             self.gallery.gallery_distances(emb), reference_d, motion, self.threshold, self.config
         )

@@ -43,7 +43,7 @@ class FixedPeople(DensePersonHead):
         super().__init__(DenseHeadSpec(in_size=TINY.hidden_size, patch_size=TINY.patch_size))
         self.cells = cells  # (row, column, half size in cells)
 
-    def forward(self, patch_tokens: torch.Tensor) -> DenseOutput:
+    def forward(self, patch_tokens: torch.Tensor, fine: torch.Tensor | None = None) -> DenseOutput:
         b, gh, gw, _ = patch_tokens.shape
         heat = torch.full((b, 1, 2 * gh, 2 * gw), -10.0)
         ltrb = torch.ones(b, 4, 2 * gh, 2 * gw)
@@ -402,3 +402,24 @@ def test_the_thread_setting_also_holds_opencv_to_it() -> None:
     finally:
         cv2.setNumThreads(before_cv)
         torch.set_num_threads(before_torch)
+
+
+def test_gated_rule_does_not_take_a_part_of_the_escortee_for_them() -> None:
+    """Too close to be boxed whole, the escortee may be found only as a torso box inside
+    the predicted box: half its height, and no measurement of them."""
+    from escort_robot.perception.pipeline import gated_motion_costs
+
+    config = PipelineConfig()
+    predicted = BoxPx(100.0, 0.0, 260.0, 360.0)
+    boxes = torch.tensor([[150.0, 80.0, 220.0, 250.0], [105.0, 5.0, 255.0, 355.0]])
+    appearance = torch.tensor([0.4, 0.5])  # the torso even looks a little more like them
+    motion = gated_motion_costs(boxes, predicted, config.height_gate)
+    assert bool(torch.isinf(motion[0])) and float(motion[1]) < 0.1
+    assert choose_gated(appearance, appearance, motion, 2.0, config).index == 1
+    part_only = choose_gated(appearance[:1], appearance[:1], motion[:1], 2.0, config)
+    assert part_only.index is None
+    # Without the height gate (ungated motion) the torso would have been taken.
+    ungated = motion_costs(boxes[:1], predicted)
+    assert choose_gated(appearance[:1], appearance[:1], ungated, 2.0, config).index == 0
+    with pytest.raises(ValueError, match="height_gate"):
+        PipelineConfig(height_gate=1.0)
