@@ -335,7 +335,9 @@ class EscortStateMachine:
             self._unseen_since_s = t if self._unseen_since_s is not None else None
             self._moving_since_s = t if self._moving_since_s is not None else None
             self._seen_since_s = t if self._seen_since_s is not None else None
-        if came_from is Mode.ACQUIRING and to in _MOVING:
+        if to in _MOVING and (came_from is Mode.ACQUIRING or trigger is Trigger.REACQUIRED):
+            # Setting off with an escortee who stood still (at START, or behind the
+            # halted robot): they need a moment to walk, the action window to forget.
             self._stop_grace_until_s = t + self._cfg.stop_detection.start_grace_s
         if to is Mode.ACQUIRING:
             self._acquire_t0_s = t

@@ -73,7 +73,7 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.HALTED,
         _T.STOPPED,
         "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s` "
-        "(not before `stop_detection.start_grace_s` after setting off)",
+        "(not before `stop_detection.start_grace_s` after setting off or re-acquiring)",
     ),
     Rule(_M.ESCORTING, _M.HALTED, _T.UNSEEN, "escortee not seen for `unseen_grace_s`"),
     Rule(_M.ESCORTING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),
@@ -89,7 +89,7 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.HALTED,
         _T.STOPPED,
         "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s` "
-        "(not before `stop_detection.start_grace_s` after setting off)",
+        "(not before `stop_detection.start_grace_s` after setting off or re-acquiring)",
     ),
     Rule(_M.SLOWING, _M.HALTED, _T.UNSEEN, "escortee not seen for `unseen_grace_s`"),
     Rule(_M.SLOWING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),

@@ -19,7 +19,7 @@ escort:
     hold_s: 0.5                # ... held this long before halting
     resume_probability: 0.6    # smoothed P(following)+P(lagging) that counts as moving
     resume_hold_s: 0.5
-    start_grace_s: 2.0         # no stop detection this long after setting off
+    start_grace_s: 2.0         # no stop detection this long after setting off or re-acquiring
   prompt:
     text: "Please follow me."
     lost_text: "I can't see you. Please step behind me."

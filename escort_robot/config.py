@@ -67,8 +67,9 @@ class StopDetectionConfig(_Section):
         2.0,
         ge=0.0,
         le=10.0,
-        description="no stop detection this long after setting off: the escortee was "
-        "standing at the start and the action window still remembers it",
+        description="no stop detection this long after setting off or re-acquiring: the "
+        "escortee was standing (at the start, or behind the halted robot) and the action "
+        "window still remembers it",
     )
 
 

@@ -451,6 +451,20 @@ def test_stop_is_counted_from_the_start_of_the_escort() -> None:
     assert halt.stamp_s == pytest.approx(start_s + sd.start_grace_s, abs=1e-9)
 
 
+def test_setting_off_again_after_a_reacquisition_gets_the_start_grace() -> None:
+    """Seen again standing behind the halted robot: the robot sets off, and a stop is
+    only counted once the escortee had start_grace_s to walk (the action window still
+    remembers them standing); an escortee who does not walk is halted for after it."""
+    rig = drive_to(Mode.HALTED)
+    dec = _reacquire(rig)
+    assert dec.transition is not None and "seen again" in dec.transition.reason
+    set_off_s = dec.stamp_s
+    halt = rig.until(stopped(1.5))
+    assert halt.mode is Mode.HALTED and "stopped" in halt.reason
+    sd = rig.cfg.stop_detection
+    assert halt.stamp_s == pytest.approx(set_off_s + sd.start_grace_s, abs=DT_S + 1e-9)
+
+
 def test_without_start_grace_a_standing_escortee_halts_after_hold() -> None:
     cfg = EscortConfig(stop_detection=StopDetectionConfig(start_grace_s=0.0))
     rig = drive_to(Mode.ACQUIRING, cfg)
