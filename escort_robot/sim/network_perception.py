@@ -4,8 +4,8 @@ The reference is captured on the first frame where the escortee is visible, from
 their ground-truth box (the operator pointing at the escortee at START). Boxes come
 back in render pixels and are scaled to the robot camera's pixel frame, which the
 tracker's intrinsics describe. Each detection is matched to the frame's labels by box
-overlap only to *score* the run (identity switches); perception never sees labels
-after enrolment.
+overlap only to *score* the run (identity switches, :func:`label_identity`); perception
+never sees labels after enrolment.
 """
 
 from __future__ import annotations
@@ -27,6 +27,36 @@ def _iou(a: BoxPx, b: BoxPx) -> float:
     inter = ix * iy
     union = a.width_px * a.height_px + b.width_px * b.height_px - inter
     return inter / union if union > 0 else 0.0
+
+
+def _inside_fraction(d: BoxPx, p: BoxPx) -> float:
+    """Share of box d's area that lies inside box p."""
+    ix = max(0.0, min(d.x2_px, p.x2_px) - max(d.x1_px, p.x1_px))
+    iy = max(0.0, min(d.y2_px, p.y2_px) - max(d.y1_px, p.y1_px))
+    area = d.width_px * d.height_px
+    return ix * iy / area if area > 0 else 0.0
+
+
+MATCH_IOU = 0.3  # a detection overlapping a person's visible box this much is that person
+PART_INSIDE = 0.8  # ... else one lying this much inside a single person's box is a part of them
+
+
+def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:
+    """Whose detection ``box`` is (render pixels), for scoring only; None: nobody's.
+
+    The person whose visible box it overlaps best, at IoU >= MATCH_IOU; failing that,
+    the one person whose visible box holds at least PART_INSIDE of it (a part of a
+    body, such as the torso of an escortee too close for the whole of them to be
+    boxed); otherwise nobody (a phantom, or a box across several people).
+    """
+    visible = [p for p in labels.people if p.box is not None]
+    best = max(visible, key=lambda p: _iou(box, p.box), default=None)  # type: ignore[arg-type]
+    if best is not None and best.box is not None and _iou(box, best.box) >= MATCH_IOU:
+        return best.identity
+    holders = [
+        p for p in visible if p.box is not None and _inside_fraction(box, p.box) >= PART_INSIDE
+    ]
+    return holders[0].identity if len(holders) == 1 else None
 
 
 def _scaled(box: BoxPx, s: float) -> BoxPx:
@@ -62,13 +92,9 @@ class NetworkFramePerception:
         obs = self.perception.process(
             image_bgr, stamp_s, frame_index, predicted_box=predicted, ego_speed_mps=ego_speed_mps
         )
-        visible = [p for p in labels.people if p.box is not None]
 
         def identify(d: PersonDetection) -> PersonDetection:
-            best = max(visible, key=lambda p: _iou(d.box, p.box), default=None)  # type: ignore[arg-type]
-            identity = None
-            if best is not None and best.box is not None and _iou(d.box, best.box) >= 0.3:
-                identity = best.identity
+            identity = label_identity(d.box, labels)
             return PersonDetection(_scaled(d.box, scale), d.score, d.reid_distance, identity)
 
         people = tuple(identify(d) for d in obs.people)

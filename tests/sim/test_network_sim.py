@@ -123,3 +123,20 @@ def test_bench_runtime_runs_a_model_folder_end_to_end(
     assert main([*args[:-4], "--model", str(bad), "--seconds", "1"]) == 2
     assert "backbone.safetensors" in capsys.readouterr().err
     assert main([*args[:-4], "--threads", "1"]) == 2  # --threads without --model
+
+
+def test_scoring_attributes_a_box_to_the_person_whose_body_it_lies_on() -> None:
+    from escort_robot.sim.labels import FrameLabels, PersonLabel
+    from escort_robot.sim.network_perception import label_identity
+    from escort_robot.types import Action, BoxPx
+
+    near = PersonLabel(1, BoxPx(140, 0, 230, 180), 0.6, 1.3, True)  # head and feet cut
+    far = PersonLabel(2, BoxPx(40, 60, 70, 140), 1.0, 6.0, False)
+    labels = FrameLabels(0.0, Action.FOLLOWING, 1.3, near, (near, far))
+    assert label_identity(BoxPx(142, 2, 228, 178), labels) == 1  # the whole escortee
+    assert label_identity(BoxPx(41, 62, 69, 139), labels) == 2
+    # The torso of the escortee, boxed alone: IoU 0.2 with their box, but on their body.
+    assert label_identity(BoxPx(180, 40, 215, 125), labels) == 1
+    # A box on nobody, and one straddling both people, belong to no one.
+    assert label_identity(BoxPx(260, 20, 300, 120), labels) is None
+    assert label_identity(BoxPx(60, 40, 160, 160), labels) is None
