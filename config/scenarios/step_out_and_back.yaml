@@ -1,4 +1,4 @@
-# The escortee steps out of the camera's view, then comes back.
+# The escortee steps out of the camera's view (walks alongside the robot), then comes back.
 description: Escortee steps out of view and back; the robot halts, prompts, re-acquires.
 venue: mall
 world: {kind: mall, seed: 7, route_length_m: 50}
@@ -6,7 +6,7 @@ escortee:
   identity: 910007
   script:
     - {kind: follow, duration_s: 10}
-    - {kind: step_aside, duration_s: 6, side: left}
+    - {kind: step_aside, duration_s: 6, side: left, beside: true}
     - {kind: rejoin, duration_s: 6}
     - {kind: follow, duration_s: 60}
 crowd: {count: 5, lookalikes: 0, crossing_fraction: 0.2, seed: 7}

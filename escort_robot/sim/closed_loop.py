@@ -175,7 +175,7 @@ def build_world(scenario: Scenario) -> World:
     esc = scenario.escortee
     script = EscortScript(
         segments=tuple(
-            Segment(s.kind, s.duration_s, speed_factor=s.speed_factor, side=s.side)
+            Segment(s.kind, s.duration_s, speed_factor=s.speed_factor, side=s.side, beside=s.beside)
             for s in esc.script
         ),
         follow_gap_m=esc.follow_gap_m,

@@ -18,7 +18,7 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
         - {kind: follow, duration_s: 8}
         - {kind: lag, duration_s: 6, speed_factor: 0.4}
         - {kind: stop, duration_s: 10}
-        - {kind: step_aside, duration_s: 5, side: left}
+        - {kind: step_aside, duration_s: 5, side: left}   # beside: true walks alongside
         - {kind: rejoin, duration_s: 4}
     crowd: {count: 8, lookalikes: 1, crossing_fraction: 0.3, seed: 3}
     perception:                       # oracle: labels through configurable noise
@@ -63,6 +63,7 @@ class SegmentSpec(_Strict):
     duration_s: float = Field(gt=0.0, le=3600.0)
     speed_factor: float = Field(0.5, ge=0.05, le=1.0)
     side: Literal["left", "right"] = "left"
+    beside: bool = False  # step_aside: walk alongside the robot, out of the camera's view
 
 
 class EscorteeSpec(_Strict):

@@ -11,7 +11,8 @@ The escortee's script is a list of timed segments, counted from the world's star
   the gap grows past 2 m while the robot keeps going;
 - ``stop``: stand still (facing the robot);
 - ``step_aside``: walk sideways (``side`` of the route) to leave the camera's view,
-  then stand there;
+  then stand there; with ``beside`` set, keep level with the robot instead (walk
+  alongside it), so a robot that moves on does not bring them back into view;
 - ``rejoin``: walk briskly back to the follow position.
 
 After the last segment the escortee keeps following. ``escortee_appearance`` overrides
@@ -54,6 +55,7 @@ class Segment:
     duration_s: float
     speed_factor: float = 0.5  # lag: fraction of the escortee's own walking speed
     side: str = "left"  # step_aside: "left" or "right" of the direction of travel
+    beside: bool = False  # step_aside: keep level with the robot rather than stand
 
     def __post_init__(self) -> None:
         if self.kind not in SEGMENT_KINDS:
@@ -233,6 +235,8 @@ class World:
             vx_des = vy_des = 0.0
             accel = 2.5  # people stop within a step
         elif kind == "step_aside":
+            if seg is not None and seg.beside:
+                mem.anchor_s_m = max(mem.anchor_s_m, self._robot_s - 0.2)
             tx, ty = self.route.offset_point(mem.anchor_s_m, mem.aside_lateral_m)
             vx_des, vy_des = _capped(1.5 * (tx - e.x), 1.5 * (ty - e.y), 0.9)
             if math.hypot(tx - e.x, ty - e.y) < 0.15:
