@@ -2,6 +2,7 @@
 
     escort-robot dataset render --out DIR --sequences N --seed S [--size WxH]
                                 [--frames-per-sequence N] [--fps F] [--quality Q]
+                                [--splits train,dev,test]
 
 The format is documented in docs/dataset-format.md (escort_robot.sim.dataset_format).
 """
@@ -67,6 +68,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     render.add_argument(
         "--quality", type=int, default=90, metavar="Q", help="JPEG quality 1-100 (default 90)"
     )
+    render.add_argument(
+        "--splits",
+        default=None,
+        metavar="LIST",
+        help=(
+            "render only these splits, comma-separated (e.g. test); each sequence is "
+            "the same as in a full render (default: all)"
+        ),
+    )
     render.add_argument("--no-progress", action="store_true", help="no progress bar")
     render.set_defaults(func=run_render)
 
@@ -85,6 +95,14 @@ def run_render(args: argparse.Namespace) -> int:
         raise UsageError(f"--quality must be between 1 and 100 (got {args.quality})")
     if not 1.0 <= args.fps <= 240.0:
         raise UsageError(f"--fps must be between 1 and 240 (got {args.fps})")
+    splits = None
+    if args.splits is not None:
+        splits = tuple(s.strip() for s in args.splits.split(",") if s.strip())
+        bad = [s for s in splits if s not in ("train", "dev", "test")]
+        if bad or not splits:
+            raise UsageError(
+                f"--splits must list train, dev and/or test, comma-separated (got {args.splits!r})"
+            )
     out: Path = args.out
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"--out {out} already exists and is not an empty folder")
@@ -97,6 +115,7 @@ def run_render(args: argparse.Namespace) -> int:
         fps=args.fps,
         progress=not args.no_progress,
         jpeg_quality=args.quality,
+        splits=splits,
     )
     manifest = read_manifest(out)
     counts = ", ".join(f"{s} {len(v)}" for s, v in manifest.splits.items())

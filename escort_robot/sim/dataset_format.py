@@ -375,10 +375,20 @@ def render_dataset(
     progress: bool = True,
     jpeg_quality: int = 90,
     camera: PinholeCamera | None = None,
+    splits: tuple[str, ...] | None = None,
 ) -> Path:
     """Render a synthetic dataset in this format (see dataset_writer.render_dataset)."""
     from escort_robot.sim.dataset_writer import render_dataset as _render
 
     return _render(
-        out_dir, sequences, seed, size_wh, frames_per_sequence, fps, progress, jpeg_quality, camera
+        out_dir,
+        sequences,
+        seed,
+        size_wh,
+        frames_per_sequence,
+        fps,
+        progress,
+        jpeg_quality,
+        camera,
+        splits,
     )

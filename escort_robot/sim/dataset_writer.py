@@ -109,9 +109,13 @@ def render_dataset(
     progress: bool = True,
     jpeg_quality: int = 90,
     camera: PinholeCamera | None = None,
+    splits: tuple[str, ...] | None = None,
 ) -> Path:
     """Render ``sequences`` sequences into ``out_dir``; return the manifest's path.
 
+    ``splits`` (default all) renders only the sequences of those splits, each one
+    identical to the same sequence of a full render (same name, frames and labels):
+    a test split can be re-rendered for evaluation without the training set.
     ``out_dir`` must not exist or be empty. The manifest is written last, so an
     interrupted run leaves a folder the reader rejects rather than a short dataset.
     """
@@ -124,12 +128,18 @@ def render_dataset(
         raise ValueError(f"jpeg_quality must be in [1, 100], got {jpeg_quality}")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise FileExistsError(f"{out} already exists and is not an empty folder")
+    if splits is not None:
+        unknown = sorted(set(splits) - set(SPLITS))
+        if unknown or not splits:
+            raise ValueError(f"splits must be a non-empty subset of {list(SPLITS)}, got {splits}")
     cam = (camera or PinholeCamera()).scaled(*size_wh)
     plan = plan_dataset(sequences, seed, frames_per_sequence, fps)
+    if splits is not None:
+        plan = [item for item in plan if item.split in splits]
     out.mkdir(parents=True, exist_ok=True)
     entries: list[SequenceEntry] = []
     bar = tqdm(
-        total=sequences * frames_per_sequence, unit="frame", desc="rendering", disable=not progress
+        total=len(plan) * frames_per_sequence, unit="frame", desc="rendering", disable=not progress
     )
     encode = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
     with bar:

@@ -119,6 +119,33 @@ def test_same_seed_gives_byte_identical_jpegs(tmp_path: Path, dataset: Path) -> 
     assert (again / name).read_bytes() == (dataset / name).read_bytes()
 
 
+def test_rendering_only_the_test_split_gives_the_same_test_sequences(
+    tmp_path: Path, dataset: Path
+) -> None:
+    only = tmp_path / "only_test"
+    render_dataset(
+        only,
+        sequences=3,
+        seed=9,
+        size_wh=SIZE,
+        frames_per_sequence=FRAMES,
+        progress=False,
+        splits=("test",),
+    )
+    manifest, full = read_manifest(only), read_manifest(dataset)
+    assert manifest.splits["train"] == [] and manifest.splits["dev"] == []
+    assert manifest.splits["test"] == full.splits["test"]
+    (name,) = manifest.splits["test"]
+    assert (only / name / "annotations.json").read_bytes() == (
+        dataset / name / "annotations.json"
+    ).read_bytes()
+    for jpg in sorted((dataset / name / "frames").glob("*.jpg")):
+        assert (only / jpg.relative_to(dataset)).read_bytes() == jpg.read_bytes()
+    assert not (only / full.splits["train"][0]).exists()
+    with pytest.raises(ValueError, match="splits must be"):
+        render_dataset(tmp_path / "bad", sequences=3, seed=9, splits=("validation",))
+
+
 def _copy(dataset: Path, tmp_path: Path) -> Path:
     root = tmp_path / "copy"
     shutil.copytree(dataset, root)
