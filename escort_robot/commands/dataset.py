@@ -2,7 +2,7 @@
 
     escort-robot dataset render --out DIR --sequences N --seed S [--size WxH]
                                 [--frames-per-sequence N] [--fps F] [--quality Q]
-                                [--splits train,dev,test]
+                                [--splits train,dev,test] [--max-per-split N]
 
 The format is documented in docs/dataset-format.md (escort_robot.sim.dataset_format).
 """
@@ -77,6 +77,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
             "the same as in a full render (default: all)"
         ),
     )
+    render.add_argument(
+        "--max-per-split",
+        type=int,
+        default=None,
+        metavar="N",
+        help="render only the first N sequences of each split (same as in a full render)",
+    )
     render.add_argument("--no-progress", action="store_true", help="no progress bar")
     render.set_defaults(func=run_render)
 
@@ -103,6 +110,8 @@ def run_render(args: argparse.Namespace) -> int:
             raise UsageError(
                 f"--splits must list train, dev and/or test, comma-separated (got {args.splits!r})"
             )
+    if args.max_per_split is not None and args.max_per_split < 1:
+        raise UsageError(f"--max-per-split must be at least 1 (got {args.max_per_split})")
     out: Path = args.out
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"--out {out} already exists and is not an empty folder")
@@ -116,6 +125,7 @@ def run_render(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         jpeg_quality=args.quality,
         splits=splits,
+        max_per_split=args.max_per_split,
     )
     manifest = read_manifest(out)
     counts = ", ".join(f"{s} {len(v)}" for s, v in manifest.splits.items())

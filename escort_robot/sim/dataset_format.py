@@ -376,6 +376,7 @@ def render_dataset(
     jpeg_quality: int = 90,
     camera: PinholeCamera | None = None,
     splits: tuple[str, ...] | None = None,
+    max_per_split: int | None = None,
 ) -> Path:
     """Render a synthetic dataset in this format (see dataset_writer.render_dataset)."""
     from escort_robot.sim.dataset_writer import render_dataset as _render
@@ -391,4 +392,5 @@ def render_dataset(
         jpeg_quality,
         camera,
         splits,
+        max_per_split,
     )

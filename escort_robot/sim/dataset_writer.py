@@ -110,12 +110,14 @@ def render_dataset(
     jpeg_quality: int = 90,
     camera: PinholeCamera | None = None,
     splits: tuple[str, ...] | None = None,
+    max_per_split: int | None = None,
 ) -> Path:
     """Render ``sequences`` sequences into ``out_dir``; return the manifest's path.
 
     ``splits`` (default all) renders only the sequences of those splits, each one
     identical to the same sequence of a full render (same name, frames and labels):
     a test split can be re-rendered for evaluation without the training set.
+    ``max_per_split`` keeps only the first that many sequences of each split.
     ``out_dir`` must not exist or be empty. The manifest is written last, so an
     interrupted run leaves a folder the reader rejects rather than a short dataset.
     """
@@ -132,10 +134,19 @@ def render_dataset(
         unknown = sorted(set(splits) - set(SPLITS))
         if unknown or not splits:
             raise ValueError(f"splits must be a non-empty subset of {list(SPLITS)}, got {splits}")
+    if max_per_split is not None and max_per_split < 1:
+        raise ValueError(f"max_per_split must be at least 1, got {max_per_split}")
     cam = (camera or PinholeCamera()).scaled(*size_wh)
     plan = plan_dataset(sequences, seed, frames_per_sequence, fps)
     if splits is not None:
         plan = [item for item in plan if item.split in splits]
+    if max_per_split is not None:
+        keep = {
+            item.name
+            for split in SPLITS
+            for item in [p for p in plan if p.split == split][:max_per_split]
+        }
+        plan = [item for item in plan if item.name in keep]
     out.mkdir(parents=True, exist_ok=True)
     entries: list[SequenceEntry] = []
     bar = tqdm(

@@ -20,6 +20,7 @@ from escort_robot.sim.dataset_format import (
     render_dataset,
     split_counts,
 )
+from escort_robot.sim.dataset_writer import plan_dataset
 from escort_robot.sim.identity import split_of
 from escort_robot.sim.torch_datasets import (
     EscortFrames,
@@ -144,6 +145,24 @@ def test_rendering_only_the_test_split_gives_the_same_test_sequences(
     assert not (only / full.splits["train"][0]).exists()
     with pytest.raises(ValueError, match="splits must be"):
         render_dataset(tmp_path / "bad", sequences=3, seed=9, splits=("validation",))
+
+
+def test_max_per_split_keeps_the_first_sequences_of_each_split(tmp_path: Path) -> None:
+    root = tmp_path / "first"
+    render_dataset(
+        root,
+        sequences=6,
+        seed=9,
+        size_wh=SIZE,
+        frames_per_sequence=2,
+        progress=False,
+        max_per_split=1,
+    )
+    plan = plan_dataset(6, 9, 2, 30.0)  # train 4, dev 1, test 1
+    first = {s: next(p.name for p in plan if p.split == s) for s in ("train", "dev", "test")}
+    manifest = read_manifest(root)
+    assert manifest.splits == {s: [name] for s, name in first.items()}
+    assert len(list(root.glob("seq_*"))) == 3
 
 
 def _copy(dataset: Path, tmp_path: Path) -> Path:
