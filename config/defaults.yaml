@@ -52,8 +52,10 @@ perception:
   gallery_size: 8
   use_motion_gate: true
   min_person_score: 0.3        # detector score from which a box is a person
-  backend: torch               # torch | onnx | onnx-int8 (the model folder's ONNX files)
-  precision: bf16              # torch backend: fp32 | bf16 autocast
+  backend: auto                # auto | torch | onnx | onnx-int8 (the model folder's ONNX files);
+                               # auto: torch on a CPU with native bf16 (AVX512-BF16/AMX),
+                               # else onnx-int8 (bf16 is emulated there, several times slower)
+  precision: auto              # torch backend: auto | fp32 | bf16 autocast (auto: bf16 if native)
   threads: 1                   # torch / ORT / OpenCV threads; 1 is fastest end to end on 2
                                # cores beside the capture and control threads; null: all
   max_people: 20               # people per frame given person vectors (best scores first)

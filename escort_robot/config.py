@@ -164,10 +164,14 @@ class PerceptionConfig(_Section):
     min_person_score: float = Field(
         0.3, gt=0.0, lt=1.0, description="detector score from which a box is a person"
     )
-    backend: Literal["torch", "onnx", "onnx-int8"] = Field(
-        "torch", description="inference engine (onnx*: the model folder's ONNX files)"
+    backend: Literal["auto", "torch", "onnx", "onnx-int8"] = Field(
+        "auto",
+        description="inference engine (onnx*: the model folder's ONNX files); auto: torch "
+        "where the CPU has native bf16, else onnx-int8 when the model has it",
     )
-    precision: Literal["fp32", "bf16"] = Field("bf16", description="torch backend autocast")
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        "auto", description="torch backend autocast; auto: bf16 where the CPU has it natively"
+    )
     threads: int | None = Field(
         None, ge=1, le=64, description="torch / ONNX Runtime / OpenCV threads; null: all"
     )

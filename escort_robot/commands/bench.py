@@ -68,8 +68,12 @@ def register(sub: Any) -> None:
         help="model folder, or 'default' for the shipped one (default: random weights of the "
         "default spec)",
     )
-    perception.add_argument("--backend", default="torch", choices=("torch", "onnx", "onnx-int8"))
-    perception.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    perception.add_argument(
+        "--backend", default="auto", choices=("auto", "torch", "onnx", "onnx-int8")
+    )
+    perception.add_argument(
+        "--precision", default="auto", choices=("auto", "fp32", "bf16"), help="torch backend"
+    )
     perception.add_argument("--threads", type=int, default=2, help="torch / ORT threads")
     perception.add_argument("--frames", type=int, default=100, help="timed frames (configured)")
     perception.set_defaults(func=run_perception)
@@ -93,8 +97,12 @@ def register(sub: Any) -> None:
         "--model",
         help="run this EscortE model folder ('default': the shipped one) instead of the stand-in",
     )
-    runtime.add_argument("--backend", choices=("torch", "onnx", "onnx-int8"), help="with --model")
-    runtime.add_argument("--precision", choices=("fp32", "bf16"), help="with --model, torch")
+    runtime.add_argument(
+        "--backend", choices=("auto", "torch", "onnx", "onnx-int8"), help="with --model"
+    )
+    runtime.add_argument(
+        "--precision", choices=("auto", "fp32", "bf16"), help="with --model, torch"
+    )
     runtime.add_argument("--threads", type=int, help="with --model: torch / ORT threads")
     runtime.set_defaults(func=run_runtime)
 

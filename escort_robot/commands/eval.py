@@ -1,7 +1,7 @@
 """`escort-robot eval`: EscortE and its baselines on a labelled split, one JSON table.
 
     escort-robot eval --data DIR --model DIR --json OUT [--plots DIR] [--split test]
-                      [--backend torch|onnx|onnx-int8] [--precision fp32|bf16]
+                      [--backend auto|torch|onnx|onnx-int8] [--precision auto|fp32|bf16]
                       [--threads N] [--boxes detected|truth] [--gru PATH | --gru-steps N]
 
 Metrics and methods: docs/evaluation.md.
@@ -30,8 +30,13 @@ def register(sub: Any) -> None:
     p.add_argument("--json", dest="json_out", type=Path, required=True, help="write results here")
     p.add_argument("--plots", type=Path, help="folder for the confusion-matrix PNG")
     p.add_argument("--split", default="test", choices=("train", "dev", "test"))
-    p.add_argument("--backend", default="torch", choices=("torch", "onnx", "onnx-int8"))
-    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16"), help="torch only")
+    p.add_argument("--backend", default="auto", choices=("auto", "torch", "onnx", "onnx-int8"))
+    p.add_argument(
+        "--precision",
+        default="auto",
+        choices=("auto", "fp32", "bf16"),
+        help="torch only (auto: bf16 where the CPU has it natively)",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch / ORT threads")
     p.add_argument(
         "--boxes",

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from escort_robot.perception.engine import INT8_GRAPHS, resolve_backend, resolve_precision
 from escort_robot.perception.export import ModelParts, random_parts, read_model_dir
 from escort_robot.perception.onnx_backend import export_onnx
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
@@ -146,14 +147,18 @@ def bench_two_stage(
 
 def bench_perception(
     model_dir: Path | None = None,
-    backend: str = "torch",
-    precision: str = "fp32",
+    backend: str = "auto",
+    precision: str = "auto",
     threads: int = 2,
     frames: int = 100,
 ) -> dict[str, Any]:
-    """All three measurements (module docstring); JSON-ready."""
+    """All three measurements (module docstring); JSON-ready. "auto" backend and
+    precision resolve as the robot's do (perception.engine); the ONNX graphs a backend
+    needs are exported when the model has none."""
     if frames < 1 or threads < 1:
         raise ValueError("frames and threads must be >= 1")
+    backend = resolve_backend(backend, INT8_GRAPHS)
+    precision = resolve_precision(precision)
     torch.set_num_threads(threads)
     parts = read_model_dir(model_dir) if model_dir is not None else random_parts()
     few = max(5, frames // 5)

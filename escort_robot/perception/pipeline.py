@@ -53,13 +53,16 @@ from escort_robot.perception.box_features import (
     person_vectors,
 )
 from escort_robot.perception.dense_head import decode_maps
+from escort_robot.perception.engine import (
+    BACKENDS,
+    PRECISIONS,
+    resolve_backend,
+    resolve_precision,
+)
 from escort_robot.perception.export import ModelParts, read_model_dir
 from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.yolos import YolosOutput, normalise_pixels
 from escort_robot.types import BoxPx, Observation, PersonDetection
-
-BACKENDS = ("torch", "onnx", "onnx-int8")
-PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass(frozen=True)
@@ -82,8 +85,8 @@ class PipelineConfig:
     gallery_every_frames: int = 10  # at most one gallery addition per this many frames
     action_min_valid_frames: int | None = None  # None: half the window (ActionStream)
     window_frames: int | None = None  # expected action window w; None: the model's
-    backend: str = "torch"  # torch | onnx | onnx-int8
-    precision: str = "fp32"  # torch backend: fp32 | bf16 (autocast)
+    backend: str = "torch"  # auto | torch | onnx | onnx-int8 (perception.engine)
+    precision: str = "fp32"  # torch backend: auto | fp32 | bf16 (autocast)
     threads: int | None = None  # torch / ORT / OpenCV threads; None: leave as is
 
     def __post_init__(self) -> None:
@@ -94,7 +97,7 @@ class PipelineConfig:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend {self.backend!r}: choose one of {', '.join(BACKENDS)}")
         if self.precision not in PRECISIONS:
-            raise ValueError(f"precision {self.precision!r}: choose fp32 or bf16")
+            raise ValueError(f"precision {self.precision!r}: choose auto, fp32 or bf16")
         if self.gallery_size < 1 or self.max_people < 1 or self.gallery_every_frames < 1:
             raise ValueError("gallery_size, max_people and gallery_every_frames must be >= 1")
         if self.threads is not None and self.threads < 1:
@@ -277,7 +280,15 @@ class EscortPerception:
         timer: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.parts = parts
-        self.config = config = config or PipelineConfig()
+        config = config or PipelineConfig()
+        # "auto" becomes what suits this CPU (perception.engine); config holds the choice.
+        backend = resolve_backend(config.backend, parts.onnx)
+        precision = config.precision
+        if backend == "torch":
+            precision = resolve_precision(precision)
+        elif precision == "auto":
+            precision = "fp32"  # the ONNX graphs have their own (fp32 or int8 weights)
+        self.config = config = replace(config, backend=backend, precision=precision)
         self.timer = timer  # measures latency only; never decides anything
         if config.threads is not None:
             torch.set_num_threads(config.threads)

@@ -36,6 +36,7 @@ from escort_robot.perception.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from escort_robot.perception.engine import cpu_has_native_bf16
 
 log = logging.getLogger(__name__)
 
@@ -138,7 +139,7 @@ def bf16_supported(device: torch.device) -> bool:
     if device.type == "cuda":
         return bool(torch.cuda.is_bf16_supported())
     if device.type == "cpu":
-        return bool(torch.cpu._is_avx512_bf16_supported())
+        return cpu_has_native_bf16()
     return False
 
 
