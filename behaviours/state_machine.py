@@ -17,6 +17,9 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   ``stamp_s - t_c >= X``. The count restarts whenever a transition is taken (except
   escorting ⇄ slowing), so a stop is only counted once the escort is under way.
 - stop: escortee seen and smoothed P(stopping) >= ``stop_detection.probability``.
+- left behind: escortee seen at a gap >= ``halt_gap_m``; held for ``stop_detection.hold_s``
+  while slowing it halts like a stop (same start grace), whatever the action head says;
+  that halt resumes only once they are moving and nearer than ``lag_gap_m``.
 - moving (resume): escortee seen, P(following) + P(lagging) >=
   ``stop_detection.resume_probability`` and not stopped by the rule above.
 - halt-and-prompt entered at ``t0``: prompt k (1-based) at ``t0 + (k-1) * interval_s``
@@ -98,6 +101,8 @@ def _check_config(cfg: EscortConfig) -> None:
     problems = []
     if not cfg.follow_gap_m < cfg.lag_gap_m:
         problems.append(f"escort.lag_gap_m ({cfg.lag_gap_m}) must exceed follow_gap_m")
+    if not cfg.lag_gap_m < cfg.halt_gap_m:
+        problems.append(f"escort.halt_gap_m ({cfg.halt_gap_m}) must exceed lag_gap_m")
     if not cfg.min_creep_speed_mps < cfg.cruise_speed_mps:
         problems.append(
             f"escort.min_creep_speed_mps ({cfg.min_creep_speed_mps}) must be below "
@@ -129,6 +134,7 @@ class EscortStateMachine:
         self._total_prompts = 0
         # "held" timers: the stamp since which each condition has been true, or None.
         self._stop_since_s: float | None = None
+        self._behind_since_s: float | None = None
         self._unseen_since_s: float | None = None
         self._moving_since_s: float | None = None
         self._seen_since_s: float | None = None
@@ -235,6 +241,13 @@ class EscortStateMachine:
             and t >= self._stop_grace_until_s - _EPS_S
         ):
             self._enter(Mode.HALTED, Trigger.STOPPED, "escortee stopped", t, subj)
+        elif (
+            self._mode is Mode.SLOWING  # a gap past halt_gap_m has already made it slow
+            and self._held(self._behind_since_s, cfg.stop_detection.hold_s, t)
+            and t >= self._stop_grace_until_s - _EPS_S
+        ):
+            reason = f"escortee left behind: gap {subj.gap_m:.1f} m"
+            self._enter(Mode.HALTED, Trigger.LEFT_BEHIND, reason, t, subj)
         elif self._mode is Mode.ESCORTING and subj.seen and self._lagging(subj):
             reason = f"escortee lagging: gap {subj.gap_m:.1f} m"
             self._enter(Mode.SLOWING, Trigger.LAGGING, reason, t, subj)
@@ -250,7 +263,10 @@ class EscortStateMachine:
         if inp.at_goal:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
             return
-        if self._held(self._moving_since_s, cfg.stop_detection.resume_hold_s, t):
+        # Left behind: walking is not enough, they must have closed in to the lag gap
+        # (else the robot would set off, leave them behind again, and halt: a loop).
+        near_enough = self._halt_trigger is not Trigger.LEFT_BEHIND or subj.gap_m < cfg.lag_gap_m
+        if near_enough and self._held(self._moving_since_s, cfg.stop_detection.resume_hold_s, t):
             if self._lagging(subj):
                 reason = f"escortee following again, lagging: gap {subj.gap_m:.1f} m"
                 self._enter(Mode.SLOWING, Trigger.RESUMED_LAGGING, reason, t, subj)
@@ -304,6 +320,8 @@ class EscortStateMachine:
         stopped = subj.seen and subj.p_stopping >= sd.probability
         moving = subj.seen and subj.p_moving >= sd.resume_probability and not stopped
         self._stop_since_s = _since(self._stop_since_s, stopped, t)
+        behind = subj.seen and subj.gap_m >= self._cfg.halt_gap_m
+        self._behind_since_s = _since(self._behind_since_s, behind, t)
         self._unseen_since_s = _since(self._unseen_since_s, not subj.seen, t)
         self._moving_since_s = _since(self._moving_since_s, moving, t)
         self._seen_since_s = _since(self._seen_since_s, subj.seen, t)
@@ -332,6 +350,7 @@ class EscortStateMachine:
         if not (came_from in _MOVING and to in _MOVING):
             # Durations count from the entry into the new mode (see module docstring).
             self._stop_since_s = t if self._stop_since_s is not None else None
+            self._behind_since_s = t if self._behind_since_s is not None else None
             self._unseen_since_s = t if self._unseen_since_s is not None else None
             self._moving_since_s = t if self._moving_since_s is not None else None
             self._seen_since_s = t if self._seen_since_s is not None else None
@@ -380,6 +399,8 @@ class EscortStateMachine:
         elif mode is Mode.HALTED:
             if not subj.seen:
                 state = "subject not seen"
+            elif self._halt_trigger is Trigger.LEFT_BEHIND and subj.gap_m >= cfg.lag_gap_m:
+                state = f"waiting for the escortee to close in: gap {subj.gap_m:.1f} m"
             elif self._moving_since_s is not None:
                 state = "escortee moving again"
             else:

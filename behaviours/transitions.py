@@ -27,6 +27,7 @@ class Trigger(enum.StrEnum):
     LAGGING = "lagging"
     FOLLOWING = "following"
     STOPPED = "stopped"
+    LEFT_BEHIND = "left_behind"
     UNSEEN = "unseen"
     AT_GOAL = "at_goal"
     RESUMED = "resumed"
@@ -90,6 +91,13 @@ TRANSITIONS: tuple[Rule, ...] = (
         _T.STOPPED,
         "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s` "
         "(not before `stop_detection.start_grace_s` after setting off or re-acquiring)",
+    ),
+    Rule(
+        _M.SLOWING,
+        _M.HALTED,
+        _T.LEFT_BEHIND,
+        "seen at gap >= `halt_gap_m` for `stop_detection.hold_s`, whatever the action "
+        "(same start grace as `stopped`)",
     ),
     Rule(_M.SLOWING, _M.HALTED, _T.UNSEEN, "escortee not seen for `unseen_grace_s`"),
     Rule(_M.SLOWING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),

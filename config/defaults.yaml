@@ -11,6 +11,7 @@ escort:
   min_creep_speed_mps: 0.25    # slowest non-zero speed while the escortee lags
   follow_gap_m: 2.0            # paper: following when the gap is under 2 m
   lag_gap_m: 3.5               # creep speed reached at this gap
+  halt_gap_m: 4.0              # this far behind (for stop_detection.hold_s): halt and prompt
   slowdown:
     law: linear                # linear | quadratic | sqrt (see escort_robot/config.py)
     exit_margin_m: 0.3         # hysteresis for leaving "slowing"

@@ -96,6 +96,14 @@ class EscortConfig(_Section):
     min_creep_speed_mps: float = Field(0.25, ge=0.0, le=1.0)
     follow_gap_m: float = Field(2.0, gt=0.3, le=10.0, description="paper's following gap")
     lag_gap_m: float = Field(3.5, gt=0.5, le=15.0, description="gap at which the robot creeps")
+    halt_gap_m: float = Field(
+        4.0,
+        gt=0.5,
+        le=20.0,
+        description="escortee this far behind for stop_detection.hold_s: halt and prompt, "
+        "whatever the action head says (a creeping robot only gets this far ahead of "
+        "someone slower than its creep speed)",
+    )
     slowdown: SlowdownConfig = SlowdownConfig()
     stop_detection: StopDetectionConfig = StopDetectionConfig()
     prompt: PromptConfig = PromptConfig()

@@ -212,6 +212,11 @@ CASES: dict[tuple[Mode, Mode, Trigger], Case] = {
         "following: gap 1.5 m",
     ),
     (M.SLOWING, M.HALTED, T.STOPPED): (None, lambda r: r.until(stopped(2.8)), "escortee stopped"),
+    (M.SLOWING, M.HALTED, T.LEFT_BEHIND): (
+        None,
+        lambda r: r.until(lagging(4.2)),
+        "escortee left behind: gap 4.2 m",
+    ),
     (M.SLOWING, M.HALTED, T.UNSEEN): (None, _unseen_now, "subject not seen"),
     (M.SLOWING, M.ARRIVED, T.AT_GOAL): (
         None,
@@ -463,6 +468,29 @@ def test_setting_off_again_after_a_reacquisition_gets_the_start_grace() -> None:
     assert halt.mode is Mode.HALTED and "stopped" in halt.reason
     sd = rig.cfg.stop_detection
     assert halt.stamp_s == pytest.approx(set_off_s + sd.start_grace_s, abs=DT_S + 1e-9)
+
+
+def test_an_escortee_left_behind_is_waited_for_until_they_close_in() -> None:
+    """The action head says 'lagging' but the gap passes halt_gap_m: the robot halts and
+    prompts (hold_s later), and walking far behind it does not set it off again: only
+    once the escortee is nearer than lag_gap_m does it resume."""
+    rig = drive_to(Mode.SLOWING)
+    cfg = rig.cfg
+    rig.run(lagging(), cfg.stop_detection.start_grace_s)  # under way
+    assert rig.sm.mode is Mode.SLOWING
+    t_far = rig.t
+    halt = rig.until(lagging(cfg.halt_gap_m + 0.2))
+    assert halt.transition is not None and "left behind" in halt.transition.reason
+    assert halt.mode is Mode.HALTED and halt.prompt
+    assert halt.stamp_s == pytest.approx(t_far + cfg.stop_detection.hold_s, abs=DT_S + 1e-9)
+    waiting = rig.run(lagging(cfg.halt_gap_m - 0.1), 5.0)  # walking, still past lag_gap_m
+    assert all(d.mode is Mode.HALTED and d.target_linear_mps == 0.0 for d in waiting)
+    assert "waiting for the escortee to close in" in waiting[-1].reason
+    resumed = rig.until(lagging(cfg.lag_gap_m - 0.3))
+    assert resumed.mode is Mode.SLOWING
+    assert resumed.stamp_s - waiting[-1].stamp_s <= cfg.stop_detection.resume_hold_s + 2 * DT_S
+    # A lagging escortee within the lag gap is slowed for, never halted for.
+    assert all(d.mode is Mode.SLOWING for d in rig.run(lagging(cfg.lag_gap_m - 0.1), 10.0))
 
 
 def test_without_start_grace_a_standing_escortee_halts_after_hold() -> None:
