@@ -134,10 +134,11 @@ def bench_runtime(
 
         settings = PipelineConfig.from_config(cfg.perception, **(perception_overrides or {}))
         perception = EscortPerception.load(model, settings)
+        chosen = perception.config  # "auto" resolved for this CPU
         described = (
-            f"EscortE {model} ({settings.backend}"
-            f"{', ' + settings.precision if settings.backend == 'torch' else ''}, "
-            f"{settings.threads or 'default'} threads)"
+            f"EscortE {model} ({chosen.backend}"
+            f"{', ' + chosen.precision if chosen.backend == 'torch' else ''}, "
+            f"{chosen.threads or 'default'} threads)"
         )
     options = RuntimeOptions(measure=True, control_priority=priority)
     runtime = Runtime(stack, camera, perception, options=options)
