@@ -263,10 +263,9 @@ class EscortStateMachine:
         if inp.at_goal:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
             return
-        # Left behind: walking is not enough, they must have closed in to the lag gap
-        # (else the robot would set off, leave them behind again, and halt: a loop).
-        near_enough = self._halt_trigger is not Trigger.LEFT_BEHIND or subj.gap_m < cfg.lag_gap_m
-        if near_enough and self._held(self._moving_since_s, cfg.stop_detection.resume_hold_s, t):
+        if not self._waiting_to_close_in(subj) and self._held(
+            self._moving_since_s, cfg.stop_detection.resume_hold_s, t
+        ):
             if self._lagging(subj):
                 reason = f"escortee following again, lagging: gap {subj.gap_m:.1f} m"
                 self._enter(Mode.SLOWING, Trigger.RESUMED_LAGGING, reason, t, subj)
@@ -299,6 +298,11 @@ class EscortStateMachine:
             self._issue_prompt(subj, count=due - self._prompts_issued)
 
     # --------------------------------------------------------------------- helpers
+
+    def _waiting_to_close_in(self, subj: _Subject) -> bool:
+        """Halted as left behind, and still beyond the lag gap: walking is not enough to
+        resume (the robot would set off, leave them behind again and halt: a loop)."""
+        return self._halt_trigger is Trigger.LEFT_BEHIND and subj.gap_m >= self._cfg.lag_gap_m
 
     def _lagging(self, subj: _Subject) -> bool:
         return subj.action is Action.LAGGING or subj.gap_m > self._cfg.follow_gap_m
@@ -399,7 +403,7 @@ class EscortStateMachine:
         elif mode is Mode.HALTED:
             if not subj.seen:
                 state = "subject not seen"
-            elif self._halt_trigger is Trigger.LEFT_BEHIND and subj.gap_m >= cfg.lag_gap_m:
+            elif self._waiting_to_close_in(subj):
                 state = f"waiting for the escortee to close in: gap {subj.gap_m:.1f} m"
             elif self._moving_since_s is not None:
                 state = "escortee moving again"

@@ -174,10 +174,7 @@ def build_world(scenario: Scenario) -> World:
         route = cut_route(route, scenario.world.route_length_m)
     esc = scenario.escortee
     script = EscortScript(
-        segments=tuple(
-            Segment(s.kind, s.duration_s, speed_factor=s.speed_factor, side=s.side, beside=s.beside)
-            for s in esc.script
-        ),
+        segments=tuple(Segment(**s.model_dump()) for s in esc.script),  # the same fields
         follow_gap_m=esc.follow_gap_m,
         walk_speed_mps=esc.walk_speed_mps,
     )

@@ -49,14 +49,13 @@ def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:
     body, such as the torso of an escortee too close for the whole of them to be
     boxed); otherwise nobody (a phantom, or a box across several people).
     """
-    visible = [p for p in labels.people if p.box is not None]
-    best = max(visible, key=lambda p: _iou(box, p.box), default=None)  # type: ignore[arg-type]
-    if best is not None and best.box is not None and _iou(box, best.box) >= MATCH_IOU:
-        return best.identity
-    holders = [
-        p for p in visible if p.box is not None and _inside_fraction(box, p.box) >= PART_INSIDE
-    ]
-    return holders[0].identity if len(holders) == 1 else None
+    visible = [(p.identity, p.box) for p in labels.people if p.box is not None]
+    overlaps = [(_iou(box, b), identity) for identity, b in visible]
+    best = max(overlaps, key=lambda o: o[0], default=None)
+    if best is not None and best[0] >= MATCH_IOU:
+        return best[1]
+    holders = [identity for identity, b in visible if _inside_fraction(box, b) >= PART_INSIDE]
+    return holders[0] if len(holders) == 1 else None
 
 
 def _scaled(box: BoxPx, s: float) -> BoxPx:
