@@ -55,8 +55,10 @@ def network_perception(model: Path | None, venue: str | None = None) -> Any:
     if folder is None:
         raise UsageError("--perception network needs --model DIR (no model is shipped)")
     try:
-        # Offline, as fast as it can: every core (the thread budget is the robot's).
-        settings = PipelineConfig.from_config(load_config(venue).perception, threads=None)
+        # One thread: the simulator renders the next frame on the other core meanwhile
+        # (closed_loop.run_scenario). Measured on the demo's first 15 s, 2 cores: 48.5 ms
+        # a frame, against 67 ms with perception on both cores and 104 ms in turn.
+        settings = PipelineConfig.from_config(load_config(venue).perception, threads=1)
     except ConfigError as exc:
         raise UsageError(f"bad configuration:\n  {exc}") from None
     try:

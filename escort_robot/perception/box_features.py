@@ -92,8 +92,22 @@ def sample_boxes(
     batch_index: torch.Tensor,
     samples_hw: tuple[int, int],
 ) -> torch.Tensor:
-    """Bilinear samples of maps [B, C, H, W] inside each box -> [N, C, sh, sw]."""
+    """Bilinear samples of maps [B, C, H, W] inside each box -> [N, C, sh, sw].
+
+    With one map (the robot's case: every box from the same frame) the boxes' grids are
+    stacked into one tall grid on that map, rather than copying the map once per box.
+    """
     grid = box_sampling_grid(boxes_xyxy.to(maps.dtype), samples_hw)
+    if maps.shape[0] == 1 and not bool((batch_index != 0).any()):
+        n, (sh, sw), c = grid.shape[0], samples_hw, maps.shape[1]
+        tall = F.grid_sample(
+            maps,
+            grid.reshape(1, n * sh, sw, 2),
+            mode="bilinear",
+            padding_mode="border",
+            align_corners=False,
+        )  # [1, C, N*sh, sw]
+        return tall.reshape(c, n, sh, sw).transpose(0, 1)
     return F.grid_sample(
         maps[batch_index], grid, mode="bilinear", padding_mode="border", align_corners=False
     )
@@ -137,12 +151,19 @@ def colour_descriptor(
     with torch.no_grad():  # an input feature: nothing upstream to train
         px = sample_boxes(images_rgb01.float(), boxes_xyxy.float(), batch_index, samples_hw)
         w = soft_bin_weights(px, bins)  # [N, 3, sh, sw, bins]
-        half = samples_hw[0] // 2
-        parts = []
-        for rows in (slice(None), slice(0, half), slice(half, None)):
+        n, half = w.shape[0], samples_hw[0] // 2
+        counts = []  # soft counts [N, bins^3] of the upper and the lower half
+        for rows in (slice(0, half), slice(half, None)):
             r, g, b = (w[:, c, rows].flatten(1, 2) for c in range(3))  # [N, P, bins]
-            hist = torch.einsum("npi,npj,npk->nijk", r, g, b).flatten(1)  # [N, bins^3]
-            parts.append((hist / r.shape[1]).clamp(min=0).sqrt())
+            rg = (r[..., :, None] * g[..., None, :]).reshape(n, r.shape[1], bins * bins)
+            counts.append(torch.bmm(rg.transpose(1, 2), b).flatten(1))  # [N, i*j*k]
+        upper, lower = counts
+        rows_px = samples_hw[1]
+        sizes = (samples_hw[0] * rows_px, half * rows_px, (samples_hw[0] - half) * rows_px)
+        parts = [
+            (hist / size).clamp(min=0).sqrt()
+            for hist, size in zip((upper + lower, upper, lower), sizes, strict=True)
+        ]
         return torch.cat(parts, dim=1) / 3**0.5
 
 

@@ -38,6 +38,11 @@ TOKEN_OUTPUTS = ("det_logits", "det_boxes", "det_tokens")
 ACTION_INPUTS = ("vectors", "valid")
 ACTION_OUTPUTS = ("logits", "attention")
 ONNX_OPSET = 17
+# Dynamic int8 for the matrix products only. ONNX Runtime's ConvInteger has no fast CPU
+# kernel: on an AVX2 EPYC (1 thread) the four int8 convolutions of the shipped frame
+# graph (patch projection, dense-head neck / heat / box) took 19.6 of its 45.9 ms, against
+# 4.6 ms for the same convolutions in fp32; the whole graph went from ~42 to ~28 ms.
+INT8_OP_TYPES = ("MatMul",)
 # Largest |ORT fp32 - torch fp32| accepted per output, on the same input (measured at
 # 192x320 with random weights: tokens 6e-6, heat 1e-7, ltrb 3e-7, action logits 2e-8).
 PARITY_ATOL = {
@@ -279,6 +284,7 @@ def export_onnx(parts: ModelParts, out_dir: Path | str, int8: bool = False) -> d
                 str(parts.onnx[name]),
                 str(root / ONNX_FILES[f"{name}_int8"]),
                 weight_type=QuantType.QInt8,
+                op_types_to_quantize=list(INT8_OP_TYPES),
             )
             parts.onnx[f"{name}_int8"] = root / ONNX_FILES[f"{name}_int8"]
         report["delta_int8"] = onnx_parity(

@@ -13,7 +13,8 @@ import itertools
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -99,6 +100,17 @@ class _CameraState:
     next_frame_s: float = 0.0
     frame: int = 0
     enrolled: bool = False
+
+
+@dataclass
+class _Perceiving:
+    """A frame handed to the perception worker, and what its record needs."""
+
+    future: Future[Observation]
+    capture_s: float
+    image: np.ndarray
+    labels: FrameLabels
+    last_tick: TickRecord | None
 
 
 @dataclass
@@ -241,6 +253,25 @@ def run_scenario(
         recorder.record_config(cfg, clock.now_s())
         recorder.attach(stack)
 
+    # Perception of frame k runs on a worker thread while the world moves on and frame
+    # k+1 renders: its observation is not due before capture + latency, and when that is
+    # at least a frame period nothing rendered before then depends on it. Each frame is
+    # perceived with the inputs taken at its capture, in order, so the run is the same
+    # as one done strictly in turn (which is what a shorter latency gets).
+    overlap = latency_s >= frame_period_s - 1e-9
+    worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-perception")
+    pending: deque[_Perceiving] = deque()
+
+    def resolve() -> None:
+        p = pending.popleft()
+        obs = p.future.result()  # re-raises what perception raised
+        in_flight.append(obs)
+        # Kept for the whole run: without the pixel owners (they scored the frame).
+        record = FrameRecord(p.capture_s, replace(p.labels, owners=None), obs)
+        run.frames.append(record)
+        if on_frame is not None:
+            on_frame(p.image, record, p.last_tick)
+
     def before_tick(t_s: float) -> None:
         # The camera at its own rate: render, perceive, and hand on after the latency.
         cs = camera_state
@@ -252,21 +283,25 @@ def run_scenario(
             if dt > 1e-9:
                 world.step(dt, pose, odom.linear_mps)
             image, labels = renderer.render(world, pose, odom.linear_mps, rng)
+            while pending:
+                resolve()
             cs.frame += 1
             if not cs.enrolled:
                 cs.enrolled = perception.enrol(image, labels)
                 stack.set_reference_captured(cs.enrolled)
             speed = stack.speed_at(capture_s)  # what the robot's own odometry says
             predicted = stack.predicted_subject_box()  # as the runtime's perception thread
-            obs = perception.observe_frame(image, labels, capture_s, cs.frame, speed, predicted)
-            in_flight.append(obs)
-            record = FrameRecord(capture_s, labels, obs)
-            run.frames.append(record)
+            future = worker.submit(
+                perception.observe_frame, image, labels, capture_s, cs.frame, speed, predicted
+            )
+            pending.append(_Perceiving(future, capture_s, image, labels, stack.last_record))
             if recorder is not None:
                 recorder.record_frame(image, capture_s)
-            if on_frame is not None:
-                on_frame(image, record, stack.last_record)
+            if not overlap:
+                resolve()
             cs.next_frame_s = capture_s + frame_period_s
+        while pending and pending[0].capture_s + latency_s <= t_s + 1e-9:
+            resolve()
         while in_flight and in_flight[0].stamp_s + latency_s <= t_s + 1e-9:
             stack.submit(in_flight.popleft())
 
@@ -292,7 +327,12 @@ def run_scenario(
         settled = stopped and record.stamp_s >= final_at[0] + SETTLE_S
         return settled or record.stamp_s >= final_at[0] + SETTLE_MAX_S
 
-    loop.run(duration_s=scenario.duration_s, until=done)
+    try:
+        loop.run(duration_s=scenario.duration_s, until=done)
+        while pending:
+            resolve()  # the last frame, captured but not yet due
+    finally:
+        worker.shutdown(wait=True, cancel_futures=True)
     stack.shutdown()
     run.prompts = list(prompter.records)
     t = 0.0

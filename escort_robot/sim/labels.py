@@ -8,7 +8,9 @@ stopping, not lagging.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from escort_robot.types import Action, BoxPx
 
@@ -58,6 +60,8 @@ class FrameLabels:
     entirely hidden has ``box`` None. ``escortee`` is the escortee's label, present even
     when they are out of view (then ``box`` is None and ``visible_fraction`` 0).
     ``action`` follows ``action_for`` on ``gap_m`` and the escortee's speed.
+    ``owners`` (from the renderer; not stored in datasets): who each pixel shows, [H, W]
+    uint16, 0 for nobody and k + 1 for ``people[k]``.
     """
 
     stamp_s: float
@@ -66,6 +70,7 @@ class FrameLabels:
     escortee: PersonLabel | None
     people: tuple[PersonLabel, ...]
     escortee_speed_mps: float = 0.0
+    owners: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def visible_people(self) -> tuple[PersonLabel, ...]:

@@ -10,6 +10,7 @@ never sees labels after enrolment.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -39,16 +40,27 @@ def _inside_fraction(d: BoxPx, p: BoxPx) -> float:
 
 MATCH_IOU = 0.3  # a detection overlapping a person's visible box this much is that person
 PART_INSIDE = 0.8  # ... else one lying this much inside a single person's box is a part of them
+OWN_FILL = 0.25  # pixel rule: the owner's pixels cover at least this share of the box
+OWN_DOMINANCE = 2.0  # ... and outnumber anyone else's in it this many times
 
 
 def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:
     """Whose detection ``box`` is (render pixels), for scoring only; None: nobody's.
 
-    The person whose visible box it overlaps best, at IoU >= MATCH_IOU; failing that,
-    the one person whose visible box holds at least PART_INSIDE of it (a part of a
-    body, such as the torso of an escortee too close for the whole of them to be
-    boxed); otherwise nobody (a phantom, or a box across several people).
+    With the renderer's pixel owners (``labels.owners``): the person most of the box's
+    pixels show, when they fill at least OWN_FILL of it and outnumber anyone else's
+    pixels there OWN_DOMINANCE times; otherwise nobody (a phantom, or a box across
+    several people). This holds where boxes mislead: a person standing right behind a
+    near escortee shows only slivers around them, yet their visible box can overlap a
+    box of the escortee's body better than the escortee's own (cut by the image edges,
+    widened by a bag).
+
+    Without owners (labels read back from a dataset), by boxes: the person whose visible
+    box it overlaps best, at IoU >= MATCH_IOU; failing that, the one person whose visible
+    box holds at least PART_INSIDE of it (a part of a body); otherwise nobody.
     """
+    if labels.owners is not None:
+        return _pixel_owner(box, labels)
     visible = [(p.identity, p.box) for p in labels.people if p.box is not None]
     overlaps = [(_iou(box, b), identity) for identity, b in visible]
     best = max(overlaps, key=lambda o: o[0], default=None)
@@ -56,6 +68,24 @@ def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:
         return best[1]
     holders = [identity for identity, b in visible if _inside_fraction(box, b) >= PART_INSIDE]
     return holders[0] if len(holders) == 1 else None
+
+
+def _pixel_owner(box: BoxPx, labels: FrameLabels) -> int | None:
+    owners = labels.owners
+    assert owners is not None
+    h, w = owners.shape
+    x1, x2 = max(0, math.floor(box.x1_px)), min(w, math.ceil(box.x2_px))
+    y1, y2 = max(0, math.floor(box.y1_px)), min(h, math.ceil(box.y2_px))
+    if x2 <= x1 or y2 <= y1:
+        return None
+    counts = np.bincount(owners[y1:y2, x1:x2].ravel(), minlength=len(labels.people) + 1)
+    counts[0] = 0  # nobody's pixels
+    slot = int(counts.argmax())
+    mine = int(counts[slot])
+    counts[slot] = 0
+    if mine < OWN_FILL * (x2 - x1) * (y2 - y1) or mine < OWN_DOMINANCE * int(counts.max()):
+        return None
+    return labels.people[slot - 1].identity
 
 
 def _scaled(box: BoxPx, s: float) -> BoxPx:

@@ -202,6 +202,7 @@ class Renderer:
         rx, ry, _ = robot_pose
         w, h = self.camera.width_px, self.camera.height_px
         labels: list[PersonLabel] = []
+        drawn: list[PersonDraw] = []  # the draw of each label
         escortee_label = None
         for k, d in enumerate(draws):
             p = people[d.index]
@@ -224,20 +225,28 @@ class Renderer:
                 full_box=full,
             )
             labels.append(label)
+            drawn.append(d)
             if p.is_escortee:
                 escortee_label = label
         e = world.escortee
         gap = math.hypot(e.x_m - rx, e.y_m - ry)
         if escortee_label is None:
             escortee_label = PersonLabel(e.identity, None, 0.0, gap, True, None)
-        labels.sort(key=lambda lab: lab.distance_m)
+        order = sorted(range(len(labels)), key=lambda i: labels[i].distance_m)
+        # Who each pixel shows: palette entries -> 1 + the person's place in `people`.
+        top = max([int(person_buf.max())] + [d.pal_first + N_COLOURS for d in draws])
+        lut = np.zeros(top + 1, np.uint16)
+        for slot, i in enumerate(order):
+            first = drawn[i].pal_first
+            lut[first : first + N_COLOURS] = slot + 1
         return FrameLabels(
             stamp_s=world.t_s,
             action=action_for(gap, e.speed_mps),
             gap_m=gap,
             escortee=escortee_label,
-            people=tuple(labels),
+            people=tuple(labels[i] for i in order),
             escortee_speed_mps=e.speed_mps,
+            owners=lut[person_buf],
         )
 
 

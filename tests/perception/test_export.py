@@ -55,6 +55,19 @@ def test_export_writes_a_folder_that_loads_with_every_backend(
         assert diff <= PARITY_ATOL[name], name
 
 
+def test_int8_graph_quantises_the_matrix_products_and_keeps_convolutions_fp32(
+    exported: tuple[Path, dict[str, object]],
+) -> None:
+    # ConvInteger is the slow int8 kernel on CPU; the transformer's products are the win.
+    import onnx
+
+    folder, _ = exported
+    ops = {node.op_type for node in onnx.load(str(folder / "frame.int8.onnx")).graph.node}
+    assert "ConvInteger" not in ops
+    assert "Conv" in ops
+    assert ops & {"MatMulInteger", "DynamicQuantizeMatMul"}
+
+
 def test_onnx_frame_outputs_match_torch_within_tolerance(
     exported: tuple[Path, dict[str, object]],
 ) -> None:

@@ -303,6 +303,21 @@ def test_colour_descriptor_tells_upper_from_lower_and_is_unit_norm() -> None:
     assert (d[0] - d[1]).norm() > 0.5  # same colours, swapped top/bottom
 
 
+def test_colour_descriptor_of_one_frame_matches_the_batched_path() -> None:
+    # The robot's single-frame path samples every box from the one image without copying
+    # it per box; it must describe each box exactly as the batched (training) path does.
+    image = torch.rand(1, 3, 48, 80, generator=torch.Generator().manual_seed(3))
+    boxes = torch.tensor([[0.1, 0.1, 0.4, 0.9], [0.5, 0.0, 0.9, 0.6], [0.0, 0.0, 1.0, 1.0]])
+    single = colour_descriptor(image, boxes, torch.zeros(3, dtype=torch.long))
+    batched = colour_descriptor(image.expand(2, -1, -1, -1), boxes, torch.tensor([1, 0, 1]))
+    assert torch.allclose(single, batched, atol=1e-6)
+    red = _two_tone((0.9, 0.1, 0.1), (0.9, 0.1, 0.1))[None]
+    whole = colour_descriptor(red, boxes[2:], torch.zeros(1, dtype=torch.long))
+    assert torch.allclose(whole[0, :64], whole[0, 64:128], atol=1e-6)  # whole == each half
+    none = colour_descriptor(image, torch.zeros(0, 4), torch.zeros(0, dtype=torch.long))
+    assert none.shape == (0, 3 * 64)  # a frame with nobody in it
+
+
 def test_person_vectors_layout_and_gradient() -> None:
     backbone = _backbone()
     out = backbone(torch.randn(2, 3, 64, 96))

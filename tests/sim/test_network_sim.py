@@ -140,3 +140,30 @@ def test_scoring_attributes_a_box_to_the_person_whose_body_it_lies_on() -> None:
     # A box on nobody, and one straddling both people, belong to no one.
     assert label_identity(BoxPx(260, 20, 300, 120), labels) is None
     assert label_identity(BoxPx(60, 40, 160, 160), labels) is None
+
+
+def test_scoring_by_pixels_gives_the_escortee_a_box_on_them_not_whoever_hides_behind() -> None:
+    import numpy as np
+
+    from escort_robot.sim.labels import FrameLabels, PersonLabel
+    from escort_robot.sim.network_perception import label_identity
+    from escort_robot.types import Action, BoxPx
+
+    owners = np.zeros((180, 320), np.uint16)
+    owners[:, 130:230] = 1  # the escortee, near: the whole image height, a bag on the left
+    owners[:, 165:168] = 2  # someone right behind them, seen only as two slivers
+    owners[:, 195:198] = 2
+    owners[60:140, 260:290] = 3  # a passer-by, apart
+    near = PersonLabel(1, BoxPx(130, 0, 230, 180), 0.6, 1.3, True)
+    behind = PersonLabel(2, BoxPx(165, 0, 198, 180), 0.1, 1.4, False)
+    apart = PersonLabel(3, BoxPx(260, 60, 290, 140), 1.0, 5.0, False)
+    people = (near, behind, apart)
+    by_pixels = FrameLabels(0.0, Action.FOLLOWING, 1.3, near, people, owners=owners)
+    by_boxes = FrameLabels(0.0, Action.FOLLOWING, 1.3, near, people)
+    on_body = BoxPx(160, 10, 205, 170)  # the detector's box of the escortee's torso
+    assert label_identity(on_body, by_boxes) == 2  # the box rule is fooled by the slivers
+    assert label_identity(on_body, by_pixels) == 1
+    assert label_identity(BoxPx(258, 58, 292, 142), by_pixels) == 3
+    assert label_identity(BoxPx(0, 0, 100, 100), by_pixels) is None  # on nobody
+    assert label_identity(BoxPx(200, 50, 320, 150), by_pixels) is None  # across two people
+    assert by_pixels == by_boxes  # the owner map is not part of the labels' value

@@ -131,6 +131,19 @@ def test_someone_in_between_really_hides_the_escortee(venue: Venue) -> None:
     # The escortee's torso pixels now show the blocker, not the escortee.
     u, v = int(cam.cx_px), int(expected_v(cam, 4.0, 1.2))
     assert not np.array_equal(alone[v, u], image[v, u])
+    # The pixel owners say the same: that pixel is the blocker's, and each person's
+    # pixels are bounded by their visible box.
+    assert labels.owners is not None and labels.owners.shape == image.shape[:2]
+    assert labels.people[int(labels.owners[v, u]) - 1].identity == 8
+    for slot, p in enumerate(labels.people, start=1):
+        rows, cols = np.nonzero(labels.owners == slot)
+        assert p.box is not None and rows.size > 0
+        assert (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1) == (
+            p.box.x1_px,
+            p.box.y1_px,
+            p.box.x2_px,
+            p.box.y2_px,
+        )
 
 
 def test_a_wall_hides_a_person_behind_it(venue: Venue) -> None:
