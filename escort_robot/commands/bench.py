@@ -104,6 +104,13 @@ def register(sub: Any) -> None:
         "--precision", choices=("auto", "fp32", "bf16"), help="with --model, torch"
     )
     runtime.add_argument("--threads", type=int, help="with --model: torch / ORT threads")
+    runtime.add_argument(
+        "--stages",
+        type=int,
+        choices=(1, 2),
+        help="with --model: 2 runs the network of the next frame beside the rest of this "
+        "one on a second thread, 1 each frame whole (default: 2 with 2+ cores)",
+    )
     runtime.set_defaults(func=run_runtime)
 
 
@@ -166,8 +173,8 @@ def run_runtime(args: argparse.Namespace) -> int:
     }
     if args.model is not None:
         model = _model_folder(args.model)
-    elif overrides:
-        raise UsageError("--backend, --precision and --threads need --model")
+    elif overrides or args.stages is not None:
+        raise UsageError("--backend, --precision, --threads and --stages need --model")
     try:
         result = bench_runtime(
             args.camera,
@@ -176,6 +183,7 @@ def run_runtime(args: argparse.Namespace) -> int:
             priority=args.priority,
             model=model,
             perception_overrides=overrides,
+            perception_stages=args.stages,
         )
     except (HardwareError, StartError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None

@@ -141,6 +141,18 @@ class FrameTiming:
 
 
 @dataclass
+class NetworkPass:
+    """One frame through the per-frame network, before people are decoded from it."""
+
+    rgb01: torch.Tensor  # [1, 3, h, w] the frame at the model's input size
+    scale_px: torch.Tensor  # [4] (W, H, W, H) of the input frame: normalised -> pixels
+    out: YolosOutput
+    heat: torch.Tensor | None  # dense path: person probability map
+    ltrb: torch.Tensor | None  # dense path: box sides per cell
+    started_s: float  # timer reading when the frame arrived
+
+
+@dataclass
 class FrameDetections:
     """One frame through the network: its people and their person vectors."""
 
@@ -404,11 +416,45 @@ class EscortPerception:
 
     def detect(self, image_bgr: np.ndarray, min_score: float | None = None) -> FrameDetections:
         """Steps 1-3: the network pass, the people in it and their person vectors."""
+        return self.people_in(self.network_pass(image_bgr), min_score)
+
+    def network_pass(self, image_bgr: np.ndarray) -> NetworkPass:
+        """Step 1 alone: resize and the per-frame network (the bulk of a frame's cost).
+
+        It reads no per-escort state, so one thread may run it on frame k+1 while another
+        runs :meth:`finish` on frame k (the runtime's two-stage perception).
+        """
         t0 = self.timer()
         rgb01, scale = self._prepare(image_bgr)
+        out, heat, ltrb = self._net(rgb01)
+        return NetworkPass(rgb01, scale, out, heat, ltrb, t0)
+
+    def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
+        """Steps 2-3 on a network pass: the people in it and their person vectors."""
         score = self.config.min_person_score if min_score is None else min_score
-        boxes_n, scores, vectors, out = self._people(rgb01, score)
-        return FrameDetections(boxes_n, boxes_n * scale, scores, vectors, out, rgb01, scale, t0)
+        boxes_n, scores, vectors = self._people(net, score)
+        return FrameDetections(
+            boxes_n,
+            boxes_n * net.scale_px,
+            scores,
+            vectors,
+            net.out,
+            net.rgb01,
+            net.scale_px,
+            net.started_s,
+        )
+
+    def finish(
+        self,
+        net: NetworkPass,
+        stamp_s: float,
+        frame_index: int,
+        predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
+    ) -> Observation:
+        """:meth:`process` after its :meth:`network_pass`: steps 2-6, in frame order."""
+        found = self.people_in(net)
+        return self.observe(found, stamp_s, frame_index, predicted_box, ego_speed_mps)
 
     def observe(
         self,
@@ -537,23 +583,22 @@ class EscortPerception:
         return out, dense.heat_logits.float().sigmoid(), dense.ltrb_cells.float()
 
     def _people(
-        self, rgb01: torch.Tensor, min_score: float
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, YolosOutput]:
-        """(boxes [N, 4] normalised xyxy, scores [N], ReID person vectors [N, d], pass)."""
-        out, heat, ltrb = self._net(rgb01)
-        cfg = self.config
+        self, net: NetworkPass, min_score: float
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(boxes [N, 4] normalised xyxy, scores [N], ReID person vectors [N, d])."""
+        out, heat, ltrb, cfg = net.out, net.heat, net.ltrb, self.config
         if heat is None or ltrb is None:
             found = people_from_tokens(out, 0, min_score)
             keep = found.scores.argsort(descending=True)[: cfg.max_people]
-            return found.boxes_xyxy[keep], found.scores[keep], found.vectors[keep].float(), out
+            return found.boxes_xyxy[keep], found.scores[keep], found.vectors[keep].float()
         assert self.parts.dense_head is not None
         stride = self.parts.dense_head.spec.stride_px
         det = decode_maps(heat, ltrb, self.input_size_hw, stride, min_score, cfg.max_people)[0]
         with torch.no_grad():
             vectors = person_vectors(
-                out, det.boxes_xyxy, images_rgb01=rgb01, spec=self.parts.reid_features
+                out, det.boxes_xyxy, images_rgb01=net.rgb01, spec=self.parts.reid_features
             )
-        return det.boxes_xyxy, det.scores, vectors, out
+        return det.boxes_xyxy, det.scores, vectors
 
     def _embed(self, vectors: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():

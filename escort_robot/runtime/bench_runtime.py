@@ -14,6 +14,7 @@ the GIL) and reports:
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -86,6 +87,41 @@ class StandInPerception:
         )
 
 
+class StagedStandInPerception(StandInPerception):
+    """The stand-in in two stages (runtime.perception_port.StagedPerception): a network
+    pass burning ``net_s`` of CPU, then finish(). It records which thread ran each stage
+    and, per finished frame, the id of the image its pass was run on (tests)."""
+
+    def __init__(self, *args: Any, net_s: float = 0.0, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.net_s = net_s
+        self.network_threads: set[str] = set()
+        self.finish_threads: set[str] = set()
+        self.finished: list[tuple[int, int]] = []  # (frame index, id of the pass's image)
+        self.fail_in_network = False  # raise RuntimeError in the next network pass
+
+    def network_pass(self, image_bgr: np.ndarray) -> int:
+        self.network_threads.add(threading.current_thread().name)
+        if self.fail_in_network:
+            raise RuntimeError("network pass failed on purpose")
+        if self.net_s > 0.0:
+            _burn(image_bgr, self.net_s)
+        return id(image_bgr)
+
+    def finish(
+        self,
+        net: Any,
+        stamp_s: float,
+        frame_index: int,
+        predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
+    ) -> Observation:
+        self.finish_threads.add(threading.current_thread().name)
+        self.finished.append((frame_index, int(net)))
+        blank = np.zeros((1, 1, 3), np.uint8)
+        return self.process(blank, stamp_s, frame_index, predicted_box, ego_speed_mps)
+
+
 def _burn(image_bgr: np.ndarray, cost_s: float) -> None:
     t_end = time.perf_counter() + cost_s
     while time.perf_counter() < t_end:
@@ -103,10 +139,12 @@ def bench_runtime(
     priority: int = 0,
     model: Path | None = None,
     perception_overrides: dict[str, Any] | None = None,
+    perception_stages: int | None = None,
 ) -> dict[str, Any]:
     """Run the runtime for ``duration_s`` on ``camera_spec`` and summarise its timing.
 
     ``priority`` > 0 runs the control thread under SCHED_FIFO (``run --rt-priority``).
+    ``perception_stages``: RuntimeOptions.perception_stages (None: the runtime's choice).
     ``model``: run that EscortE model (configured by the default ``perception`` section,
     changed by ``perception_overrides``, e.g. backend / threads) instead of the stand-in;
     it enrols the largest person in the first frames, as ``run --start auto`` does.
@@ -140,8 +178,11 @@ def bench_runtime(
             f"{', ' + chosen.precision if chosen.backend == 'torch' else ''}, "
             f"{chosen.threads or 'default'} threads)"
         )
-    options = RuntimeOptions(measure=True, control_priority=priority)
+    options = RuntimeOptions(
+        measure=True, control_priority=priority, perception_stages=perception_stages
+    )
     runtime = Runtime(stack, camera, perception, options=options)
+    described += f"; {runtime.perception_worker.stages} perception stage(s)"
     runtime.start()
     try:
         clock.sleep_until(clock.now_s() + duration_s)
@@ -158,6 +199,7 @@ def bench_runtime(
     dropped = (
         c["frames_dropped_at_camera"]
         + c["frames_dropped_before_perception"]
+        + c["frames_dropped_between_stages"]
         + c["observations_dropped_before_control"]
     )
     latency_p99 = _pct_ms(total, 99)
@@ -168,6 +210,7 @@ def bench_runtime(
         "duration_s": duration_s,
         "rate_hz": cfg.control.rate_hz,
         "perception": described,
+        "perception_stages": runtime.perception_worker.stages,
         "scheduler": runtime.scheduler,
         "latency_capture_to_command_p50_ms": _pct_ms(total, 50),
         "latency_capture_to_command_p99_ms": latency_p99,

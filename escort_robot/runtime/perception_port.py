@@ -6,7 +6,7 @@ satisfy it structurally, so the runtime imports no torch.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -31,6 +31,27 @@ class FramePerception(Protocol):
         """One frame -> its Observation (stamped ``stamp_s``). ``predicted_box``: where the
         tracker expects the escortee in this frame (None: no prediction); ``ego_speed_mps``:
         the base's forward speed when the frame was taken (odometry)."""
+        ...
+
+
+@runtime_checkable
+class StagedPerception(Protocol):
+    """Perception in two stages, for two threads: the per-frame network, which reads no
+    per-escort state, then the rest in frame order (EscortPerception satisfies it)."""
+
+    def network_pass(self, image_bgr: np.ndarray) -> Any:
+        """The network on one frame; safe to run while :meth:`finish` runs on another."""
+        ...
+
+    def finish(
+        self,
+        net: Any,
+        stamp_s: float,
+        frame_index: int,
+        predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
+    ) -> Observation:
+        """The frame's Observation from its network pass: what ``process`` returns."""
         ...
 
 

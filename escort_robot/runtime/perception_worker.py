@@ -4,6 +4,12 @@ It takes the newest frame (older ones were overwritten, see
 :class:`~escort_robot.runtime.mailbox.Latest`), hands the tracker's predicted box to
 perception, and submits each Observation with its capture-to-now latency. Any exception
 is reported as a perception fault and ends the thread; camera and recording go on.
+
+With two stages (``stages=2``, a :class:`StagedPerception`), a second thread
+(:meth:`PerceptionWorker.run_network`) runs the network pass of the newest frame and
+hands it on, newest-wins again, to the perception thread, which finishes the frames in
+order: on two cores the network of frame k+1 runs while frame k is finished. On an
+AVX2 EPYC (int8 ONNX, 1 thread each) the network pass is ~31 ms of a ~42 ms frame.
 """
 
 from __future__ import annotations
@@ -12,12 +18,12 @@ import logging
 import threading
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Literal
+from typing import Any, Literal
 
 from escort_robot.hardware import Frame
 from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.mailbox import Latest
-from escort_robot.runtime.perception_port import FramePerception
+from escort_robot.runtime.perception_port import FramePerception, StagedPerception
 from escort_robot.types import BoxPx, Observation, OperatorCommand
 
 log = logging.getLogger("escort_robot.runtime")
@@ -37,7 +43,16 @@ class PerceptionWorker:
         halt: threading.Event,
         stop: threading.Event,
         request_stop: Callable[[str], None],
+        stages: int = 1,
     ) -> None:
+        if stages == 2 and not isinstance(perception, StagedPerception):
+            raise ValueError(
+                f"two perception stages need network_pass() and finish(); "
+                f"{type(perception).__name__} has not"
+            )
+        self.stages = stages
+        self.passes: Latest[tuple[Frame, Any]] = Latest()  # stage 1 -> stage 2
+        self._network_done = threading.Event()  # stage 1 ended (halted, stopped or failed)
         self.stack = stack
         self.perception = perception
         self.frames = frames
@@ -64,33 +79,66 @@ class PerceptionWorker:
         with self._lock:
             self._arm_requested = True
 
+    def _running(self) -> bool:
+        return not self._halt.is_set() and not self._stop.is_set()
+
+    def _failed(self, frame: Frame, exc: Exception) -> None:
+        log.debug("perception traceback", exc_info=True)
+        self.stack.report_fault(
+            "perception",
+            f"perception failed on frame {frame.index}: {type(exc).__name__}: {exc}",
+        )
+
     def run(self) -> None:
         """The perception thread: until halted, stopped or perception raises."""
-        while not self._halt.is_set() and not self._stop.is_set():
-            if not self.frames.wait(0.1):
+        staged = self.stages == 2
+        inbox: Latest[Any] = self.passes if staged else self.frames
+        while self._running():
+            if not inbox.wait(0.1):
+                if staged and self._network_done.is_set():
+                    return  # stage 1 failed: nothing more will come
                 continue
-            frame = self.frames.take()
-            if frame is None:
+            item = inbox.take()
+            if item is None:
                 continue
+            frame, net = item if staged else (item, None)
             try:
-                self._perceive(frame)
+                self._perceive(frame, net)
             except Exception as exc:  # any bug or model failure: stop the robot, keep recording
-                log.debug("perception traceback", exc_info=True)
-                self.stack.report_fault(
-                    "perception",
-                    f"perception failed on frame {frame.index}: {type(exc).__name__}: {exc}",
-                )
+                self._failed(frame, exc)
                 return
 
-    def _perceive(self, frame: Frame) -> None:
+    def run_network(self) -> None:
+        """Stage 1 of two: the network pass of the newest frame, handed to :meth:`run`."""
+        assert isinstance(self.perception, StagedPerception)
+        try:
+            while self._running():
+                if not self.frames.wait(0.1):
+                    continue
+                frame = self.frames.take()
+                if frame is None:
+                    continue
+                try:
+                    net = self.perception.network_pass(frame.image)
+                except Exception as exc:  # as in run(): a perception fault
+                    self._failed(frame, exc)
+                    return
+                self.passes.put((frame, net))
+        finally:
+            self._network_done.set()
+
+    def _perceive(self, frame: Frame, net: Any = None) -> None:
         self._enrol(frame)
-        obs = self.perception.process(
-            frame.image,
-            frame.stamp_s,
-            frame.index,
-            predicted_box=self._predicted_box(),
-            ego_speed_mps=self.stack.speed_at(frame.stamp_s),
-        )
+        predicted, ego = self._predicted_box(), self.stack.speed_at(frame.stamp_s)
+        if net is not None:
+            assert isinstance(self.perception, StagedPerception)
+            obs = self.perception.finish(
+                net, frame.stamp_s, frame.index, predicted_box=predicted, ego_speed_mps=ego
+            )
+        else:
+            obs = self.perception.process(
+                frame.image, frame.stamp_s, frame.index, predicted_box=predicted, ego_speed_mps=ego
+            )
         if not isinstance(obs, Observation):
             raise TypeError(f"process() returned {type(obs).__name__}, not an Observation")
         self.stack.submit(replace(obs, latency_s=self.clock.now_s() - frame.stamp_s))

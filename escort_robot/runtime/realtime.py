@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import signal
 import threading
 from collections import deque
@@ -48,7 +49,11 @@ from escort_robot.runtime.camera_watch import CameraWatch, FrameSink, open_camer
 from escort_robot.runtime.control_stack import ControlStack, TickRecord
 from escort_robot.runtime.loop import ControlLoop
 from escort_robot.runtime.mailbox import Latest
-from escort_robot.runtime.perception_port import FramePerception, NoSubjectPerception
+from escort_robot.runtime.perception_port import (
+    FramePerception,
+    NoSubjectPerception,
+    StagedPerception,
+)
 from escort_robot.runtime.perception_worker import PerceptionWorker
 from escort_robot.runtime.rt import set_realtime_priority
 from escort_robot.runtime.run_types import FrameLatency, RunResult, RuntimeOptions, StartError
@@ -69,6 +74,15 @@ __all__ = [
 ]
 
 log = logging.getLogger("escort_robot.runtime")
+
+
+def _cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
 
 _AT_REST_MPS = 0.01
 _AT_REST_RADPS = 0.02
@@ -129,6 +143,9 @@ class Runtime:
             recorder=recorder,
             frame_sink=frame_sink,
         )
+        stages = opts.perception_stages
+        if stages is None:
+            stages = 2 if isinstance(perception, StagedPerception) and _cores() >= 2 else 1
         self.perception_worker = PerceptionWorker(
             stack,
             perception,
@@ -138,6 +155,7 @@ class Runtime:
             halt=self._halt,
             stop=self._stop,
             request_stop=self.request_stop,
+            stages=stages,
         )
         self.loop = ControlLoop(
             stack, self.clock, cfg.control.rate_hz, self.camera_watch.check, opts.measure
@@ -217,11 +235,11 @@ class Runtime:
             f"; {self.run_info}" if self.run_info else "",
         )
         self.frames.put(first)
-        for name, target in (
-            ("control", self._control_main),
-            ("perception", self.perception_worker.run),
-            ("camera", self.camera_watch.run),
-        ):
+        threads = [("control", self._control_main), ("perception", self.perception_worker.run)]
+        if self.perception_worker.stages == 2:
+            threads.append(("network", self.perception_worker.run_network))
+        threads.append(("camera", self.camera_watch.run))
+        for name, target in threads:
             thread = threading.Thread(target=target, name=f"escort-{name}", daemon=True)
             self._threads[name] = thread
             thread.start()
@@ -253,7 +271,7 @@ class Runtime:
                 log.error("control thread did not stop in time: stopping the base directly")
                 self.stack.shutdown()
         self._halt.set()
-        for name in ("perception", "camera"):
+        for name in ("perception", "network", "camera"):
             thread = self._threads.get(name)
             if thread is not None:
                 thread.join(self.options.join_timeout_s)
@@ -278,6 +296,7 @@ class Runtime:
             "camera_reconnects": cam.reconnects,
             "camera_errors": errors,
             "frames_dropped_before_perception": self.frames.dropped,
+            "frames_dropped_between_stages": self.perception_worker.passes.dropped,
             "frames_perceived": perceived,
             "observations_dropped_before_control": self.stack.observations.dropped,
             "observations_used": self.stack.counters.observations,

@@ -30,6 +30,14 @@ class RuntimeOptions:
     check_frame_size: bool = True  # refuse frames whose size the intrinsics are not for
     measure: bool = False  # keep per-tick compute and jitter (LoopStats)
     join_timeout_s: float = 2.0
+    # 2: the network pass of frame k+1 runs on its own thread while frame k is finished
+    # (perception that offers network_pass/finish, such as EscortPerception); 1: each
+    # frame whole on one thread; None: 2 where perception can and there are 2+ cores.
+    perception_stages: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.perception_stages not in (None, 1, 2):
+            raise ValueError(f"perception_stages = {self.perception_stages}: choose 1, 2 or None")
 
 
 @dataclass(frozen=True, slots=True)

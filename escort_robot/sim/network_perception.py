@@ -41,7 +41,8 @@ def _inside_fraction(d: BoxPx, p: BoxPx) -> float:
 MATCH_IOU = 0.3  # a detection overlapping a person's visible box this much is that person
 PART_INSIDE = 0.8  # ... else one lying this much inside a single person's box is a part of them
 OWN_FILL = 0.25  # pixel rule: the owner's pixels cover at least this share of the box
-OWN_DOMINANCE = 2.0  # ... and outnumber anyone else's in it this many times
+OWN_DOMINANCE = 1.25  # ... and outnumber anyone else's in it this many times (a box
+# on an escortee half hidden by someone crossing in front is still theirs at 831 : 537)
 
 
 def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:

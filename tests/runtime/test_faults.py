@@ -219,6 +219,26 @@ def test_an_exception_inside_perception(tmp_path: Path, caplog: pytest.LogCaptur
     recording_kept_everything(out, "perception")
 
 
+def test_an_exception_in_the_network_stage(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from escort_robot.runtime.bench_runtime import StagedStandInPerception
+
+    cfg = load_config(overrides=SMALL)
+    perception = StagedStandInPerception(cfg.robot.camera)
+
+    def fail_now(runtime: Runtime) -> None:
+        assert runtime.perception_worker.stages == 2
+        perception.fail_in_network = True
+
+    out = escort_until_fault(tmp_path, perception=perception, inject=fail_now)
+    (line,) = fault_lines(caplog, "perception")
+    assert "RuntimeError: network pass failed on purpose" in line
+    fault_s = braked_within_stopping_time(out)
+    assert sum(f.stamp_s > fault_s for f in out.recording.frames) >= 3
+    recording_kept_everything(out, "perception")
+
+
 # -------------------------------------------------------------------------- the base
 
 

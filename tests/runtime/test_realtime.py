@@ -27,7 +27,7 @@ from escort_robot.hardware import MockBase, MockBaseConfig, RecordingPrompter, o
 from escort_robot.hardware import registry as registry_module
 from escort_robot.motion import ExternalHeading, SpeedProfiler
 from escort_robot.recording import Recorder, read_recording
-from escort_robot.runtime.bench_runtime import StandInPerception
+from escort_robot.runtime.bench_runtime import StagedStandInPerception, StandInPerception
 from escort_robot.runtime.control_stack import ControlStack, TickRecord
 from escort_robot.runtime.realtime import Runtime, RuntimeOptions, stop_on_signals
 from escort_robot.types import BoxPx, Mode, Observation, OperatorCommand
@@ -129,6 +129,37 @@ class WatchfulPerception(StandInPerception):
         self.predicted.append(predicted_box)
         self.ego_speeds.append(ego_speed_mps)
         return super().process(image_bgr, stamp_s, frame_index, predicted_box)
+
+
+def test_two_perception_stages_run_the_network_beside_the_rest_in_frame_order(
+    tmp_path: Path,
+) -> None:
+    cfg = load_config(overrides=SMALL)
+    perception = StagedStandInPerception(cfg.robot.camera, net_s=0.02)
+    rig = make_rig(tmp_path, perception=perception)
+    assert rig.runtime.perception_worker.stages == 2  # chosen: it can, and 2+ cores
+    rig.runtime.start()
+    try:
+        assert wait_for(lambda: speed(rig) > 0.15, 5.0)
+    finally:
+        result = rig.runtime.close()
+    assert perception.network_threads == {"escort-network"}
+    assert perception.finish_threads == {"escort-perception"}
+    indices = [i for i, _ in perception.finished]
+    assert len(indices) > 10 and indices == sorted(set(indices))  # each once, in order
+    c = result.counters
+    assert c["frames_perceived"] == len(perception.finished)
+    assert Mode.ESCORTING in {t.decision.mode for t in rig.ticks}
+    assert result.faults == [] and result.at_rest
+    # One stage: the same perception, whole frames on the perception thread.
+    single = StagedStandInPerception(cfg.robot.camera)
+    (tmp_path / "one").mkdir()
+    (tmp_path / "two").mkdir()
+    one = make_rig(tmp_path / "one", perception=single, options=RuntimeOptions(perception_stages=1))
+    assert one.runtime.perception_worker.stages == 1
+    one.runtime.close()
+    with pytest.raises(ValueError, match="network_pass"):
+        make_rig(tmp_path / "two", options=RuntimeOptions(perception_stages=2))  # stand-in
 
 
 def test_the_operator_start_enrols_the_escortee_then_escorts(tmp_path: Path) -> None:

@@ -165,5 +165,6 @@ def test_scoring_by_pixels_gives_the_escortee_a_box_on_them_not_whoever_hides_be
     assert label_identity(on_body, by_pixels) == 1
     assert label_identity(BoxPx(258, 58, 292, 142), by_pixels) == 3
     assert label_identity(BoxPx(0, 0, 100, 100), by_pixels) is None  # on nobody
-    assert label_identity(BoxPx(200, 50, 320, 150), by_pixels) is None  # across two people
+    assert label_identity(BoxPx(206, 50, 290, 150), by_pixels) is None  # across two people
+    assert label_identity(BoxPx(196, 50, 290, 150), by_pixels) == 1  # mostly the escortee
     assert by_pixels == by_boxes  # the owner map is not part of the labels' value
