@@ -38,6 +38,7 @@ import contextlib
 import logging
 import os
 import signal
+import sys
 import threading
 from collections import deque
 from collections.abc import Iterator
@@ -165,6 +166,7 @@ class Runtime:
         self._stop_deadline_s: float | None = None
         self._crashed: str | None = None
         self._threads: dict[str, threading.Thread] = {}
+        self._switch_interval_s: float | None = None  # to restore at close
         self._result: RunResult | None = None
         self.scheduler = "default scheduler (SCHED_OTHER)"  # the control thread's
         stack.fault_listeners.append(self._on_reported_fault)
@@ -219,6 +221,9 @@ class Runtime:
                 self.recorder.record_event("refused", str(exc), self.clock.now_s())
                 self.recorder.close()
             raise
+        if self.options.gil_switch_interval_s is not None:
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(self.options.gil_switch_interval_s)
         now = self.clock.now_s()
         self.camera_watch.begin(now)
         if self.recorder is not None:
@@ -279,6 +284,9 @@ class Runtime:
                     log.warning("%s thread still busy at exit (left behind)", name)
         self.camera.disconnect()
         self._disconnect_driver()
+        if self._switch_interval_s is not None:
+            sys.setswitchinterval(self._switch_interval_s)  # the interpreter's, as it was
+            self._switch_interval_s = None
         self._result = result = self._summary()
         if self.recorder is not None:
             text = f"{result.stop_reason}; at rest: {result.at_rest}"

@@ -34,10 +34,18 @@ class RuntimeOptions:
     # (perception that offers network_pass/finish, such as EscortPerception); 1: each
     # frame whole on one thread; None: 2 where perception can and there are 2+ cores.
     perception_stages: int | None = None
+    # CPython hands the GIL to a waiting thread after this long (sys.setswitchinterval,
+    # default 5 ms): the control thread waking on time must not wait for perception's
+    # Python. 0.5 ms: loop jitter p99 0.08 / 0.24 ms against 0.36 ms (bench runtime, two
+    # stages, 20 s, AMD EPYC). None: leave the interpreter's setting alone.
+    gil_switch_interval_s: float | None = 0.0005
 
     def __post_init__(self) -> None:
         if self.perception_stages not in (None, 1, 2):
             raise ValueError(f"perception_stages = {self.perception_stages}: choose 1, 2 or None")
+        iv = self.gil_switch_interval_s
+        if iv is not None and not 1e-5 <= iv <= 0.1:
+            raise ValueError(f"gil_switch_interval_s = {iv}: choose 1e-5 to 0.1 s, or None")
 
 
 @dataclass(frozen=True, slots=True)

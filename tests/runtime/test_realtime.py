@@ -138,11 +138,15 @@ def test_two_perception_stages_run_the_network_beside_the_rest_in_frame_order(
     perception = StagedStandInPerception(cfg.robot.camera, net_s=0.02)
     rig = make_rig(tmp_path, perception=perception)
     assert rig.runtime.perception_worker.stages == 2  # chosen: it can, and 2+ cores
+    before_switch_s = sys.getswitchinterval()
     rig.runtime.start()
     try:
+        # The control thread gets the GIL within 0.5 ms while perception runs Python.
+        assert sys.getswitchinterval() == pytest.approx(0.0005)
         assert wait_for(lambda: speed(rig) > 0.15, 5.0)
     finally:
         result = rig.runtime.close()
+    assert sys.getswitchinterval() == pytest.approx(before_switch_s)  # restored at close
     assert perception.network_threads == {"escort-network"}
     assert perception.finish_threads == {"escort-perception"}
     indices = [i for i, _ in perception.finished]
