@@ -84,6 +84,13 @@ def register(sub: Any) -> None:
         help="run the control thread under SCHED_FIFO at N (1-99; needs CAP_SYS_NICE)",
     )
     parser.add_argument("--prompter", choices=("auto", "log", "console", "espeak"), default="auto")
+    parser.add_argument(
+        "--perception-stages",
+        type=int,
+        choices=(1, 2),
+        help="2: the network of the next frame runs on its own thread beside the rest of "
+        "this one; 1: each frame whole on one thread (default: 2 with 2+ cores)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -141,19 +148,27 @@ def run(args: argparse.Namespace) -> int:
         "never" if args.no_start else "operator" if args.operator else "auto"
     )
     options = RuntimeOptions(
-        max_frames=args.max_frames, start=start, control_priority=args.rt_priority
+        max_frames=args.max_frames,
+        start=start,
+        control_priority=args.rt_priority,
+        perception_stages=args.perception_stages,
     )
     info = f"base {args.base}, perception {args.perception}, start {start}"
     view = _operator_view() if args.operator else None
-    runtime = Runtime(
-        stack,
-        camera,
-        perception,
-        recorder=recorder,
-        options=options,
-        run_info=info,
-        frame_sink=None if view is None else view.put,
-    )
+    try:
+        runtime = Runtime(
+            stack,
+            camera,
+            perception,
+            recorder=recorder,
+            options=options,
+            run_info=info,
+            frame_sink=None if view is None else view.put,
+        )
+    except ValueError as exc:  # e.g. two perception stages for a perception without them
+        if recorder is not None:
+            recorder.close()
+        raise UsageError(f"--perception-stages: {exc}") from None
     server = None
     try:
         if view is not None:

@@ -381,3 +381,11 @@ def test_the_command_brakes_and_exits_cleanly_on_sigint_and_sigterm(tmp_path: Pa
         assert rec.truncated is None and len(rec.ticks) > 10 and rec.frames
         assert rec.ticks[-1].command.twist.linear_mps == 0.0
         assert rec.events[-1].kind == "stop" and signum.name in rec.events[-1].text
+
+
+def test_run_refuses_two_perception_stages_for_a_perception_without_them(
+    run_command: None, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "--camera", CAMERA, "--base", "mock://", "--perception", "scripted"]
+    assert cli.main([*args, "--perception-stages", "2"]) == 2
+    assert "--perception-stages" in capsys.readouterr().err
