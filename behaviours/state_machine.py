@@ -22,8 +22,10 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   that halt resumes only once they are moving and nearer than ``lag_gap_m``.
 - moving (resume): escortee seen, P(following) + P(lagging) >=
   ``stop_detection.resume_probability`` and not stopped by the rule above.
-- halt-and-prompt entered at ``t0``: prompt k (1-based) at ``t0 + (k-1) * interval_s``
-  for k <= ``max_prompts``; termination at ``t0 + max_prompts * interval_s`` if still
+- halt-and-prompt entered at ``t0``: prompt k (1-based) at ``t0 + d + (k-1) * interval_s``
+  for k <= ``max_prompts``, where d is ``prompt.lost_delay_s`` for a halt because the
+  subject was not seen (re-acquired sooner: no prompt) and 0 otherwise (d < interval_s
+  is checked at load); termination at ``t0 + max_prompts * interval_s`` if still
   halted, or when unseen for ``lost_timeout_s`` since the last measurement
   (``stamp_s - estimate.measurement_age_s``), whichever comes first.
 - An estimate with any non-finite number counts as "not seen".
@@ -139,6 +141,7 @@ class EscortStateMachine:
         self._moving_since_s: float | None = None
         self._seen_since_s: float | None = None
         self._halt_trigger: Trigger | None = None  # why the current halt began
+        self._prompt_delay_s = 0.0  # the current halt's first prompt comes this late
         # Stop detection is suspended until then after setting off from acquiring.
         self._stop_grace_until_s = -math.inf
         # This tick's outputs besides the mode.
@@ -291,8 +294,11 @@ class EscortStateMachine:
                 reason = f"no response after {cfg.prompt.max_prompts} prompts"
                 self._enter(Mode.TERMINATED, Trigger.MAX_PROMPTS, reason, t, subj)
             return
-        # Prompt k is due at t0 + (k - 1) * interval; a coarse tick says it once.
-        due = 1 + math.floor((t - self._halt_t0_s) / cfg.prompt.interval_s + _EPS_S)
+        # Prompt k is due at t0 + d + (k - 1) * interval; a coarse tick says it once.
+        since_first_s = t - self._halt_t0_s - self._prompt_delay_s
+        if since_first_s < -_EPS_S:
+            return
+        due = 1 + math.floor(since_first_s / cfg.prompt.interval_s + _EPS_S)
         due = min(due, cfg.prompt.max_prompts)
         if due > self._prompts_issued:
             self._issue_prompt(subj, count=due - self._prompts_issued)
@@ -369,7 +375,10 @@ class EscortStateMachine:
             self._halt_trigger = trigger
             self._halt_t0_s = t
             self._prompts_issued = 0
-            self._issue_prompt(subj)
+            unseen = trigger is Trigger.UNSEEN
+            self._prompt_delay_s = self._cfg.prompt.lost_delay_s if unseen else 0.0
+            if self._prompt_delay_s <= 0.0:
+                self._issue_prompt(subj)
         elif to is Mode.TERMINATED:
             self._tick_prompt = self._cfg.terminate.announce_text
 

@@ -26,6 +26,7 @@ escort:
     lost_text: "I can't see you. Please step behind me."
     interval_s: 6.0
     max_prompts: 3
+    lost_delay_s: 1.5          # halted because unseen: first prompt this late (a brief miss says nothing)
   lost_timeout_s: 20.0         # subject unseen this long: terminate
   unseen_grace_s: 0.5          # subject unseen this long while moving: halt and prompt
   acquire_timeout_s: 15.0      # no subject found after start: terminate

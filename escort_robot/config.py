@@ -78,6 +78,14 @@ class PromptConfig(_Section):
     lost_text: str = Field("I can't see you. Please step behind me.", min_length=1)
     interval_s: float = Field(6.0, gt=0.5, le=120.0, description="re-prompt period while halted")
     max_prompts: int = Field(3, ge=1, le=20, description="prompts before termination")
+    lost_delay_s: float = Field(
+        1.5,
+        ge=0.0,
+        le=10.0,
+        description="a halt because the escortee was not seen prompts only this long after "
+        "it began (a detector's brief miss ends sooner, and the robot halts regardless); "
+        "below interval_s",
+    )
 
 
 class TerminateConfig(_Section):

@@ -230,6 +230,12 @@ def cross_field_issues(cfg: Config, prov: Mapping[str, str], fallback: str) -> l
         bad("escort.lag_gap_m", e.lag_gap_m, f"must exceed escort.follow_gap_m ({e.follow_gap_m})")
     if not e.lag_gap_m < e.halt_gap_m:
         bad("escort.halt_gap_m", e.halt_gap_m, f"must exceed escort.lag_gap_m ({e.lag_gap_m})")
+    if not e.prompt.lost_delay_s < e.prompt.interval_s:
+        bad(
+            "escort.prompt.lost_delay_s",
+            e.prompt.lost_delay_s,
+            f"must be below escort.prompt.interval_s ({e.prompt.interval_s})",
+        )
     if not e.min_creep_speed_mps < e.cruise_speed_mps:
         bad(
             "escort.min_creep_speed_mps",

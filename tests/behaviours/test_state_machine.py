@@ -322,12 +322,37 @@ def test_prompts_at_interval_then_termination_at_exactly_the_deadline(venue: str
     assert end.emergency and end.disable_driver and end.target_linear_mps == 0.0
 
 
-def test_lost_subject_is_prompted_with_the_lost_text() -> None:
+def test_lost_subject_halts_at_once_and_is_prompted_with_the_lost_text_after_the_delay() -> None:
     rig = drive_to(Mode.ESCORTING)
-    dec = rig.until(unseen(rig.t))
-    assert dec.mode is Mode.HALTED
-    assert dec.prompt == rig.cfg.prompt.lost_text
-    assert dec.reason.startswith("halted: subject not seen, prompt 1/")
+    last_s = rig.t
+    dec = rig.until(unseen(last_s))
+    assert dec.mode is Mode.HALTED and dec.target_linear_mps == 0.0
+    assert dec.prompt is None  # a brief miss of the detector should not speak
+    t0, cfg = rig.t, rig.cfg.prompt
+    waiting = rig.run(unseen(last_s), cfg.lost_delay_s - DT_S)
+    assert all(d.mode is Mode.HALTED and d.prompt is None for d in waiting)
+    assert waiting[-1].reason.startswith("halted: subject not seen, prompt 0/")
+    spoken = []
+    for _ in range(2):
+        dec = rig.tick(unseen(last_s))
+        if dec.prompt:
+            spoken.append((rig.t, dec.prompt))
+    assert len(spoken) == 1 and spoken[0][1] == cfg.lost_text
+    assert within_one_tick(spoken[0][0], t0 + cfg.lost_delay_s)
+    # The next prompt one interval after the first, as for any halt.
+    later = [d for d in rig.run(unseen(last_s), cfg.interval_s) if d.prompt]
+    assert [d.prompt for d in later] == [cfg.lost_text]
+
+
+def test_a_miss_shorter_than_the_prompt_delay_halts_without_a_prompt() -> None:
+    rig = drive_to(Mode.ESCORTING)
+    last_s = rig.t
+    assert rig.until(unseen(last_s)).mode is Mode.HALTED
+    rig.run(unseen(last_s), 0.3)
+    back = rig.until(stopped(1.5))  # seen again right behind the robot
+    assert back.mode is Mode.ESCORTING and back.transition is not None
+    assert all(d.prompt is None for d in rig.decisions)
+    assert rig.sm.total_prompts_issued == 0
 
 
 def test_one_prompt_config_terminates_one_interval_after_the_halt() -> None:
@@ -548,7 +573,8 @@ def test_non_finite_estimate_counts_as_not_seen() -> None:
     dec = rig.until(broken)
     assert dec.mode is Mode.HALTED and dec.transition is not None
     assert dec.transition.reason == "subject not seen"
-    assert dec.prompt == rig.cfg.prompt.lost_text
+    prompts = [d.prompt for d in rig.run(broken, rig.cfg.prompt.lost_delay_s + DT_S) if d.prompt]
+    assert prompts == [rig.cfg.prompt.lost_text]
 
 
 # -------------------------------------------------- terminal and latched modes

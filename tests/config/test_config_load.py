@@ -125,6 +125,11 @@ BAD_VENUES: list[tuple[Any, str, str]] = [
         "escort.stop_detection.resume_probability",
         "sum to more than 1",
     ),
+    (
+        {"escort": {"prompt": {"interval_s": 2.0, "lost_delay_s": 2.5}}},
+        "escort.prompt.lost_delay_s",
+        "below escort.prompt.interval_s",
+    ),
 ]
 
 
