@@ -278,6 +278,9 @@ def test_closed_form_brake_agrees_with_ruckig_duration() -> None:
             _, vel, acc = out.at_time(float(t))[:3]
             assert brake.sample(float(t)) == pytest.approx((vel[0], acc[0]), abs=1e-9)
         assert brake.sample(out.duration + 0.1) == (0.0, 0.0)
+        # Ticks summed in floats land a few ulps short of the end: that is the end, and
+        # the last command sent is exactly zero, not sum-of-phases dust.
+        assert brake.sample(brake.duration_s * (1 - 4e-16)) == (0.0, 0.0)
 
 
 def test_constructor_rejects_bad_settings() -> None:
