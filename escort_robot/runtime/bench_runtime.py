@@ -32,8 +32,11 @@ from escort_robot.runtime.realtime import Runtime, RuntimeOptions
 from escort_robot.tracking.geometry import RearCamera
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
-GOAL_LATENCY_P99_MS = 100.0
+GOAL_LATENCY_P99_MS = 100.0  # the stand-in's (a fixed cost per frame)
 GOAL_JITTER_P99_MS = 2.0
+# With a real model (issue 7): every frame of a 30 fps camera, capture -> command p99.
+GOAL_MODEL_FPS = 30.0
+GOAL_MODEL_LATENCY_P99_MS = 66.0
 
 
 class StandInPerception:
@@ -203,6 +206,8 @@ def bench_runtime(
         + c["observations_dropped_before_control"]
     )
     latency_p99 = _pct_ms(total, 99)
+    fps = c["frames_perceived"] / duration_s
+    latency_goal = GOAL_LATENCY_P99_MS if model is None else GOAL_MODEL_LATENCY_P99_MS
     return {
         "benchmark": "runtime",
         "camera": camera_spec,
@@ -216,16 +221,21 @@ def bench_runtime(
         "latency_capture_to_command_p99_ms": latency_p99,
         "latency_capture_to_observation_p50_ms": _pct_ms(perceive, 50),
         "latency_observation_to_command_p50_ms": _pct_ms(handoff, 50),
-        "frames_processed_per_s": c["frames_perceived"] / duration_s,
+        "frames_processed_per_s": fps,
         "frames_dropped_per_s": dropped / duration_s,
         "frames_repeated_per_s": c["frames_repeated"] / duration_s,
         "counters": c,
         "control": loop,
         "faults": [f"{f.source}: {f.message}" for f in result.faults],
         "goals": {
-            "latency_p99_ms": GOAL_LATENCY_P99_MS,
+            "latency_p99_ms": latency_goal,
             "jitter_p99_ms": GOAL_JITTER_P99_MS,
-            "latency_p99_met": latency_p99 < GOAL_LATENCY_P99_MS,
+            "latency_p99_met": latency_p99 <= latency_goal,
             "jitter_p99_met": loop["jitter_p99_ms"] < GOAL_JITTER_P99_MS,
+            **(
+                {}
+                if model is None
+                else {"frames_per_s": GOAL_MODEL_FPS, "frames_per_s_met": fps >= GOAL_MODEL_FPS}
+            ),
         },
     }
