@@ -141,7 +141,6 @@ class EscortStateMachine:
         self._moving_since_s: float | None = None
         self._seen_since_s: float | None = None
         self._halt_trigger: Trigger | None = None  # why the current halt began
-        self._prompt_delay_s = 0.0  # the current halt's first prompt comes this late
         # Stop detection is suspended until then after setting off from acquiring.
         self._stop_grace_until_s = -math.inf
         # This tick's outputs besides the mode.
@@ -295,7 +294,7 @@ class EscortStateMachine:
                 self._enter(Mode.TERMINATED, Trigger.MAX_PROMPTS, reason, t, subj)
             return
         # Prompt k is due at t0 + d + (k - 1) * interval; a coarse tick says it once.
-        since_first_s = t - self._halt_t0_s - self._prompt_delay_s
+        since_first_s = t - self._halt_t0_s - self._prompt_delay_s()
         if since_first_s < -_EPS_S:
             return
         due = 1 + math.floor(since_first_s / cfg.prompt.interval_s + _EPS_S)
@@ -304,6 +303,12 @@ class EscortStateMachine:
             self._issue_prompt(subj, count=due - self._prompts_issued)
 
     # --------------------------------------------------------------------- helpers
+
+    def _prompt_delay_s(self) -> float:
+        """How late the current halt's first prompt comes: a halt because the subject was
+        not seen waits ``prompt.lost_delay_s`` (a brief miss should not speak)."""
+        unseen = self._halt_trigger is Trigger.UNSEEN
+        return self._cfg.prompt.lost_delay_s if unseen else 0.0
 
     def _waiting_to_close_in(self, subj: _Subject) -> bool:
         """Halted as left behind, and still beyond the lag gap: walking is not enough to
@@ -375,9 +380,7 @@ class EscortStateMachine:
             self._halt_trigger = trigger
             self._halt_t0_s = t
             self._prompts_issued = 0
-            unseen = trigger is Trigger.UNSEEN
-            self._prompt_delay_s = self._cfg.prompt.lost_delay_s if unseen else 0.0
-            if self._prompt_delay_s <= 0.0:
+            if self._prompt_delay_s() <= 0.0:
                 self._issue_prompt(subj)
         elif to is Mode.TERMINATED:
             self._tick_prompt = self._cfg.terminate.announce_text

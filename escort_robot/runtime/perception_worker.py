@@ -45,11 +45,14 @@ class PerceptionWorker:
         request_stop: Callable[[str], None],
         stages: int = 1,
     ) -> None:
-        if stages == 2 and not isinstance(perception, StagedPerception):
-            raise ValueError(
-                f"two perception stages need network_pass() and finish(); "
-                f"{type(perception).__name__} has not"
-            )
+        self._staged: StagedPerception | None = None  # set: two stages
+        if stages == 2:
+            if not isinstance(perception, StagedPerception):
+                raise ValueError(
+                    f"two perception stages need network_pass() and finish(); "
+                    f"{type(perception).__name__} has not"
+                )
+            self._staged = perception
         self.stages = stages
         self.passes: Latest[tuple[Frame, Any]] = Latest()  # stage 1 -> stage 2
         self._network_done = threading.Event()  # stage 1 ended (halted, stopped or failed)
@@ -91,7 +94,7 @@ class PerceptionWorker:
 
     def run(self) -> None:
         """The perception thread: until halted, stopped or perception raises."""
-        staged = self.stages == 2
+        staged = self._staged is not None
         inbox: Latest[Any] = self.passes if staged else self.frames
         while self._running():
             if not inbox.wait(0.1):
@@ -110,7 +113,8 @@ class PerceptionWorker:
 
     def run_network(self) -> None:
         """Stage 1 of two: the network pass of the newest frame, handed to :meth:`run`."""
-        assert isinstance(self.perception, StagedPerception)
+        staged = self._staged
+        assert staged is not None, "run_network() is stage 1 of two"
         try:
             while self._running():
                 if not self.frames.wait(0.1):
@@ -119,7 +123,7 @@ class PerceptionWorker:
                 if frame is None:
                     continue
                 try:
-                    net = self.perception.network_pass(frame.image)
+                    net = staged.network_pass(frame.image)
                 except Exception as exc:  # as in run(): a perception fault
                     self._failed(frame, exc)
                     return
@@ -130,9 +134,8 @@ class PerceptionWorker:
     def _perceive(self, frame: Frame, net: Any = None) -> None:
         self._enrol(frame)
         predicted, ego = self._predicted_box(), self.stack.speed_at(frame.stamp_s)
-        if net is not None:
-            assert isinstance(self.perception, StagedPerception)
-            obs = self.perception.finish(
+        if self._staged is not None:
+            obs = self._staged.finish(
                 net, frame.stamp_s, frame.index, predicted_box=predicted, ego_speed_mps=ego
             )
         else:

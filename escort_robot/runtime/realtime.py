@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import signal
 import sys
 import threading
@@ -56,7 +55,7 @@ from escort_robot.runtime.perception_port import (
     StagedPerception,
 )
 from escort_robot.runtime.perception_worker import PerceptionWorker
-from escort_robot.runtime.rt import set_realtime_priority
+from escort_robot.runtime.rt import available_cores, set_realtime_priority
 from escort_robot.runtime.run_types import FrameLatency, RunResult, RuntimeOptions, StartError
 from escort_robot.types import Fault, OperatorCommand
 
@@ -75,14 +74,6 @@ __all__ = [
 ]
 
 log = logging.getLogger("escort_robot.runtime")
-
-
-def _cores() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 _AT_REST_MPS = 0.01
@@ -146,7 +137,7 @@ class Runtime:
         )
         stages = opts.perception_stages
         if stages is None:
-            stages = 2 if isinstance(perception, StagedPerception) and _cores() >= 2 else 1
+            stages = 2 if isinstance(perception, StagedPerception) and available_cores() >= 2 else 1
         self.perception_worker = PerceptionWorker(
             stack,
             perception,

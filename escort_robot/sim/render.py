@@ -234,7 +234,7 @@ class Renderer:
             escortee_label = PersonLabel(e.identity, None, 0.0, gap, True, None)
         order = sorted(range(len(labels)), key=lambda i: labels[i].distance_m)
         # Who each pixel shows: palette entries -> 1 + the person's place in `people`.
-        top = max([int(person_buf.max())] + [d.pal_first + N_COLOURS for d in draws])
+        top = max((d.pal_first + N_COLOURS for d in draws), default=0)  # past every entry
         lut = np.zeros(top + 1, np.uint16)
         for slot, i in enumerate(order):
             first = drawn[i].pal_first

@@ -37,6 +37,7 @@ from escort_robot.perception.checkpoint import (
     save_checkpoint,
 )
 from escort_robot.perception.engine import cpu_has_native_bf16
+from escort_robot.runtime.rt import available_cores
 
 log = logging.getLogger(__name__)
 
@@ -61,13 +62,6 @@ def free_cores() -> int:
     except OSError:  # pragma: no cover - not on every platform
         busy = 0.0
     return max(1, min(usable, round(usable - busy)))
-
-
-def available_cores() -> int:
-    count = os.cpu_count() or 1
-    with contextlib.suppress(AttributeError):  # sched_getaffinity is Linux-only
-        count = min(count, len(os.sched_getaffinity(0)))
-    return max(1, count)
 
 
 def resolve_threads(requested: int | None, local_world_size: int = 1) -> int:
