@@ -39,7 +39,12 @@ def register(sub: Any) -> None:
     tsub.required = True
     det = tsub.add_parser("detector", help="backbone + dense person head (AP50 on dev)")
     _common(det, steps=2000, batch=8, lr=1e-3, eval_every=200)
-    det.add_argument("--depth", type=int, default=6, help="encoder layers (default 6)")
+    det.add_argument(
+        "--depth",
+        type=int,
+        default=None,
+        help="encoder layers (default 6; with --init the init's, or fewer: keep its first N)",
+    )
     det.add_argument("--hidden", type=int, default=192, help="token width (default 192)")
     det.add_argument("--heads", type=int, default=3, help="attention heads (default 3)")
     det.add_argument("--mlp", type=int, default=768, help="MLP width of each layer")

@@ -297,6 +297,25 @@ class YolosBackbone(nn.Module):
             raise ValueError(f"stem expansion: unexpected {unexpected}, missing {missing}")
         return model
 
+    def with_depth(self, layers: int) -> YolosBackbone:
+        """A copy of this backbone with only its first ``layers`` encoder layers (and
+        their mid-layer position embeddings), every other weight unchanged: the start of
+        a shallower, faster detector, which is then fine-tuned."""
+        depth = self.spec.num_layers
+        if not 1 <= layers <= depth:
+            raise ValueError(f"cannot keep {layers} of the backbone's {depth} encoder layers")
+        model = YolosBackbone.from_config(replace(self.spec, num_layers=layers))
+        state = {}
+        for key, value in self.state_dict().items():
+            parts = key.split(".")
+            if key.startswith("vit.encoder.layer.") and int(parts[3]) >= layers:
+                continue
+            if key == "vit.encoder.mid_position_embeddings":
+                value = value[: layers - 1]
+            state[key] = value
+        model.load_state_dict(state, strict=True)
+        return model
+
     @classmethod
     def from_pretrained(
         cls, folder: Path | str, person_class_index: int | None = None

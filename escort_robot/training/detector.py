@@ -98,6 +98,7 @@ class DetectorConfig:
     dense_weight: float = 1.0
     set_weight: float = 1.0
     init: str = ""  # our checkpoint (file or folder) or a Hugging Face YOLOS folder
+    keep_layers: int = 0  # > 0 with init: keep the init's first N encoder layers (0: all)
 
     def backbone_spec(self) -> YolosSpec:
         return YolosSpec(
@@ -184,6 +185,14 @@ def build_detector(config: DetectorConfig) -> PersonDetector:
         raise CheckpointError(
             init, "not a Hugging Face YOLOS folder, a training folder or a backbone checkpoint"
         )
+    if init is not None and config.keep_layers:
+        if config.keep_layers > backbone.spec.num_layers:
+            raise CheckpointError(
+                init,
+                f"has {backbone.spec.num_layers} encoder layers, the run asks for "
+                f"{config.keep_layers} (--depth may only keep fewer)",
+            )
+        backbone = backbone.with_depth(config.keep_layers)
     stem = backbone.spec.conv_stem_width
     if config.stem_width and stem != config.stem_width:
         if stem:

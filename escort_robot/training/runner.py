@@ -101,10 +101,12 @@ def _source(
 def _detector(
     args: argparse.Namespace, size_hw: tuple[int, int], ctx: DistContext, meta: dict[str, Any]
 ) -> Any:
+    if args.depth is not None and args.depth < 1:
+        raise ValueError(f"--depth {args.depth}: a detector needs at least one encoder layer")
     config = DetectorConfig(
         size_hw=size_hw,
         hidden_size=args.hidden,
-        num_layers=args.depth,
+        num_layers=args.depth or DetectorConfig.num_layers,
         num_heads=args.heads,
         mlp_size=args.mlp,
         det_tokens=args.det_tokens,
@@ -121,6 +123,7 @@ def _detector(
         augment=0.0 if args.no_augment else 1.0,
         zoom=args.zoom,
         init=str(args.init) if args.init else "",
+        keep_layers=(args.depth or 0) if args.init else 0,
     )
     train = _source(args, "train", size_hw, "detector", ctx.rank)
     dev = _source(args, "dev", size_hw, "detector") if ctx.is_main else None
