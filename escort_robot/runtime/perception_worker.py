@@ -9,7 +9,8 @@ With two stages (``stages=2``, a :class:`StagedPerception`), a second thread
 (:meth:`PerceptionWorker.run_network`) runs the network pass of the newest frame and
 hands it on, newest-wins again, to the perception thread, which finishes the frames in
 order: on two cores the network of frame k+1 runs while frame k is finished. On an
-AVX2 EPYC (int8 ONNX, 1 thread each) the network pass is ~31 ms of a ~42 ms frame.
+AVX2 EPYC (int8 ONNX, 1 thread each) the shipped depth-4 model's network pass is ~20 ms
+and the rest of a frame ~8 ms (depth 6: ~31 ms of ~42 ms, and frames queued behind it).
 """
 
 from __future__ import annotations
