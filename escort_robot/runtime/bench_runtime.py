@@ -187,10 +187,15 @@ def bench_runtime(
     runtime = Runtime(stack, camera, perception, options=options)
     described += f"; {runtime.perception_worker.stages} perception stage(s)"
     runtime.start()
+    # The camera's clock runs from connect(), before the model loaded: the frames that went
+    # by meanwhile are skipped by the runtime's first read, not dropped while it ran.
+    skipped_at_start = runtime.counters()["frames_dropped_at_camera"]
     try:
         clock.sleep_until(clock.now_s() + duration_s)
         # Taken before the stop: braking at the end runs without perception.
         c = runtime.counters()
+        c["frames_skipped_before_start"] = skipped_at_start
+        c["frames_dropped_at_camera"] -= skipped_at_start
         lat = list(runtime.latencies)
         loop = runtime.loop.stats.summary()
     finally:

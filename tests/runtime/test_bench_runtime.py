@@ -1,0 +1,36 @@
+"""What `bench runtime` counts as dropped: frames lost while it ran, not before it started."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from escort_robot.runtime import bench_runtime as br
+
+
+def test_frames_that_went_by_while_perception_loaded_are_not_counted_as_dropped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for k in range(30):
+        image = np.full((192, 320, 3), 40 + 5 * k, np.uint8)
+        cv2.imwrite(str(tmp_path / f"frame{k}.png"), image)
+
+    class SlowToLoad(br.StandInPerception):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            time.sleep(0.6)  # like a model loading after the camera connected
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(br, "StandInPerception", SlowToLoad)
+    result = br.bench_runtime(
+        f"folder://{tmp_path}?fps=30&loop=1", duration_s=1.5, perception_cost_s=0.005
+    )
+    c = result["counters"]
+    assert c["frames_skipped_before_start"] >= 12  # ~18 frames go by in 0.6 s at 30 fps
+    assert c["frames_dropped_at_camera"] <= 3  # a 5 ms perception keeps up once running
+    assert result["frames_dropped_per_s"] < 3.0
+    assert result["faults"] == []
