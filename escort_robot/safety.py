@@ -29,7 +29,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from escort_robot.config import AxisLimits, Limits
-from escort_robot.motion.profile import BRAKE_END_SLACK_S, JerkLimitedBrake
+from escort_robot.motion.profile import JerkLimitedBrake
 from escort_robot.types import ZERO_TWIST, Mode, Twist
 
 # Input below this (m/s and rad/s) counts as "at rest" for re-arming after a reset.
@@ -234,7 +234,7 @@ class SafetyLayer:
             return ZERO_TWIST
         self._brake_elapsed_s += self.period_s
         (lin, _), (ang, _) = (b.sample(self._brake_elapsed_s) for b in self._brakes)
-        if all(self._brake_elapsed_s >= b.duration_s - BRAKE_END_SLACK_S for b in self._brakes):
+        if all(b.ended(self._brake_elapsed_s) for b in self._brakes):
             self._brakes = None
         self._emit(lin, ang)
         return Twist(lin, ang)

@@ -70,7 +70,7 @@ _ENVELOPE_RTOL = 1e-9
 # Closer than this to the target (speed, acceleration) counts as arrived; the jump is
 # far below anything a finite difference at the control rate could see.
 _ARRIVED_MPS = 1e-9
-BRAKE_END_SLACK_S = 1e-9  # a brake sampled this close to its end has ended
+_BRAKE_END_SLACK_S = 1e-9  # a brake sampled this close to its end has ended
 _ARRIVED_MPS2 = 1e-7
 
 
@@ -115,13 +115,17 @@ class JerkLimitedBrake:
         self._phases = _brake_phases(self._v0, self._a0, limits.acceleration, limits.jerk)
         self.duration_s = sum(t for _, t in self._phases)
 
+    def ended(self, t_s: float) -> bool:
+        """Whether ``t_s`` after the start is the end: past it, or within float noise of it."""
+        return t_s >= self.duration_s - _BRAKE_END_SLACK_S
+
     def sample(self, t_s: float) -> tuple[float, float]:
         """(velocity, acceleration) ``t_s`` after the brake started; (0, 0) after it.
 
         A tick landing within float noise of the end (ticks summed in floats) is the end:
         exactly zero, not 1e-16 of sum-of-phases dust sent to the driver as the last command.
         """
-        if t_s >= self.duration_s - BRAKE_END_SLACK_S:
+        if self.ended(t_s):
             return 0.0, 0.0
         v, a = self._v0, self._a0
         remaining = max(t_s, 0.0)
