@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -97,17 +98,32 @@ def _dataset_split(root: Path, split: str) -> FrameSource:
             raise FileNotFoundError(f"--data {root}: the {split!r} split has no sequences")
         keys: list[tuple[int, int]] = []
         speeds: list[float] = []
+        content = hashlib.sha256()
+        content.update(
+            manifest.model_dump_json(
+                include={"generator", "seed", "fps", "width_px", "height_px", "camera"}
+            ).encode()
+        )
         # EscortFrames indexes the split's sequences in manifest order, frames in order.
         for s, name in enumerate(names):
+            content.update(name.encode() + b"\0")
+            content.update((root / name / "annotations.json").read_bytes())
             for f in read_sequence(root, name).frames:
                 keys.append((s, f.index))
                 speeds.append(f.robot.speed_mps if f.robot is not None else float("nan"))
+                image = root / name / f.file
+                content.update(
+                    f"{f.file}:{image.stat().st_size if image.is_file() else -1};".encode()
+                )
         frames = EscortFrames(root, split)
     except DatasetFormatError as exc:
         raise ValueError(str(exc)) from exc
     if len(frames) != len(keys):
         raise ValueError(f"--data {root}: {split} has {len(frames)} frames but {len(keys)} labels")
-    return FrameSource(frames, split, f"data:{root.resolve()}:{split}", keys, speeds)
+    # What the frames are, not where: a folder rendered again with other sequences (say a
+    # different --max-per-split) must not reuse the person vectors cached for the old ones,
+    # and two renders of the same sequences may share them.
+    return FrameSource(frames, split, f"data:{content.hexdigest()[:24]}:{split}", keys, speeds)
 
 
 class SyntheticPool:

@@ -335,3 +335,39 @@ def test_action_windows_on_detected_boxes_mask_the_frames_the_detector_missed(
     both = seen.valid & truth.valid
     width_ratio = seen.vectors[..., 2][both] / truth.vectors[..., 2][both]
     assert torch.allclose(width_ratio, torch.full_like(width_ratio, 0.8), atol=1e-4)
+
+
+def test_person_vector_cache_follows_the_frames_not_the_folder(tmp_path: Path) -> None:
+    """A folder rendered again with other sequences gets fresh person vectors (not the
+    cached ones of what was there before); a copy of a folder reuses the cache."""
+    import shutil
+
+    from escort_robot.sim.dataset_format import render_dataset
+    from escort_robot.training.runner import people_table
+
+    cache = tmp_path / "cache"
+    root = tmp_path / "data"
+
+    def table_of(folder: Path) -> PersonTable:
+        source = open_source(folder, False, "train", SIZE_HW)
+        return people_table(source, None, "none", SIZE_HW, cache, "fp32", False)
+
+    render_dataset(
+        root, sequences=3, seed=0, size_wh=(96, 64), frames_per_sequence=12, progress=False
+    )
+    first = table_of(root)
+    assert len(first.time_index) == 12
+    shutil.rmtree(root)
+    render_dataset(
+        root, sequences=3, seed=0, size_wh=(96, 64), frames_per_sequence=20, progress=False
+    )
+    second = table_of(root)
+    assert len(second.time_index) == 20  # not the 12 frames cached for the old render
+    cached = sorted(cache.iterdir())
+    assert len(cached) == 2
+
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    again = table_of(copy)
+    assert sorted(cache.iterdir()) == cached  # the copy's frames were found in the cache
+    assert torch.equal(again.boxes, second.boxes)
