@@ -104,6 +104,8 @@ def register(sub: Any) -> None:
         "--precision", choices=("auto", "fp32", "bf16"), help="with --model, torch"
     )
     runtime.add_argument("--threads", type=int, help="with --model: torch / ORT threads")
+    runtime.add_argument("--venue", help="bench with this venue's configuration (as `run --venue`)")
+    runtime.add_argument("--robot", help="bench with this robot's configuration (as `run --robot`)")
     runtime.add_argument(
         "--stages",
         type=int,
@@ -155,6 +157,7 @@ def _model_folder(arg: str) -> Path:
 
 
 def run_runtime(args: argparse.Namespace) -> int:
+    from escort_robot.config_load import ConfigError
     from escort_robot.hardware import HardwareError
     from escort_robot.runtime.bench_runtime import bench_runtime
     from escort_robot.runtime.realtime import StartError
@@ -184,7 +187,12 @@ def run_runtime(args: argparse.Namespace) -> int:
             model=model,
             perception_overrides=overrides,
             perception_stages=args.stages,
+            venue=args.venue,
+            robot=args.robot,
         )
+    except ConfigError as exc:
+        issues = "; ".join(str(i) for i in exc.issues)
+        raise UsageError(f"configuration invalid: {issues}") from None
     except (HardwareError, StartError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
     except RuntimeError as exc:  # a corrupt model folder (CheckpointError)

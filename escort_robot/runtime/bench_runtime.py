@@ -143,8 +143,13 @@ def bench_runtime(
     model: Path | None = None,
     perception_overrides: dict[str, Any] | None = None,
     perception_stages: int | None = None,
+    venue: str | Path | None = None,
+    robot: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run the runtime for ``duration_s`` on ``camera_spec`` and summarise its timing.
+
+    ``venue`` / ``robot``: the configuration ``run --venue --robot`` would load (its
+    control rate, perception settings and limits); the defaults when None.
 
     ``priority`` > 0 runs the control thread under SCHED_FIFO (``run --rt-priority``).
     ``perception_stages``: RuntimeOptions.perception_stages (None: the runtime's choice).
@@ -154,6 +159,7 @@ def bench_runtime(
     """
     from escort_robot.hardware import folder_camera, opencv_camera
 
+    load_config(venue, robot)  # a bad configuration is refused before the camera opens
     opencv_camera.register()
     folder_camera.register()
     clock = MonotonicClock()
@@ -161,7 +167,7 @@ def bench_runtime(
     camera.connect()
     probe = camera.read()  # the intrinsics must be for the frames' size
     overrides = {"robot": {"camera": {"width_px": probe.width_px, "height_px": probe.height_px}}}
-    cfg = load_config(overrides=overrides)
+    cfg = load_config(venue, robot, overrides=overrides)
     base = MockBase(MockBaseConfig.from_robot(cfg.robot), clock)
     stack = ControlStack(cfg, base, clock, ExternalHeading(), LogPrompter())
     perception: Any

@@ -34,3 +34,32 @@ def test_frames_that_went_by_while_perception_loaded_are_not_counted_as_dropped(
     assert c["frames_dropped_at_camera"] <= 3  # a 5 ms perception keeps up once running
     assert result["frames_dropped_per_s"] < 3.0
     assert result["faults"] == []
+
+
+def _frames(folder: Path) -> str:
+    for k in range(10):
+        cv2.imwrite(str(folder / f"frame{k}.png"), np.full((192, 320, 3), 40 + 9 * k, np.uint8))
+    return f"folder://{folder}?fps=30&loop=1"
+
+
+def test_the_venue_given_sets_the_control_rate_benched(tmp_path: Path) -> None:
+    venue = tmp_path / "fast.yaml"
+    venue.write_text("control:\n  rate_hz: 100\n")
+    result = br.bench_runtime(_frames(tmp_path), duration_s=1.0, venue=venue)
+    assert result["rate_hz"] == 100.0
+    assert 85 <= result["control"]["ticks"] <= 110  # a second at 100 Hz, not 50
+    assert result["faults"] == []
+
+
+def test_a_bad_venue_is_refused_naming_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from escort_robot.cli import main
+
+    venue = tmp_path / "bad.yaml"
+    venue.write_text("control:\n  rate_hz: 33\n")
+    spec = _frames(tmp_path)
+    code = main(["bench", "runtime", "--camera", spec, "--seconds", "1", "--venue", str(venue)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "control.rate_hz" in err and "whole number of milliseconds" in err
