@@ -93,6 +93,12 @@ class EscortFrames(Dataset[tuple[torch.Tensor, Target]]):
     def __len__(self) -> int:
         return len(self._index)
 
+    @property
+    def records(self) -> list[tuple[str, FrameRecord]]:
+        """(sequence name, frame record) of every item, in item order: the split's
+        sequences in manifest order, each one's frames in order."""
+        return self._index
+
     def __getitem__(self, i: int) -> tuple[torch.Tensor, Target]:
         name, frame = self._index[i]
         image = load_frame(self.root, name, frame)

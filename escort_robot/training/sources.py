@@ -86,43 +86,40 @@ def open_source(
 
 
 def _dataset_split(root: Path, split: str) -> FrameSource:
-    from escort_robot.sim.dataset_format import DatasetFormatError, read_manifest, read_sequence
+    from escort_robot.sim.dataset_format import DatasetFormatError, FrameRecord
     from escort_robot.sim.torch_datasets import EscortFrames
 
     if not (root / "manifest.json").is_file():
         raise FileNotFoundError(f"--data {root}: no manifest.json (not a dataset folder)")
     try:
-        manifest = read_manifest(root)
-        names = manifest.sequences_in(split)
-        if not names:
-            raise FileNotFoundError(f"--data {root}: the {split!r} split has no sequences")
-        keys: list[tuple[int, int]] = []
-        speeds: list[float] = []
-        content = hashlib.sha256()
-        content.update(
-            manifest.model_dump_json(
-                include={"generator", "seed", "fps", "width_px", "height_px", "camera"}
-            ).encode()
-        )
-        # EscortFrames indexes the split's sequences in manifest order, frames in order.
-        for s, name in enumerate(names):
-            content.update(name.encode() + b"\0")
-            content.update((root / name / "annotations.json").read_bytes())
-            for f in read_sequence(root, name).frames:
-                keys.append((s, f.index))
-                speeds.append(f.robot.speed_mps if f.robot is not None else float("nan"))
-                image = root / name / f.file
-                content.update(
-                    f"{f.file}:{image.stat().st_size if image.is_file() else -1};".encode()
-                )
-        frames = EscortFrames(root, split)
+        frames = EscortFrames(root, split)  # reads the manifest and every annotation once
     except DatasetFormatError as exc:
         raise ValueError(str(exc)) from exc
-    if len(frames) != len(keys):
-        raise ValueError(f"--data {root}: {split} has {len(frames)} frames but {len(keys)} labels")
+    if not frames.manifest.sequences_in(split):
+        raise FileNotFoundError(f"--data {root}: the {split!r} split has no sequences")
+    keys: list[tuple[int, int]] = []
+    speeds: list[float] = []
     # What the frames are, not where: a folder rendered again with other sequences (say a
     # different --max-per-split) must not reuse the person vectors cached for the old ones,
     # and two renders of the same sequences may share them.
+    content = hashlib.sha256()
+    content.update(
+        frames.manifest.model_dump_json(
+            include={"generator", "seed", "fps", "width_px", "height_px", "camera"}
+        ).encode()
+    )
+    by_sequence: dict[str, list[FrameRecord]] = {}
+    for name, record in frames.records:
+        by_sequence.setdefault(name, []).append(record)
+    # EscortFrames indexes the split's sequences in manifest order, frames in order.
+    for s, name in enumerate(frames.manifest.sequences_in(split)):
+        content.update(name.encode() + b"\0")
+        content.update((root / name / "annotations.json").read_bytes())
+        for f in by_sequence.get(name, []):
+            keys.append((s, f.index))
+            speeds.append(f.robot.speed_mps if f.robot is not None else float("nan"))
+            image = root / name / f.file
+            content.update(f"{f.file}:{image.stat().st_size if image.is_file() else -1};".encode())
     return FrameSource(frames, split, f"data:{content.hexdigest()[:24]}:{split}", keys, speeds)
 
 
