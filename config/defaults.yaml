@@ -37,6 +37,7 @@ escort:
 
 tracking:
   person_height_m: 1.7         # assumed height for range-from-box
+  range_offset_m: 0.19         # box range (near side) -> body centre; measured: docs/tracking.md
   accel_noise_mps2: 1.5
   range_noise_fraction: 0.06
   lateral_noise_m: 0.08

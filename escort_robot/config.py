@@ -131,8 +131,21 @@ class EscortConfig(_Section):
 # --------------------------------------------------------------------------- tracking
 
 
+# A box's bottom edge is the nearest foot and its silhouette the body's near side, so
+# the range a box gives is short of the person's centre -- the point the tracker follows
+# and the gap is measured to -- by about this much: 0.19 m on 25 k fully visible escortee
+# boxes of the synthetic world (median, steady from 1.5 to 5 m). Calibrate per camera.
+RANGE_OFFSET_M = 0.19
+
+
 class TrackingConfig(_Section):
     person_height_m: float = Field(1.7, gt=0.8, le=2.3, description="assumed for box range")
+    range_offset_m: float = Field(
+        RANGE_OFFSET_M,
+        ge=0.0,
+        le=0.5,
+        description="the body's centre lies this far beyond the range a box gives",
+    )
     accel_noise_mps2: float = Field(
         1.5, gt=0.0, le=20.0, description="white-acceleration process noise (std)"
     )

@@ -142,9 +142,10 @@ class ControlStack:
         est = None if last is None else last.estimate
         if est is None or not est.seen or not self.reference_captured:
             return None
-        camera = self.tracker.camera
-        try:
-            box = camera.project_person(est.x_m, est.y_m, self.cfg.tracking.person_height_m)
+        camera, tracking = self.tracker.camera, self.cfg.tracking
+        try:  # the box's range is the near side's, range_offset_m short of the centre
+            x, y = camera.farther(est.x_m, est.y_m, -tracking.range_offset_m)
+            box = camera.project_person(x, y, tracking.person_height_m)
         except GeometryError:
             return None
         return camera.clip(box)

@@ -86,7 +86,12 @@ def run_scripted(
     base.connect()
     t0 = clock.now_s()
     subject = ScriptedSubject(
-        phases, cfg.robot.camera, noise=noise or ScriptNoise(), seed=seed, start_s=t0
+        phases,
+        cfg.robot.camera,
+        noise=noise or ScriptNoise(),
+        seed=seed,
+        start_s=t0,
+        range_offset_m=cfg.tracking.range_offset_m,
     )
     prompter = RecordingPrompter()
     stack = ControlStack(cfg, base, clock, PurePursuit(list(route)), prompter)

@@ -18,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 
-from escort_robot.config import CameraMount
+from escort_robot.config import RANGE_OFFSET_M, CameraMount
 from escort_robot.tracking.geometry import RearCamera
 from escort_robot.types import Action, Observation, Odometry, PersonDetection
 
@@ -54,6 +54,7 @@ class ScriptedSubject:
         noise: ScriptNoise | None = None,
         seed: int = 0,
         start_s: float = 0.0,
+        range_offset_m: float = RANGE_OFFSET_M,
     ) -> None:
         self.phases = list(phases)
         self.start_s = start_s  # clock time at which the script starts
@@ -61,6 +62,7 @@ class ScriptedSubject:
         self.follow_gap_m = follow_gap_m
         self.walk_speed_mps = walk_speed_mps
         self.person_height_m = person_height_m
+        self.range_offset_m = range_offset_m  # the box shows the near side (as a render)
         self.noise = noise or ScriptNoise()
         self.rng = np.random.default_rng(seed)
         self.x_m = -start_gap_m
@@ -156,7 +158,7 @@ class ScriptedSubject:
                 # The wrong person: standing off to the side of the real escortee.
                 x -= phase.impostor_offset_m * math.sin(robot.yaw_rad)
                 y += phase.impostor_offset_m * math.cos(robot.yaw_rad)
-            rx, ry = self._to_robot(x, y, robot)
+            rx, ry = self.camera.farther(*self._to_robot(x, y, robot), -self.range_offset_m)
             box = self.camera.project_person(rx, ry, self.person_height_m)
             if self.noise.box_px > 0:
                 jitter = self.rng.normal(0.0, self.noise.box_px, 4)

@@ -6,6 +6,12 @@ speed policy (cruise ~1 m/s, slow down when the gap grows, halt when the escorte
 stops, resume after a pause). It is a stand-in for the real controller, which drives
 the robot in the closed-loop simulator instead; the labels do not depend on it (they
 follow the paper's rule on what the escortee actually does).
+
+The stand-in sees the escortee's true speed, so its reaction to a stop is drawn afresh
+for every stop (0.4-3 s, ``REACTION_S``): with a fixed, quick reaction the robot's own
+deceleration -- an input of the action head (``ego``) -- would announce every stop
+0.4 s after it began, a cue the real controller cannot give, since it decelerates only
+once perception has called the stop.
 """
 
 from __future__ import annotations
@@ -119,9 +125,15 @@ class StandInRobot:
     SLOW_GAP_M = 2.5
     LOST_GAP_M = 6.0
     HALT_S = 2.0
+    REACTION_S = (0.4, 3.0)  # escortee still this long (uniform, drawn per stop): halt
 
     def __init__(
-        self, route: Route, start_s_m: float, cruise_mps: float, speed_mps: float = 0.0
+        self,
+        route: Route,
+        start_s_m: float,
+        cruise_mps: float,
+        speed_mps: float = 0.0,
+        seed: int = 0,
     ) -> None:
         self.route = route
         self.s_m = start_s_m
@@ -131,6 +143,11 @@ class StandInRobot:
         self._mode = "cruise"
         self._timer_s = 0.0
         self._still_s = 0.0
+        self._rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5A11]))
+        self._reaction_s = self._draw_reaction()
+
+    def _draw_reaction(self) -> float:
+        return float(self._rng.uniform(*self.REACTION_S))
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -140,10 +157,13 @@ class StandInRobot:
         x, y, yaw = self.pose
         e = world.escortee
         gap = math.hypot(e.x_m - x, e.y_m - y)
-        self._still_s = self._still_s + dt_s if e.speed_mps < STATIONARY_SPEED_MPS else 0.0
+        if e.speed_mps < STATIONARY_SPEED_MPS:
+            self._still_s += dt_s
+        elif self._still_s > 0.0:  # the stop is over: the next one gets its own reaction
+            self._still_s, self._reaction_s = 0.0, self._draw_reaction()
         target = self.cruise_mps if gap <= self.SLOW_GAP_M else 0.5 * self.cruise_mps
         if self._mode == "cruise":
-            if (self._still_s > 0.4 and gap > 1.0) or gap > self.LOST_GAP_M:
+            if (self._still_s > self._reaction_s and gap > 1.0) or gap > self.LOST_GAP_M:
                 self._mode, self._timer_s = "halt", 0.0
         elif self._mode == "halt":
             target = 0.0
@@ -200,7 +220,7 @@ def run_sequence(
         escortee_identity=spec.escortee_identity,
         robot_start_s_m=start,
     )
-    robot = StandInRobot(venue.route, start, spec.cruise_mps)
+    robot = StandInRobot(venue.route, start, spec.cruise_mps, seed=spec.world_seed)
     rng = np.random.default_rng(np.random.SeedSequence([spec.world_seed, 0x4E01]))
     dt = 1.0 / spec.fps
     for _ in range(round(WARMUP_S * spec.fps)):

@@ -149,6 +149,26 @@ def check_expectations(run: SimRun, summary: dict[str, Any]) -> list[dict[str, A
     return failed
 
 
+def gap_error(run: SimRun) -> dict[str, float | int]:
+    """The tracked gap minus the true one over the ticks the escortee was seen: how well
+    the range from boxes is calibrated (``tracking.range_offset_m``, person height)."""
+    err = np.asarray(
+        [
+            r.estimate.gap_m - true_gap
+            for r, true_gap in zip(run.ticks, run.true_gap_m, strict=False)
+            if r.estimate is not None and r.estimate.seen
+        ],
+        dtype=float,
+    )
+    if not len(err):
+        return {"ticks": 0, "median": math.nan, "p95_abs": math.nan}
+    return {
+        "ticks": len(err),
+        "median": float(np.median(err)),
+        "p95_abs": float(np.percentile(np.abs(err), 95)),
+    }
+
+
 def sim_summary(run: SimRun) -> dict[str, Any]:
     timeline = Timeline.from_ticks(run.ticks, true_gap_m=run.true_gap_m)
     summary = summarize(run.ticks, timeline=timeline)
@@ -164,6 +184,7 @@ def sim_summary(run: SimRun) -> dict[str, Any]:
             "frames": len(run.frames),
             "min_gap_m": float(gaps.min()) if len(gaps) else math.nan,
             "max_gap_m": float(gaps.max()) if len(gaps) else math.nan,
+            "gap_error_m": gap_error(run),
             "prompts_issued": len(run.prompts),
             "state_timeline": [
                 {"t_s": r.stamp_s, "mode": r.decision.mode.value, "reason": r.decision.reason}

@@ -257,6 +257,16 @@ class RearCamera:
         m = self._lateral_per_depth(box, rng.depth_m, person_height_m)
         return self.offset_x_m - rng.depth_m, rng.depth_m * m, rng.sigma_m
 
+    def farther(self, x_m: float, y_m: float, metres: float) -> tuple[float, float]:
+        """The floor point ``metres`` farther from the camera than (x_m, y_m) on the same
+        ray (nearer when negative; never past the camera)."""
+        ray_x, ray_y = x_m - self.offset_x_m, y_m
+        rng = math.hypot(ray_x, ray_y)
+        if rng <= 1e-9:
+            return x_m, y_m
+        k = max(rng + metres, 1e-3) / rng
+        return self.offset_x_m + k * ray_x, k * ray_y
+
     def position_from_distance(
         self, box: BoxPx, distance_m: float, person_height_m: float = 1.7
     ) -> tuple[float, float]:

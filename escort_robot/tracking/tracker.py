@@ -149,7 +149,7 @@ class SubjectTracker:
                 xy = self.camera.position_from_distance(box, d, self.tracking.person_height_m)
                 return xy, 0.0
             x, y, sigma = self.camera.ground_position_from_box(box, self.tracking.person_height_m)
-            return (x, y), sigma
+            return self.camera.farther(x, y, self.tracking.range_offset_m), sigma
         except GeometryError:
             self.unusable_boxes += 1
             return None
