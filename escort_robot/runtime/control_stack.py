@@ -143,9 +143,10 @@ class ControlStack:
         if est is None or not est.seen or not self.reference_captured:
             return None
         camera, tracking = self.tracker.camera, self.cfg.tracking
-        try:  # the box's range is the near side's, range_offset_m short of the centre
-            x, y = camera.farther(est.x_m, est.y_m, -tracking.range_offset_m)
-            box = camera.project_person(x, y, tracking.person_height_m)
+        try:  # a box shows the near side, range_offset_m short of the centre
+            box = camera.project_person(
+                est.x_m, est.y_m, tracking.person_height_m, tracking.range_offset_m
+            )
         except GeometryError:
             return None
         return camera.clip(box)

@@ -158,8 +158,8 @@ class ScriptedSubject:
                 # The wrong person: standing off to the side of the real escortee.
                 x -= phase.impostor_offset_m * math.sin(robot.yaw_rad)
                 y += phase.impostor_offset_m * math.cos(robot.yaw_rad)
-            rx, ry = self.camera.farther(*self._to_robot(x, y, robot), -self.range_offset_m)
-            box = self.camera.project_person(rx, ry, self.person_height_m)
+            rx, ry = self._to_robot(x, y, robot)
+            box = self.camera.project_person(rx, ry, self.person_height_m, self.range_offset_m)
             if self.noise.box_px > 0:
                 jitter = self.rng.normal(0.0, self.noise.box_px, 4)
                 box = type(box)(

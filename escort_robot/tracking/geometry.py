@@ -26,7 +26,7 @@ heights; a pitch error of 1° biases the second by ~7 % at 4 m and grows with ra
 so when both are valid they are fused by inverse variance. A box whose top is cut by
 the image border uses the floor estimate only; one whose bottom is cut uses the head
 row with the assumed height; a box cut at both ends uses its width with an assumed
-box width (0.5 m). The box's centre column is the projection of the person's mid-height
+box width (0.47 m). The box's centre column is the projection of the person's mid-height
 point, which fixes the lateral offset without iteration:
 
     y = a · Xn · k,   Xn = (u_centre - cx) / fx,   k = Zc_mid / a = cos θ - sin θ · r_z / a
@@ -46,7 +46,10 @@ from dataclasses import dataclass
 from escort_robot.config import CameraMount
 from escort_robot.types import BoxPx
 
-PERSON_WIDTH_M = 0.50  # box width of a walking adult (arms in): drawing and the width fallback
+# Box width of a walking adult (arms in), for drawing and the width fallback: 0.47 m
+# leaves that fallback's range (with tracking.range_offset_m) unbiased on 17 k rendered
+# escortee boxes cut at head and feet (median +0.06 m at 0.50; docs/tracking.md).
+PERSON_WIDTH_M = 0.47
 PERSON_HEIGHT_SIGMA_M = 0.07  # spread of adult heights around the assumed height
 PIXEL_SIGMA_PX = 2.0  # detector jitter of a box edge
 PITCH_SIGMA_RAD = math.radians(1.0)  # mount tolerance plus the base rocking
@@ -118,14 +121,21 @@ class RearCamera:
             raise GeometryError(f"point ({x_m:.2f}, {y_m:.2f}, {z_m:.2f}) m is behind the camera")
         return self.cx_px + self.fx_px * xc / zc, self.cy_px + self.fy_px * yc / zc
 
-    def project_person(self, x_m: float, y_m: float, person_height_m: float) -> BoxPx:
+    def project_person(
+        self, x_m: float, y_m: float, person_height_m: float, near_side_m: float = 0.0
+    ) -> BoxPx:
         """The ideal (unclipped) box of a person standing at (x_m, y_m) in the robot frame.
 
         Rows: head and feet. Columns: the mid-height point ± half the box width
-        at that depth. Use :meth:`clip` for what a detector would report.
+        at that depth. Use :meth:`clip` for what a detector would report. With
+        ``near_side_m`` the person is centred at (x_m, y_m) and the box shows their near
+        side, that much closer to the camera: the inverse of
+        :meth:`ground_position_from_box` with the same ``near_side_m``.
         """
         if not person_height_m > 0.0:
             raise GeometryError(f"person_height_m must be > 0, got {person_height_m}")
+        if near_side_m:
+            x_m, y_m = self.farther(x_m, y_m, -near_side_m)
         _, v_top = self.project_point(x_m, y_m, person_height_m)
         _, v_bot = self.project_point(x_m, y_m, 0.0)
         u_mid, _ = self.project_point(x_m, y_m, 0.5 * person_height_m)
@@ -246,16 +256,20 @@ class RearCamera:
         return (self._centre_u(box, depth_m, k) - self.cx_px) / self.fx_px * k
 
     def ground_position_from_box(
-        self, box: BoxPx, person_height_m: float
+        self, box: BoxPx, person_height_m: float, near_side_m: float = 0.0
     ) -> tuple[float, float, float]:
-        """(x_m, y_m, range_sigma_m) of the person's feet in the robot frame.
+        """(x_m, y_m, range_sigma_m) of the person on the floor in the robot frame.
 
         ``range_sigma_m`` is the 1-sigma of the depth estimate; it is large for a box
-        cut by the image border. GeometryError when the box admits no position.
+        cut by the image border. ``near_side_m``: a box shows the body's near side (its
+        bottom edge is the nearest foot); the person's centre lies this much farther
+        along the ray (``docs/tracking.md``). GeometryError when the box admits no
+        position.
         """
         rng = self.range_from_box(box, person_height_m)
-        m = self._lateral_per_depth(box, rng.depth_m, person_height_m)
-        return self.offset_x_m - rng.depth_m, rng.depth_m * m, rng.sigma_m
+        depth = rng.depth_m + near_side_m
+        m = self._lateral_per_depth(box, depth, person_height_m)
+        return self.offset_x_m - depth, depth * m, rng.sigma_m
 
     def farther(self, x_m: float, y_m: float, metres: float) -> tuple[float, float]:
         """The floor point ``metres`` farther from the camera than (x_m, y_m) on the same

@@ -148,8 +148,10 @@ class SubjectTracker:
             if d is not None and math.isfinite(d) and d > 0.0:
                 xy = self.camera.position_from_distance(box, d, self.tracking.person_height_m)
                 return xy, 0.0
-            x, y, sigma = self.camera.ground_position_from_box(box, self.tracking.person_height_m)
-            return self.camera.farther(x, y, self.tracking.range_offset_m), sigma
+            x, y, sigma = self.camera.ground_position_from_box(
+                box, self.tracking.person_height_m, self.tracking.range_offset_m
+            )
+            return (x, y), sigma
         except GeometryError:
             self.unusable_boxes += 1
             return None

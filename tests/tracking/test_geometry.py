@@ -42,6 +42,19 @@ def test_round_trip_through_the_image(pitch_deg: float, gap_m: float, side: floa
     assert 0.0 < sigma < 0.5 * gap_m
 
 
+@pytest.mark.parametrize("gap_m", [1.0, 1.5, 2.0, 3.0, 5.0])
+def test_a_box_of_the_near_side_is_ranged_to_the_centre(gap_m: float) -> None:
+    cam, near = camera(), 0.19
+    x_m, y_m = -math.sqrt(gap_m**2 - 0.09), 0.3
+    box = cam.clip(cam.project_person(x_m, y_m, HEIGHT_M, near_side_m=near))
+    assert box is not None
+    x2, y2, _ = cam.ground_position_from_box(box, HEIGHT_M, near_side_m=near)
+    tol = 0.03 if gap_m >= 2.0 else 0.06
+    assert math.hypot(x2 - x_m, y2 - y_m) < tol * gap_m
+    x0, y0, _ = cam.ground_position_from_box(box, HEIGHT_M)  # without: the near side
+    assert math.hypot(x0, y0) == pytest.approx(math.hypot(x2, y2) - near, abs=0.02)
+
+
 def test_close_person_cut_at_both_ends_uses_width() -> None:
     cam = camera()
     box = cam.project_person(-1.2, 0.0, HEIGHT_M)

@@ -28,7 +28,8 @@ def _range_errors(seed: int) -> tuple[list[float], list[float]]:
             continue
         x, y, _ = rear.ground_position_from_box(e.box, 1.7)
         without.append(math.hypot(x, y) - e.distance_m)
-        with_offset.append(math.hypot(*rear.farther(x, y, offset)) - e.distance_m)
+        x, y, _ = rear.ground_position_from_box(e.box, 1.7, offset)
+        with_offset.append(math.hypot(x, y) - e.distance_m)
     return with_offset, without
 
 

@@ -33,12 +33,12 @@ def pose_at(t: float, speed_mps: float = 0.0, yaw_rate: float = 0.0) -> Odometry
 
 
 def box_of(world_xy: tuple[float, float], pose: Odometry, height_m: float = 1.7) -> BoxPx:
-    """The box of a person centred at ``world_xy``: its near side, range_offset_m nearer
-    the camera, is what a box shows (as in a rendered frame)."""
+    """The box of a person centred at ``world_xy``: it shows the near side,
+    range_offset_m nearer the camera (as in a rendered frame)."""
     dx, dy = world_xy[0] - pose.x_m, world_xy[1] - pose.y_m
     c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
-    x, y = CAM.farther(c * dx + s * dy, -s * dx + c * dy, -TrackingConfig().range_offset_m)
-    box = CAM.clip(CAM.project_person(x, y, height_m))
+    x, y = c * dx + s * dy, -s * dx + c * dy
+    box = CAM.clip(CAM.project_person(x, y, height_m, TrackingConfig().range_offset_m))
     assert box is not None, "test person outside the image"
     return box
 
