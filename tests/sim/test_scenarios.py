@@ -62,6 +62,9 @@ def test_sim_command_writes_outputs_and_check_fails_on_unmet_expectation(
     lines = (out / "commands.csv").read_text().splitlines()
     assert lines[0] == "t_s,linear_mps,angular_radps,mode"
     assert len(lines) - 1 == summary["ticks"]
+    # How far the gap the robot acted on was from the true one, while it saw the escortee.
+    err = summary["gap_error_m"]
+    assert 0 < err["ticks"] <= summary["ticks"] and abs(err["median"]) < 0.15
     assert (out / "timeline.png").stat().st_size > 10_000
     assert "expectations NOT met" in capsys.readouterr().out
 
