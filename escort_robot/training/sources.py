@@ -95,7 +95,8 @@ def _dataset_split(root: Path, split: str) -> FrameSource:
         frames = EscortFrames(root, split)  # reads the manifest and every annotation once
     except DatasetFormatError as exc:
         raise ValueError(str(exc)) from exc
-    if not frames.manifest.sequences_in(split):
+    names = frames.manifest.sequences_in(split)
+    if not names:
         raise FileNotFoundError(f"--data {root}: the {split!r} split has no sequences")
     keys: list[tuple[int, int]] = []
     speeds: list[float] = []
@@ -112,7 +113,7 @@ def _dataset_split(root: Path, split: str) -> FrameSource:
     for name, record in frames.records:
         by_sequence.setdefault(name, []).append(record)
     # EscortFrames indexes the split's sequences in manifest order, frames in order.
-    for s, name in enumerate(frames.manifest.sequences_in(split)):
+    for s, name in enumerate(names):
         content.update(name.encode() + b"\0")
         content.update((root / name / "annotations.json").read_bytes())
         for f in by_sequence.get(name, []):
