@@ -62,6 +62,8 @@ perception:
   threads: 1                   # torch / ORT / OpenCV threads; 1 is fastest end to end on 2
                                # cores beside the capture and control threads; null: all
   max_people: 20               # people per frame given person vectors (best scores first)
+  track_reid_factor: 3.0       # while tracking: a match under 3x the escortee's recent median
+                               # ReID distance (floor: half the threshold); 0: off
 
 venue:
   name: generic

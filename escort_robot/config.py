@@ -207,6 +207,13 @@ class PerceptionConfig(_Section):
     max_people: int = Field(
         20, ge=1, le=64, description="people per frame given person vectors, best scores first"
     )
+    track_reid_factor: float = Field(
+        3.0,
+        ge=0.0,
+        le=20.0,
+        description="while tracking, a match must be under this many times the median ReID "
+        "distance of the escortee's recent matches (never under half the threshold); 0: off",
+    )
 
 
 # ---------------------------------------------------------------------------- limits

@@ -22,6 +22,15 @@ tracker's predicted box P for this frame:
     cost_i   = a_i + motion_weight * motion_i,   only for a_i < threshold, motion_i <= gate
                                                   and h_i / h_P within 1/height_gate..height_gate
 
+Candidates must also satisfy a_i < track threshold = min(threshold,
+max(track_floor * threshold, track_factor * median a of the subject's recent matches)):
+the escortee matches their own gallery closely frame after frame (median ~0.45 against
+a threshold of 2.27 in `lookalike_crossing`), while a look-alike crossing right in front
+of them fits the prediction and passes the threshold at 1.6-1.9. The bound also holds
+for the first track_memory_frames frames after the last match, prediction or not
+(someone stepping in just as the track is dropped); after that it is learnt afresh, so
+an escortee whose look changed while unseen is re-found under the full threshold.
+
 The subject is the cheapest candidate; without a prediction (before the track starts,
 or once it is lost) it is the one with the smallest a_i under the threshold, so the
 recent views re-find an escortee whose look has drifted from the enrolment. Its
@@ -83,6 +92,16 @@ class PipelineConfig:
     confident_motion: float = 0.5  # ... and within this many body heights of the prediction
     gallery_anchor_factor: float = 1.5  # ... and within this many thresholds of the reference
     gallery_every_frames: int = 10  # at most one gallery addition per this many frames
+    # A candidate must also be under track_factor times the median a_i of the subject's
+    # last track_history_frames matches (never under track_floor times the threshold):
+    # someone crossing right in front of the escortee fits the prediction but not how
+    # closely the escortee has been matching. Forgotten after track_memory_frames frames
+    # without a match; 0: off.
+    track_factor: float = 3.0
+    track_floor: float = 0.5
+    track_history_frames: int = 30
+    track_min_history: int = 10
+    track_memory_frames: int = 30
     action_min_valid_frames: int | None = None  # None: half the window (ActionStream)
     window_frames: int | None = None  # expected action window w; None: the model's
     backend: str = "torch"  # auto | torch | onnx | onnx-int8 (perception.engine)
@@ -102,7 +121,17 @@ class PipelineConfig:
             raise ValueError("gallery_size, max_people and gallery_every_frames must be >= 1")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads = {self.threads}: must be >= 1")
-        for name in ("motion_weight", "motion_gate", "confident_margin", "confident_motion"):
+        if not 1 <= self.track_min_history <= self.track_history_frames:
+            raise ValueError(
+                f"track_min_history = {self.track_min_history}, track_history_frames = "
+                f"{self.track_history_frames}: need 1 <= track_min_history <= history"
+            )
+        if self.track_memory_frames < 1:
+            raise ValueError(f"track_memory_frames = {self.track_memory_frames}: must be >= 1")
+        if not 0.0 <= self.track_floor <= 1.0:
+            raise ValueError(f"track_floor = {self.track_floor}: must be in [0, 1]")
+        names = ("motion_weight", "motion_gate", "confident_margin", "confident_motion")
+        for name in (*names, "track_factor"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)}: must be >= 0")
         if not self.height_gate > 1.0:
@@ -121,6 +150,7 @@ class PipelineConfig:
             "precision": perception.precision,
             "threads": perception.threads,
             "max_people": perception.max_people,
+            "track_factor": perception.track_reid_factor,
         }
         return cls(**{**values, **overrides})
 
@@ -264,9 +294,13 @@ def choose_gated(
     motion: torch.Tensor,
     threshold: float,
     config: PipelineConfig,
+    accept_below: float | None = None,
 ) -> SubjectChoice:
-    """The gated rule of the module docstring (a_i = gallery_d)."""
-    candidates = (gallery_d < threshold) & (motion <= config.motion_gate)
+    """The gated rule of the module docstring (a_i = gallery_d). ``accept_below``: a
+    stricter bound on a_i while tracking (the track threshold); the gallery's confidence
+    tests stay relative to ``threshold``."""
+    bound = threshold if accept_below is None else min(threshold, accept_below)
+    candidates = (gallery_d < bound) & (motion <= config.motion_gate)
     if not bool(candidates.any()):
         return SubjectChoice(None, gallery_d)
     cost = torch.where(candidates, gallery_d + config.motion_weight * motion, torch.inf)
@@ -345,6 +379,8 @@ class EscortPerception:
         self.stream = ActionStream(action_head, config.action_min_valid_frames)
         self.gallery = AppearanceGallery(config.gallery_size)
         self._last_addition_frame: int | None = None
+        self._subject_distances: deque[float] = deque(maxlen=config.track_history_frames)
+        self._last_match_frame: int | None = None
         self.last_timing = FrameTiming(0.0, 0.0, 0.0, 0.0)
 
     # --- construction -------------------------------------------------------------------
@@ -371,6 +407,19 @@ class EscortPerception:
         self.stream.reset()
         self.gallery.clear(keep_reference)
         self._last_addition_frame = None
+        self._subject_distances.clear()
+        self._last_match_frame = None
+
+    @property
+    def track_threshold(self) -> float | None:
+        """The bound on a_i from the subject's recent matches (module docstring); None
+        until they have matched track_min_history times since the bound was last
+        forgotten, or when off."""
+        c = self.config
+        if not c.track_factor or len(self._subject_distances) < c.track_min_history:
+            return None
+        median = float(np.median(np.fromiter(self._subject_distances, dtype=float)))
+        return min(self.threshold, max(c.track_floor * self.threshold, c.track_factor * median))
 
     @property
     def enrolled(self) -> bool:
@@ -622,14 +671,34 @@ class EscortPerception:
             # the threshold to any gallery view. The recent views are what re-finds an
             # escortee whose appearance has drifted from the enrolment (light, pose,
             # range); they joined the gallery only as confident, motion-consistent matches.
-            return choose_paper(self.gallery.gallery_distances(emb), self.threshold)
+            # Right after a loss the recent match level still holds (someone stepping in
+            # as the track drops out); track_memory_frames later it is learnt afresh.
+            gallery_d = self.gallery.gallery_distances(emb)
+            choice = choose_paper(gallery_d, self._bound(frame_index))
+            self._matched(choice, gallery_d, frame_index)
+            return choice
         motion = gated_motion_costs(boxes_px, predicted_box, self.config.height_gate)
-        choice = choose_gated(
-            self.gallery.gallery_distances(emb), reference_d, motion, self.threshold, self.config
-        )
+        gallery_d = self.gallery.gallery_distances(emb)
+        bound = self._bound(frame_index)
+        choice = choose_gated(gallery_d, reference_d, motion, self.threshold, self.config, bound)
+        self._matched(choice, gallery_d, frame_index)
         last = self._last_addition_frame
         spaced = last is None or frame_index - last >= self.config.gallery_every_frames
         if choice.confident and choice.index is not None and spaced:
             self.gallery.add(emb[choice.index])
             self._last_addition_frame = frame_index
         return choice
+
+    def _bound(self, frame_index: int) -> float:
+        """The ReID bound for this frame: the track threshold while it holds."""
+        last = self._last_match_frame
+        if last is not None and not 0 <= frame_index - last <= self.config.track_memory_frames:
+            # Too long without a match (or the frame count restarted): learn it afresh.
+            self._subject_distances.clear()
+        bound = self.track_threshold
+        return self.threshold if bound is None else bound
+
+    def _matched(self, choice: SubjectChoice, distances: torch.Tensor, frame_index: int) -> None:
+        if choice.index is not None:
+            self._subject_distances.append(float(distances[choice.index]))
+            self._last_match_frame = frame_index

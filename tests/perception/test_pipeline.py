@@ -240,6 +240,56 @@ def test_gallery_never_absorbs_a_far_away_person() -> None:
     assert perception.gallery.additions == 6
 
 
+def test_while_tracking_someone_matching_far_worse_than_the_escortee_is_not_taken() -> None:
+    """A look-alike steps in front of the escortee, right where the tracker expects them:
+    under the ReID threshold, but far above how closely the escortee has been matching."""
+    image = _two_people_image()
+    probe = EscortPerception(_parts(FixedPeople([A_CELL, B_CELL])))
+    assert probe.enrol(image, box=_box_in_input(A_CELL))
+    b_distance = probe.process(image, 0.0, 0).people[1].reid_distance
+    assert b_distance is not None and b_distance > 0.0
+    at_a, at_b = _box_in_input(A_CELL), _box_in_input(B_CELL)
+
+    def tracked(track_factor: float) -> list[float | None]:
+        config = PipelineConfig(
+            reid_threshold=1.5 * b_distance,  # B passes the threshold on appearance
+            motion_gate=1.0,  # and the gate keeps A out when B's place is predicted
+            track_factor=track_factor,
+            track_history_frames=5,
+            track_min_history=3,
+            track_memory_frames=3,
+        )
+        perception = EscortPerception(_parts(FixedPeople([A_CELL, B_CELL])), config)
+        assert perception.enrol(image, box=at_a)
+        centres: list[float | None] = []
+        # A matched closely for 4 frames, then the tracker expects the subject where B
+        # stands (frames 4-5), then loses the track (no prediction: frames 6-7; the
+        # paper's rule over all of the frame without the gate would find A, so A is
+        # kept out of these frames), then predicts B's place again.
+        image_b = image.copy()
+        image_b[:, : image.shape[1] // 2] = image[:, image.shape[1] // 2 :]  # A looks like B
+        schedule = [(image, at_a)] * 4 + [(image, at_b)] * 2 + [(image_b, None)] * 2
+        for i, (frame, predicted) in enumerate([*schedule, (image, at_b)]):
+            obs = perception.process(frame, i / 30, i, predicted_box=predicted)
+            centres.append(None if obs.subject is None else obs.subject.box.centre_x_px)
+        return centres
+
+    a, b = at_a.centre_x_px, at_b.centre_x_px
+    # Off, B is taken at once, and without a prediction one of the B-like two. On, B is
+    # refused while A's recent matches (at ~0) say how the escortee matches, with the
+    # prediction and without it; 3 frames after A's last match that is forgotten, and
+    # a B-like person is taken again under the plain threshold (first the left one).
+    off = tracked(0.0)
+    assert off[:6] == [a, a, a, a, b, b] and None not in off
+    assert tracked(3.0) == [a, a, a, a, None, None, None, a, b]
+    with pytest.raises(ValueError, match="track_min_history"):
+        PipelineConfig(track_history_frames=5, track_min_history=6)
+    with pytest.raises(ValueError, match="track_floor"):
+        PipelineConfig(track_floor=1.5)
+    with pytest.raises(ValueError, match="track_memory_frames"):
+        PipelineConfig(track_memory_frames=0)
+
+
 def test_without_a_prediction_or_with_the_gate_off_the_paper_rule_is_used() -> None:
     image = _two_people_image()
     at_b = _box_in_input(B_CELL)
@@ -335,6 +385,14 @@ def test_configuration_is_taken_from_the_perception_section_and_checked() -> Non
         EscortPerception(_parts(), PipelineConfig.from_config(PerceptionConfig()))
     with pytest.raises(ValueError, match="backend"):
         PipelineConfig(backend="tensorrt")
+    # A venue can switch the track threshold off; a negative factor is refused at load.
+    off = PipelineConfig.from_config(PerceptionConfig(track_reid_factor=0.0))
+    assert off.track_factor == 0.0
+    assert PipelineConfig.from_config(PerceptionConfig()).track_factor > 0.0
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="track_reid_factor"):
+        PerceptionConfig(track_reid_factor=-1.0)
 
 
 def test_bench_pipeline_runs_reid_and_actions_on_four_people() -> None:

@@ -75,6 +75,12 @@ def make_rig(
     return Rig(cfg, runtime, base, ticks, perception, path)
 
 
+# For tests of hand-offs, not of the camera watchdog: a loaded CI machine once paused
+# the camera thread 0.42 s, past the default stall limit (max_perception_age_s), and the
+# watchdog's fault stopped the robot before the test saw it move.
+PATIENT_CAMERA = RuntimeOptions(camera_stall_s=2.0)
+
+
 def wait_for(pred: Callable[[], bool], timeout_s: float) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -89,7 +95,8 @@ def speed(rig: Rig) -> float:
 
 
 def test_escorts_a_subject_and_counts_every_hand_off(tmp_path: Path) -> None:
-    rig = make_rig(tmp_path, perception_cost_s=0.05)  # 20 fps of perception, 30 fps camera
+    # 20 fps of perception, 30 fps camera
+    rig = make_rig(tmp_path, perception_cost_s=0.05, options=PATIENT_CAMERA)
     rig.runtime.start()
     try:
         assert wait_for(lambda: speed(rig) > 0.15, 5.0)
@@ -136,7 +143,7 @@ def test_two_perception_stages_run_the_network_beside_the_rest_in_frame_order(
 ) -> None:
     cfg = load_config(overrides=SMALL)
     perception = StagedStandInPerception(cfg.robot.camera, net_s=0.02)
-    rig = make_rig(tmp_path, perception=perception)
+    rig = make_rig(tmp_path, perception=perception, options=PATIENT_CAMERA)
     assert rig.runtime.perception_worker.stages == 2  # chosen: it can, and 2+ cores
     before_switch_s = sys.getswitchinterval()
     rig.runtime.start()
