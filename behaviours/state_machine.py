@@ -140,6 +140,7 @@ class EscortStateMachine:
         self._unseen_since_s: float | None = None
         self._moving_since_s: float | None = None
         self._seen_since_s: float | None = None
+        self._following_since_s: float | None = None  # close and following (leave slowing)
         self._halt_trigger: Trigger | None = None  # why the current halt began
         # Stop detection is suspended until then after setting off from acquiring.
         self._stop_grace_until_s = -math.inf
@@ -253,7 +254,9 @@ class EscortStateMachine:
         elif self._mode is Mode.ESCORTING and subj.seen and self._lagging(subj):
             reason = f"escortee lagging: gap {subj.gap_m:.1f} m"
             self._enter(Mode.SLOWING, Trigger.LAGGING, reason, t, subj)
-        elif self._mode is Mode.SLOWING and subj.seen and self._following(subj):
+        elif self._mode is Mode.SLOWING and self._held(
+            self._following_since_s, cfg.slowdown.exit_hold_s, t
+        ):
             reason = f"escortee following: gap {subj.gap_m:.1f} m"
             self._enter(Mode.ESCORTING, Trigger.FOLLOWING, reason, t, subj)
 
@@ -340,6 +343,8 @@ class EscortStateMachine:
         self._unseen_since_s = _since(self._unseen_since_s, not subj.seen, t)
         self._moving_since_s = _since(self._moving_since_s, moving, t)
         self._seen_since_s = _since(self._seen_since_s, subj.seen, t)
+        following = subj.seen and self._following(subj)
+        self._following_since_s = _since(self._following_since_s, following, t)
 
     def _issue_prompt(self, subj: _Subject, count: int = 1) -> None:
         prompt = self._cfg.prompt
@@ -369,6 +374,8 @@ class EscortStateMachine:
             self._unseen_since_s = t if self._unseen_since_s is not None else None
             self._moving_since_s = t if self._moving_since_s is not None else None
             self._seen_since_s = t if self._seen_since_s is not None else None
+        if to is Mode.SLOWING:
+            self._following_since_s = None  # leaving again takes exit_hold_s from here
         if to in _MOVING and (came_from is Mode.ACQUIRING or trigger is Trigger.REACQUIRED):
             # Setting off with an escortee who stood still (at START, or behind the
             # halted robot): they need a moment to walk, the action window to forget.

@@ -83,7 +83,8 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.SLOWING,
         _M.ESCORTING,
         _T.FOLLOWING,
-        "action FOLLOWING and gap < `follow_gap_m` - `slowdown.exit_margin_m`",
+        "action FOLLOWING and gap < `follow_gap_m` - `slowdown.exit_margin_m`, "
+        "held `slowdown.exit_hold_s`",
     ),
     Rule(
         _M.SLOWING,

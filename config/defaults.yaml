@@ -15,6 +15,8 @@ escort:
   slowdown:
     law: linear                # linear | quadratic | sqrt (see escort_robot/config.py)
     exit_margin_m: 0.3         # hysteresis for leaving "slowing"
+    exit_hold_s: 1.0           # ... held this long (at cruise speed meanwhile: the law gives
+                               # cruise under the follow gap)
   stop_detection:
     probability: 0.6           # smoothed P(stopping) that counts as stopped
     hold_s: 0.5                # ... held this long before halting

@@ -52,6 +52,13 @@ class SlowdownConfig(_Section):
     exit_margin_m: float = Field(
         0.3, ge=0.0, le=2.0, description="hysteresis: leave slowing when gap < follow - margin"
     )
+    exit_hold_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=10.0,
+        description="... and the escortee has been following that close this long (no "
+        "escorting/slowing chatter on a gap read near the follow gap)",
+    )
 
 
 class StopDetectionConfig(_Section):

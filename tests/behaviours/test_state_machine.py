@@ -7,6 +7,7 @@ given up, that nothing moves outside the moving modes, that a fault latches.
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 import re
@@ -435,7 +436,32 @@ def test_slowing_has_hysteresis_around_the_follow_gap() -> None:
     # Close, but the tracker still says lagging: still slowing.
     rig.run(lagging(1.0), 1.0)
     assert rig.sm.mode is Mode.SLOWING
-    assert rig.tick(following(exit_gap_m - 0.05)).mode is Mode.ESCORTING
+    # Following close enough: escorting once that has held exit_hold_s, not before.
+    hold_s = cfg.slowdown.exit_hold_s
+    assert hold_s > 0.0
+    start_s = rig.t + DT_S
+    decs = rig.run(following(exit_gap_m - 0.05), hold_s - 2 * DT_S)
+    assert all(d.mode is Mode.SLOWING for d in decs)
+    dec = rig.until(following(exit_gap_m - 0.05))
+    assert dec.mode is Mode.ESCORTING
+    assert within_one_tick(dec.stamp_s, start_s + hold_s)
+
+
+def test_a_gap_read_around_the_follow_gap_does_not_make_the_mode_chatter() -> None:
+    """The gap reads 2.1 m, then 1.6 m, back and forth every half second (a range biased
+    long by the boxes of one escortee): the robot slows once and stays slowing (at cruise
+    speed under the follow gap) instead of flipping at every swing."""
+    rig = drive_to(Mode.ESCORTING)
+    cfg = rig.cfg
+    modes = [rig.sm.mode]
+    for _ in range(10):
+        modes += [d.mode for d in rig.run(following(cfg.follow_gap_m + 0.1), 0.5)]
+        modes += [d.mode for d in rig.run(following(cfg.follow_gap_m - 0.4), 0.5)]
+    flips = sum(1 for a, b in itertools.pairwise(modes) if a is not b)
+    assert flips == 1 and modes[-1] is Mode.SLOWING
+    assert rig.tick(following(cfg.follow_gap_m - 0.4)).target_linear_mps == pytest.approx(
+        cfg.cruise_speed_mps
+    )
 
 
 def test_lagging_action_alone_starts_slowing_and_speed_follows_the_law() -> None:

@@ -115,9 +115,15 @@ def test_follow_lag_stop_resume() -> None:
 
     # Prompted on halting, and resumed after the escortee walks again.
     assert run.prompter.records and run.prompter.records[0][1] == cfg.escort.prompt.text
+    # Moving again within 2 s (slowing while the escortee closes the gap the stop opened,
+    # then escorting once they have followed close for slowdown.exit_hold_s).
     resume_t = run.subject.phase_start_s("follow", 2)
+    moving_t = run.first_time(
+        lambda r: r.decision.mode in (Mode.SLOWING, Mode.ESCORTING), after_s=resume_t
+    )
+    assert moving_t - resume_t < 2.0
     back_t = run.first_time(lambda r: r.decision.mode is Mode.ESCORTING, after_s=resume_t)
-    assert back_t - resume_t < 2.0
+    assert back_t - moving_t >= cfg.escort.slowdown.exit_hold_s - 1e-6
 
 
 def test_lost_then_reacquired() -> None:
