@@ -140,7 +140,9 @@ class EscortStateMachine:
         self._unseen_since_s: float | None = None
         self._moving_since_s: float | None = None
         self._seen_since_s: float | None = None
-        self._following_since_s: float | None = None  # close and following (leave slowing)
+        # Close and following (leaves slowing). Every way into slowing needs the escortee
+        # lagging, so this is None on entry: the hold counts from inside slowing.
+        self._following_since_s: float | None = None
         self._halt_trigger: Trigger | None = None  # why the current halt began
         # Stop detection is suspended until then after setting off from acquiring.
         self._stop_grace_until_s = -math.inf
@@ -374,8 +376,6 @@ class EscortStateMachine:
             self._unseen_since_s = t if self._unseen_since_s is not None else None
             self._moving_since_s = t if self._moving_since_s is not None else None
             self._seen_since_s = t if self._seen_since_s is not None else None
-        if to is Mode.SLOWING:
-            self._following_since_s = None  # leaving again takes exit_hold_s from here
         if to in _MOVING and (came_from is Mode.ACQUIRING or trigger is Trigger.REACQUIRED):
             # Setting off with an escortee who stood still (at START, or behind the
             # halted robot): they need a moment to walk, the action window to forget.

@@ -418,7 +418,7 @@ class EscortPerception:
         c = self.config
         if not c.track_factor or len(self._subject_distances) < c.track_min_history:
             return None
-        median = float(np.median(np.fromiter(self._subject_distances, dtype=float)))
+        median = float(np.median(self._subject_distances))
         return min(self.threshold, max(c.track_floor * self.threshold, c.track_factor * median))
 
     @property
@@ -666,20 +666,19 @@ class EscortPerception:
         reference_d = self.gallery.reference_distances(emb)
         if not self.config.use_motion_gate:
             return choose_paper(reference_d, self.threshold)
+        gallery_d = self.gallery.gallery_distances(emb)
+        # Right after a loss the recent match level still holds (someone stepping in as
+        # the track drops out); track_memory_frames later it is learnt afresh.
+        bound = self._bound(frame_index)
         if predicted_box is None or not predicted_box.is_finite():
             # No prediction (not tracking yet, or the track was lost): the nearest under
             # the threshold to any gallery view. The recent views are what re-finds an
             # escortee whose appearance has drifted from the enrolment (light, pose,
             # range); they joined the gallery only as confident, motion-consistent matches.
-            # Right after a loss the recent match level still holds (someone stepping in
-            # as the track drops out); track_memory_frames later it is learnt afresh.
-            gallery_d = self.gallery.gallery_distances(emb)
-            choice = choose_paper(gallery_d, self._bound(frame_index))
+            choice = choose_paper(gallery_d, bound)
             self._matched(choice, gallery_d, frame_index)
             return choice
         motion = gated_motion_costs(boxes_px, predicted_box, self.config.height_gate)
-        gallery_d = self.gallery.gallery_distances(emb)
-        bound = self._bound(frame_index)
         choice = choose_gated(gallery_d, reference_d, motion, self.threshold, self.config, bound)
         self._matched(choice, gallery_d, frame_index)
         last = self._last_addition_frame
