@@ -20,6 +20,7 @@ Per sequence of the split (docs/evaluation.md has the definitions):
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -60,28 +61,95 @@ class EvalConfig:
 
 
 class BoxPredictor:
-    """Constant velocity in the image from the method's own last two subject boxes."""
+    """Where the method's subject box should be next: a constant-velocity Kalman filter
+    (filterpy) on the box centre and log size, frame by frame, fed the method's own
+    subject boxes; None before the first and more than ``lost_after_frames`` after the
+    last.
+
+    A stand-in for the robot's tracker, which smooths the escortee's floor position the
+    same way (tracking.kalman). Extrapolating the last two boxes instead turned one
+    loose box into a size trend: a few frames on, the escortee's own box was more than
+    the height gate away from the prediction (97 of the 270 misses on dev).
+    """
+
+    CENTRE_SIGMA = 0.05  # measurement noise of the centre, in box heights
+    LOG_SIZE_SIGMA = 0.08  # ... of log height and log width (~8 %)
+    CENTRE_ACCEL = 0.01  # process noise: centre acceleration, box heights per frame^2
+    LOG_SIZE_ACCEL = 0.002  # ... of log size per frame^2
+    CENTRE_SPEED = 0.05  # initial velocity uncertainty, box heights per frame
+    LOG_SIZE_SPEED = 0.01  # ... log size per frame
 
     def __init__(self, lost_after_frames: int) -> None:
+        from filterpy.kalman import KalmanFilter
+
         self.lost_after_frames = lost_after_frames
-        self._last: tuple[int, np.ndarray] | None = None
-        self._velocity = np.zeros(4)
+        self._kf = KalmanFilter(dim_x=8, dim_z=4)
+        self._kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
+        self._frame: int | None = None  # the frame the state refers to
+        self._last_seen: int | None = None
 
     def predict(self, frame_index: int) -> BoxPx | None:
-        if self._last is None or frame_index - self._last[0] > self.lost_after_frames:
+        if self._last_seen is None or self._frame is None:
             return None
-        box = self._last[1] + self._velocity * (frame_index - self._last[0])
-        return BoxPx(*(float(v) for v in box))
+        if frame_index - self._last_seen > self.lost_after_frames:
+            return None
+        x = self._transition(frame_index - self._frame) @ self._kf.x
+        return self._box(x.reshape(8))
 
     def update(self, frame_index: int, box: BoxPx | None) -> None:
         if box is None:
             return
-        now = np.array([box.x1_px, box.y1_px, box.x2_px, box.y2_px])
-        if self._last is not None and frame_index > self._last[0]:
-            self._velocity = (now - self._last[1]) / (frame_index - self._last[0])
-        else:
-            self._velocity = np.zeros(4)
-        self._last = (frame_index, now)
+        z = self._measurement(box)
+        height = math.exp(float(z[2]))
+        if (
+            self._frame is None
+            or self._last_seen is None
+            or (frame_index - self._last_seen > self.lost_after_frames)
+        ):
+            self._start(z, height, frame_index)
+            return
+        dt = frame_index - self._frame
+        if dt > 0:
+            self._kf.predict(F=self._transition(dt), Q=self._process_noise(dt, height))
+        self._kf.update(z.reshape(4, 1), R=self._measurement_noise(height))
+        self._frame = self._last_seen = frame_index
+
+    # --- the model ---------------------------------------------------------------------
+
+    def _start(self, z: np.ndarray, height: float, frame_index: int) -> None:
+        self._kf.x = np.concatenate([z, np.zeros(4)]).reshape(8, 1)
+        speeds = np.array([self.CENTRE_SPEED * height] * 2 + [self.LOG_SIZE_SPEED] * 2)
+        self._kf.P = np.diag(np.concatenate([np.diag(self._measurement_noise(height)), speeds**2]))
+        self._frame = self._last_seen = frame_index
+
+    @staticmethod
+    def _transition(dt: int) -> np.ndarray:
+        f = np.eye(8)
+        f[:4, 4:] = dt * np.eye(4)
+        return f
+
+    def _process_noise(self, dt: int, height: float) -> np.ndarray:
+        """White acceleration (as tracking.kalman), per coordinate."""
+        accel = np.array([self.CENTRE_ACCEL * height] * 2 + [self.LOG_SIZE_ACCEL] * 2)
+        q = np.diag(accel**2)
+        return np.block([[dt**3 / 3.0 * q, dt**2 / 2.0 * q], [dt**2 / 2.0 * q, dt * q]])
+
+    def _measurement_noise(self, height: float) -> np.ndarray:
+        sigma = np.array([self.CENTRE_SIGMA * height] * 2 + [self.LOG_SIZE_SIGMA] * 2)
+        return np.diag(sigma**2)
+
+    @staticmethod
+    def _measurement(box: BoxPx) -> np.ndarray:
+        w = max(box.x2_px - box.x1_px, 1.0)
+        h = max(box.y2_px - box.y1_px, 1.0)
+        cx, cy = 0.5 * (box.x1_px + box.x2_px), 0.5 * (box.y1_px + box.y2_px)
+        return np.array([cx, cy, math.log(h), math.log(w)])
+
+    @staticmethod
+    def _box(x: np.ndarray) -> BoxPx:
+        cx, cy = float(x[0]), float(x[1])
+        h, w = math.exp(float(x[2])), math.exp(float(x[3]))
+        return BoxPx(cx - 0.5 * w, cy - 0.5 * h, cx + 0.5 * w, cy + 0.5 * h)
 
 
 @dataclass
