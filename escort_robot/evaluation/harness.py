@@ -10,7 +10,7 @@ Per sequence of the split (docs/evaluation.md has the definitions):
    - ``escorte``: the paper's rule (nearest to the reference under the threshold), the
      EscortE action head on its subject;
    - ``escorte_gated``: the gated rule with a gallery, fed the box a constant-velocity
-     predictor expects from its own previous answers (standing in for the tracker);
+     Kalman filter expects from its own previous answers (standing in for the tracker);
    - ``histogram_reid``: colour histograms instead of the ReID head, EscortE actions;
    - ``box_rule_action`` / ``gru_action``: the paper's subject, another action method.
 
