@@ -3,6 +3,7 @@
     escort-robot eval --data DIR --model DIR --json OUT [--plots DIR] [--split test]
                       [--backend auto|torch|onnx|onnx-int8] [--precision auto|fp32|bf16]
                       [--threads N] [--boxes detected|truth] [--gru PATH | --gru-steps N]
+                      [--venue NAME|PATH]
 
 Metrics and methods: docs/evaluation.md.
 """
@@ -44,8 +45,22 @@ def register(sub: Any) -> None:
         choices=("detected", "truth"),
         help="people for ReID and actions: the detector's, or the labelled boxes",
     )
-    p.add_argument("--reid-threshold", type=float, help="L2 (default: the model's calibrated)")
-    p.add_argument("--min-person-score", type=float, default=0.3)
+    p.add_argument(
+        "--venue",
+        help="perception settings (ReID threshold, gallery, motion gate, track threshold, "
+        "person score) from this venue's configuration (config/venues/NAME.yaml or a path), "
+        "as the robot would run there; the flags below override it",
+    )
+    p.add_argument(
+        "--reid-threshold",
+        type=float,
+        help="L2 (default: the venue's, else the model's calibrated)",
+    )
+    p.add_argument(
+        "--min-person-score",
+        type=float,
+        help="detector score from which a box is a person (default: the venue's, else 0.3)",
+    )
     gru = p.add_mutually_exclusive_group()
     gru.add_argument("--gru", type=Path, help="a trained GRU baseline (gru_action.safetensors)")
     gru.add_argument(
@@ -70,7 +85,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from escort_robot.evaluation.evaluate import evaluate
     from escort_robot.evaluation.harness import EvalConfig
     from escort_robot.perception.checkpoint import CheckpointError
-    from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
+    from escort_robot.perception.pipeline import EscortPerception
     from escort_robot.sim.dataset_format import DatasetFormatError
 
     for name in ("threads", "max_sequences", "max_frames", "gru_sequences"):
@@ -82,13 +97,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if not (args.data / "manifest.json").is_file():
         raise UsageError(f"--data {args.data}: no manifest.json (not a dataset folder)")
     try:
-        config = PipelineConfig(
-            reid_threshold=args.reid_threshold,
-            min_person_score=args.min_person_score,
-            backend=args.backend,
-            precision=args.precision,
-            threads=args.threads,
-        )
+        config = _pipeline_config(args)
         perception = EscortPerception.load(args.model, config)
         out_dir = args.json_out.parent
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -111,11 +120,33 @@ def run_eval(args: argparse.Namespace) -> int:
     except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from exc
     result["model"] = str(args.model)
+    result["venue"] = args.venue
     text = json.dumps(result, indent=2)
     args.json_out.write_text(text + "\n")
     print(json.dumps({"table": _headline(result["table"])}, indent=2))
     log.info("wrote %s", args.json_out)
     return 0
+
+
+def _pipeline_config(args: argparse.Namespace) -> Any:
+    """The pipeline as configured by --venue (or the defaults), then the flags."""
+    from escort_robot.config_load import ConfigError, load_config
+    from escort_robot.perception.pipeline import PipelineConfig
+
+    engine = {"backend": args.backend, "precision": args.precision, "threads": args.threads}
+    flags = {
+        name: getattr(args, name)
+        for name in ("reid_threshold", "min_person_score")
+        if getattr(args, name) is not None
+    }
+    venue = getattr(args, "venue", None)
+    if venue is None:
+        return PipelineConfig(**engine, **flags)
+    try:
+        perception = load_config(venue=venue).perception
+    except ConfigError as exc:
+        raise UsageError(f"--venue {venue}: {exc}") from exc
+    return PipelineConfig.from_config(perception, **engine, **flags)
 
 
 def _headline(table: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:

@@ -209,6 +209,42 @@ def test_eval_command_writes_the_table(dataset: Path, tmp_path: Path) -> None:
     assert "gru_action" not in result["table"]
 
 
+def test_eval_command_measures_a_venue_s_perception_settings(dataset: Path, tmp_path: Path) -> None:
+    """A team tuning a venue evaluates the settings the robot will run with there."""
+    model = tmp_path / "model"
+    write_model_dir(model, random_parts(TINY, features=PersonFeatureSpec(), window=WINDOW))
+    venue = tmp_path / "venue.yaml"
+    venue.write_text(
+        "perception:\n"
+        f"  window_frames: {WINDOW}\n"
+        "  gallery_size: 3\n"
+        "  track_reid_factor: 0.0\n"
+        "  reid_threshold: 0.8\n"
+    )
+    out = tmp_path / "eval.json"
+    args = _eval_args(
+        data=dataset, model=model, json_out=out, gru_steps=0, max_frames=12, threads=1
+    )
+    args.venue = str(venue)
+    args.min_person_score = 0.2  # a flag overrides the venue
+    assert args.func(args) == 0
+    result = json.loads(out.read_text())
+    pipeline = result["pipeline"]
+    assert (pipeline["gallery_size"], pipeline["track_factor"]) == (3, 0.0)
+    assert (pipeline["reid_threshold"], pipeline["min_person_score"]) == (0.8, 0.2)
+    assert result["venue"] == str(venue)
+    # Without --venue: the defaults (the robot's when no venue overrides them).
+    args = _eval_args(
+        data=dataset, model=model, json_out=out, gru_steps=0, max_frames=12, threads=1
+    )
+    assert args.func(args) == 0
+    assert json.loads(out.read_text())["pipeline"]["track_factor"] == 3.0
+    venue.write_text("perception:\n  track_reid_factor: -1\n")
+    args.venue = str(venue)
+    with pytest.raises(UsageError, match="track_reid_factor"):
+        args.func(args)
+
+
 def test_eval_command_rejects_bad_input_with_one_line(dataset: Path, tmp_path: Path) -> None:
     args = _eval_args(data=tmp_path, model=tmp_path, json_out=tmp_path / "e.json")
     with pytest.raises(UsageError, match=r"manifest\.json"):
