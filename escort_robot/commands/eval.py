@@ -139,7 +139,7 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
         for name in ("reid_threshold", "min_person_score")
         if getattr(args, name) is not None
     }
-    venue = getattr(args, "venue", None)
+    venue = args.venue
     if venue is None:
         return PipelineConfig(**engine, **flags)
     try:

@@ -85,15 +85,13 @@ class BoxPredictor:
         self.lost_after_frames = lost_after_frames
         self._kf = KalmanFilter(dim_x=8, dim_z=4)
         self._kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
-        self._frame: int | None = None  # the frame the state refers to
-        self._last_seen: int | None = None
+        self._last_seen: int | None = None  # the frame of the last box, the state's time
 
     def predict(self, frame_index: int) -> BoxPx | None:
-        if self._last_seen is None or self._frame is None:
+        dt = self._elapsed(frame_index)
+        if dt is None:
             return None
-        if frame_index - self._last_seen > self.lost_after_frames:
-            return None
-        x = self._transition(frame_index - self._frame) @ self._kf.x
+        x = self._transition(dt) @ self._kf.x
         return self._box(x.reshape(8))
 
     def update(self, frame_index: int, box: BoxPx | None) -> None:
@@ -101,18 +99,20 @@ class BoxPredictor:
             return
         z = self._measurement(box)
         height = math.exp(float(z[2]))
-        if (
-            self._frame is None
-            or self._last_seen is None
-            or (frame_index - self._last_seen > self.lost_after_frames)
-        ):
+        dt = self._elapsed(frame_index)
+        if dt is None:
             self._start(z, height, frame_index)
             return
-        dt = frame_index - self._frame
         if dt > 0:
             self._kf.predict(F=self._transition(dt), Q=self._process_noise(dt, height))
         self._kf.update(z.reshape(4, 1), R=self._measurement_noise(height))
-        self._frame = self._last_seen = frame_index
+        self._last_seen = frame_index
+
+    def _elapsed(self, frame_index: int) -> int | None:
+        """Frames since the last box; None before the first or past lost_after_frames."""
+        if self._last_seen is None or frame_index - self._last_seen > self.lost_after_frames:
+            return None
+        return frame_index - self._last_seen
 
     # --- the model ---------------------------------------------------------------------
 
@@ -120,7 +120,7 @@ class BoxPredictor:
         self._kf.x = np.concatenate([z, np.zeros(4)]).reshape(8, 1)
         speeds = np.array([self.CENTRE_SPEED * height] * 2 + [self.LOG_SIZE_SPEED] * 2)
         self._kf.P = np.diag(np.concatenate([np.diag(self._measurement_noise(height)), speeds**2]))
-        self._frame = self._last_seen = frame_index
+        self._last_seen = frame_index
 
     @staticmethod
     def _transition(dt: int) -> np.ndarray:
