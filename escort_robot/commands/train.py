@@ -99,6 +99,14 @@ def register(sub: Any) -> None:
         default="truth",
         help="geometry from the labels' boxes or from the --init detector's (default truth)",
     )
+    action.add_argument(
+        "--geometry-filter",
+        type=_alpha_beta,
+        default=None,
+        metavar="ALPHA,BETA",
+        help="the head smooths the box part of its inputs with this alpha-beta filter "
+        "(training and run time alike; default: raw boxes)",
+    )
     action.set_defaults(func=run_train, task="action")
 
     report = tsub.add_parser(
@@ -123,6 +131,20 @@ def run_report(args: argparse.Namespace) -> int:
     print(table, end="")
     print(f"wrote {png} and {args.out / (args.name + '.md')}")
     return 0
+
+
+def _alpha_beta(text: str) -> tuple[float, float]:
+    """ALPHA,BETA text ("0.2,0.01") -> (0.2, 0.01), or an argparse type error."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected ALPHA,BETA (e.g. 0.2,0.01)")
+    try:
+        alpha, beta = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: ALPHA and BETA must be numbers") from None
+    if not (0.0 < alpha <= 1.0 and 0.0 <= beta <= 1.0):
+        raise argparse.ArgumentTypeError(f"{text!r}: need 0 < ALPHA <= 1 and 0 <= BETA <= 1")
+    return alpha, beta
 
 
 def _common(p: argparse.ArgumentParser, steps: int, batch: int, lr: float, eval_every: int) -> None:

@@ -16,10 +16,19 @@ C = 0, u = 0 and the classifier's bias: a defined output, never NaN.
 One addition to the paper: a learned position embedding per window slot. Without it
 the transformer and the pooling are both order-blind, and lagging vs following is a
 trend over time.
+
+Optionally (``ActionHeadSpec.geometry_filter``) the box part of each pushed vector
+(cx, cy, w, h at ``geometry_offset``) first goes through an alpha-beta filter
+(constant velocity on the centre and the log size, restarted after a gap of
+``GEOMETRY_FILTER_RESTART_FRAMES``): a detector's box of one person scatters by
+10-20 % from frame to frame, which reads as steps in range. The filter is part of the
+head's definition: training (``filter_track``) and streaming (:class:`ActionStream`)
+run the same code.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -27,7 +36,10 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from escort_robot.perception.box_features import GEOMETRY_SIZE
 from escort_robot.types import N_ACTIONS
+
+GEOMETRY_FILTER_RESTART_FRAMES = 15  # a longer gap starts the filter afresh
 
 
 @dataclass(frozen=True)
@@ -42,8 +54,25 @@ class ActionHeadSpec:
     num_classes: int = N_ACTIONS  # following, lagging, stopping (types.Action order)
     dropout: float = 0.1
     temporal_positions: bool = True
+    # (alpha, beta) of the alpha-beta filter on the box part of each input vector; None:
+    # the boxes as detected. geometry_offset: where cx, cy, w, h start in the vector.
+    geometry_filter: tuple[float, float] | None = None
+    geometry_offset: int = 0
 
     def __post_init__(self) -> None:
+        if self.geometry_filter is not None:
+            values = tuple(float(v) for v in self.geometry_filter)  # JSON gives a list
+            object.__setattr__(self, "geometry_filter", values)
+            if len(values) != 2 or not (0.0 < values[0] <= 1.0 and 0.0 <= values[1] <= 1.0):
+                raise ValueError(
+                    f"ActionHeadSpec.geometry_filter = {self.geometry_filter}: need "
+                    "(alpha, beta) with 0 < alpha <= 1 and 0 <= beta <= 1"
+                )
+            if not 0 <= self.geometry_offset <= self.input_size - GEOMETRY_SIZE:
+                raise ValueError(
+                    f"ActionHeadSpec.geometry_offset = {self.geometry_offset}: the box part "
+                    f"must fit in input_size = {self.input_size}"
+                )
         for name in (
             "input_size",
             "model_size",
@@ -131,6 +160,65 @@ class ActionHead(nn.Module):
         return ActionHeadOutput(logits=logits, attention=c)
 
 
+class GeometryFilter:
+    """The alpha-beta filter of ``ActionHeadSpec.geometry_filter`` for one subject."""
+
+    def __init__(self, alpha: float, beta: float, offset: int) -> None:
+        self.alpha, self.beta, self.offset = alpha, beta, offset
+        self.reset()
+
+    @classmethod
+    def of(cls, spec: object) -> GeometryFilter | None:
+        """The filter a head's spec asks for; None for none (or for a head whose spec has
+        no such setting, as the evaluation's GRU baseline)."""
+        values = getattr(spec, "geometry_filter", None)
+        if values is None:
+            return None
+        alpha, beta = values
+        return cls(float(alpha), float(beta), int(getattr(spec, "geometry_offset", 0)))
+
+    def reset(self) -> None:
+        self._state: list[float] | None = None  # cx, cy, log w, log h
+        self._velocity = [0.0] * GEOMETRY_SIZE
+
+    def apply(self, vector: torch.Tensor, frames_since_last: int | None) -> torch.Tensor:
+        """``vector`` with its box part filtered; ``frames_since_last``: frames since the
+        previous vector this filter saw (None: none yet)."""
+        k = self.offset
+        cx, cy, w, h = (float(v) for v in vector[k : k + GEOMETRY_SIZE])
+        z = [cx, cy, math.log(max(w, 1e-6)), math.log(max(h, 1e-6))]
+        gap = frames_since_last
+        if self._state is None or gap is None or not 1 <= gap <= GEOMETRY_FILTER_RESTART_FRAMES:
+            self._state, self._velocity = z, [0.0] * GEOMETRY_SIZE
+        else:
+            predicted = [x + v * gap for x, v in zip(self._state, self._velocity, strict=True)]
+            residual = [a - b for a, b in zip(z, predicted, strict=True)]
+            self._state = [p + self.alpha * r for p, r in zip(predicted, residual, strict=True)]
+            self._velocity = [
+                v + self.beta * r / gap for v, r in zip(self._velocity, residual, strict=True)
+            ]
+        x = self._state
+        out = vector.clone()
+        out[k : k + GEOMETRY_SIZE] = torch.tensor(
+            (x[0], x[1], math.exp(x[2]), math.exp(x[3])), dtype=vector.dtype
+        )
+        return out
+
+
+def filter_track(vectors: torch.Tensor, valid: torch.Tensor, spec: ActionHeadSpec) -> torch.Tensor:
+    """One subject's vectors [T, d] (valid [T], one slot per frame) as an
+    :class:`ActionStream` of this head would see them."""
+    f = GeometryFilter.of(spec)
+    if f is None:
+        return vectors
+    out = vectors.clone()
+    last: int | None = None
+    for t in torch.nonzero(valid).flatten().tolist():
+        out[t] = f.apply(vectors[t], None if last is None else t - last)
+        last = t
+    return out
+
+
 class ActionStream:
     """Streaming use for one subject: push one person vector (or None) per frame.
 
@@ -154,6 +242,8 @@ class ActionStream:
         self._valid = torch.zeros(self.window, dtype=torch.bool, device=param.device)
         self._next = 0  # slot the next frame goes into
         self.frames_pushed = 0
+        self.filter = GeometryFilter.of(head.spec)
+        self._last_seen: int | None = None  # frames_pushed when the last vector came
 
     def reset(self) -> None:
         """Forget everything (a new subject, or a re-acquired one after a long gap)."""
@@ -161,6 +251,9 @@ class ActionStream:
         self._valid.zero_()
         self._next = 0
         self.frames_pushed = 0
+        self._last_seen = None
+        if self.filter is not None:
+            self.filter.reset()
 
     @property
     def num_valid(self) -> int:
@@ -182,6 +275,10 @@ class ActionStream:
                 )
             if not bool(torch.isfinite(v).all()):
                 raise ValueError("person vector has non-finite values")
+            if self.filter is not None:
+                last = self._last_seen
+                v = self.filter.apply(v, None if last is None else self.frames_pushed - last)
+            self._last_seen = self.frames_pushed
             self._vectors[self._next] = v
             self._valid[self._next] = True
         self._next = (self._next + 1) % self.window

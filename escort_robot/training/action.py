@@ -10,15 +10,15 @@ lagging and stopping (rarer than following) are learned as well.
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 
-from escort_robot.perception.action_head import ActionHead, ActionHeadSpec
-from escort_robot.perception.box_features import PersonFeatureSpec
+from escort_robot.perception.action_head import ActionHead, ActionHeadSpec, filter_track
+from escort_robot.perception.box_features import EGO_SIZE, GEOMETRY_SIZE, PersonFeatureSpec
 from escort_robot.perception.checkpoint import (
     CheckpointError,
     config_path_for,
@@ -48,6 +48,8 @@ class ActionConfig:
     # masked, as at run time).
     boxes: str = "truth"
     window: int = 60  # w frames (2 s at 30 fps)
+    # (alpha, beta): the head filters the box part of its inputs (ActionHeadSpec); None: raw
+    geometry_filter: tuple[float, float] | None = None
     model_size: int = 192
     num_layers: int = 4
     num_heads: int = 4
@@ -69,6 +71,10 @@ class ActionConfig:
     def feature_spec(self) -> PersonFeatureSpec:
         if self.boxes not in ("truth", "detected"):
             raise ValueError(f"boxes {self.boxes!r}: choose truth or detected")
+        if self.geometry_filter is not None and ("geometry" not in self.features or self.extras):
+            raise ValueError(
+                "geometry_filter needs the geometry feature (and no experimental extras)"
+            )
         unknown = set(self.features) - {"tokens", "colour", "geometry", "ego"}
         if unknown or not set(self.features) - {"ego"}:
             raise ValueError(
@@ -191,6 +197,7 @@ def evaluate_action(
 ) -> dict[str, Any]:
     """Per-class precision (and recall, confusion) over every ``stride``-th window."""
     head.eval()
+    tracks = filtered(tracks, head.spec)
     keys = tracks.windows(window, stride)
     labels = tracks.labels(keys)
     keep = labels >= 0
@@ -212,6 +219,21 @@ def evaluate_action(
         out[f"recall_{name}"] = value
     out["confusion"] = result.confusion.tolist()
     return out
+
+
+def filtered(tracks: SubjectTracks, spec: ActionHeadSpec) -> SubjectTracks:
+    """The tracks as a head with this spec sees them (its geometry filter, if any)."""
+    if spec.geometry_filter is None:
+        return tracks
+    vectors = torch.stack(
+        [filter_track(tracks.vectors[s], tracks.valid[s], spec) for s in range(len(tracks.lengths))]
+    )
+    return replace(tracks, vectors=vectors)
+
+
+def geometry_offset(spec: PersonFeatureSpec, input_size: int) -> int:
+    """Where the box part starts in a person vector of ``input_size`` (ego comes last)."""
+    return input_size - GEOMETRY_SIZE - (EGO_SIZE if spec.use_ego else 0)
 
 
 class WindowSampler:
@@ -257,8 +279,6 @@ def train_action(
     dev_tracks = (
         subject_tracks(dev_table, spec, config.extras, detected) if dev_table is not None else None
     )
-    sampler = WindowSampler(tracks, config.window, config.balance_classes)
-    torch.manual_seed(config.seed)
     head_spec = ActionHeadSpec(
         input_size=tracks.vectors.shape[-1],
         model_size=config.model_size,
@@ -267,7 +287,14 @@ def train_action(
         num_heads=config.num_heads,
         mlp_size=config.mlp_size,
         dropout=config.dropout,
+        geometry_filter=config.geometry_filter,
+        geometry_offset=geometry_offset(spec, tracks.vectors.shape[-1])
+        if config.geometry_filter is not None
+        else 0,
     )
+    tracks = filtered(tracks, head_spec)  # dev tracks: evaluate_action filters them
+    sampler = WindowSampler(tracks, config.window, config.balance_classes)
+    torch.manual_seed(config.seed)
     head = ActionHead(head_spec).to(ctx.device)
     optimizer = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     loop_cfg = LoopConfig(

@@ -340,6 +340,7 @@ def _action(
         extras=extras,
         boxes=boxes,
         window=args.window,
+        geometry_filter=getattr(args, "geometry_filter", None),
         batch_size=args.batch_size,
         steps=args.steps,
         lr=args.lr,

@@ -131,3 +131,20 @@ def test_gru_ignores_masked_frames_contents() -> None:
     noisy[~valid] = 100.0
     with torch.no_grad():
         assert torch.allclose(head(v, valid).logits, head(noisy, valid).logits)
+
+
+def test_the_gru_baseline_streams_like_the_escorte_head() -> None:
+    """The harness runs the GRU through ActionStream; its spec has no geometry filter,
+    so the boxes go in as given."""
+    from typing import cast
+
+    from escort_robot.perception.action_head import ActionHead, ActionStream
+
+    head = GruActionHead(GruActionSpec(input_size=4, window=5)).eval()
+    stream = ActionStream(cast(ActionHead, head), min_valid_frames=1)
+    v = torch.randn(5, 4)
+    probs = None
+    for row in v:
+        probs = stream.push(row)
+    assert probs is not None and sum(probs) == pytest.approx(1.0)
+    assert torch.equal(stream.window_tensors()[0], v)

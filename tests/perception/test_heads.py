@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 from torch import nn
@@ -26,6 +28,7 @@ from escort_robot.perception import (
     person_vectors,
     pool_box_tokens,
 )
+from escort_robot.perception.action_head import GEOMETRY_FILTER_RESTART_FRAMES, filter_track
 
 torch.set_num_threads(1)
 
@@ -154,6 +157,96 @@ def test_action_stream_matches_the_batched_head() -> None:
         expected = torch.softmax(head(frames[None], valid).logits[0].double(), 0)
     assert probs is not None
     assert torch.allclose(torch.tensor(probs, dtype=torch.float64), expected, atol=1e-6)
+
+
+def _walking_boxes(frames: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(true, detected) [T, 5] vectors: a box shrinking as its person drops back, with
+    10 % jitter on its size and 2 % on its centre; the last value stands for ego."""
+    g = torch.Generator().manual_seed(seed)
+    t = torch.arange(frames, dtype=torch.float64)
+    h = 0.6 - 0.004 * t
+    true = torch.stack((0.5 + 0.001 * t, 0.5 + 0.0 * t, 0.3 * h, h, torch.ones_like(t)), 1)
+    noisy = true.clone()
+    noisy[:, :2] += 0.02 * torch.randn(frames, 2, generator=g, dtype=torch.float64)
+    noisy[:, 2:4] *= 1.0 + 0.1 * torch.randn(frames, 2, generator=g, dtype=torch.float64)
+    return true.float(), noisy.float()
+
+
+def test_the_geometry_filter_smooths_detector_jitter_and_keeps_the_trend() -> None:
+    spec = ActionHeadSpec(
+        input_size=5,
+        model_size=4,
+        window=60,
+        num_heads=2,
+        mlp_size=8,
+        geometry_filter=(0.2, 0.01),
+        geometry_offset=0,
+    )
+    stream = ActionStream(_action_head(spec=spec), min_valid_frames=1)
+    raw = ActionStream(_action_head(spec=replace(spec, geometry_filter=None)), 1)
+    true, noisy = _walking_boxes(60)
+    for v in noisy:
+        stream.push(v)
+        raw.push(v)
+    smoothed, _ = stream.window_tensors()
+    unfiltered, _ = raw.window_tensors()
+    assert torch.equal(unfiltered, noisy)  # without a filter the stream keeps the boxes
+    late = slice(30, 60)  # once the filter has settled
+    err_raw = (noisy[late, 3] / true[late, 3]).log().abs().mean()
+    err_filtered = (smoothed[late, 3] / true[late, 3]).log().abs().mean()
+    assert err_filtered < 0.5 * err_raw  # the height (range) jitters far less ...
+    assert smoothed[59, 3] < smoothed[30, 3] - 0.08  # ... and still shrinks
+    assert torch.equal(smoothed[:, 4], noisy[:, 4])  # ego is not touched
+
+    # After a gap longer than GEOMETRY_FILTER_RESTART_FRAMES the filter starts afresh
+    # from the first box; a reset does as well.
+    for _ in range(GEOMETRY_FILTER_RESTART_FRAMES + 1):
+        stream.push(None)
+    stream.push(noisy[5])
+    vectors, valid = stream.window_tensors()
+    assert valid[-1] and torch.allclose(vectors[-1], noisy[5])
+    stream.reset()
+    stream.push(noisy[7])
+    assert torch.allclose(stream.window_tensors()[0][-1], noisy[7])
+
+
+def test_training_filters_a_track_exactly_as_the_stream_does() -> None:
+    """The head learns on what it will see: filter_track (training) against the stream,
+    with missed frames in between."""
+    spec = ActionHeadSpec(
+        input_size=5,
+        model_size=4,
+        window=30,
+        num_heads=2,
+        mlp_size=8,
+        geometry_filter=(0.3, 0.02),
+        geometry_offset=0,
+    )
+    _, noisy = _walking_boxes(30, seed=3)
+    valid = torch.ones(30, dtype=torch.bool)
+    valid[[4, 5, 11]] = False
+    valid[14:28] = False  # 14 frames unseen: under the restart gap
+    stream = ActionStream(_action_head(spec=spec), min_valid_frames=1)
+    for v, ok in zip(noisy, valid, strict=True):
+        stream.push(v if ok else None)
+    streamed, streamed_valid = stream.window_tensors()
+    trained = filter_track(noisy, valid, spec)
+    assert torch.equal(streamed_valid, valid)
+    assert torch.allclose(streamed[valid], trained[valid], atol=1e-6)
+    assert not torch.allclose(trained[valid], noisy[valid])
+
+
+def test_the_geometry_filter_settings_are_checked() -> None:
+    base = ActionHeadSpec(input_size=5, model_size=4, num_heads=2, mlp_size=8)
+    with pytest.raises(ValueError, match="geometry_filter"):
+        replace(base, geometry_filter=(0.0, 0.1))
+    with pytest.raises(ValueError, match="geometry_filter"):
+        replace(base, geometry_filter=(0.5, 1.5))
+    with pytest.raises(ValueError, match="geometry_offset"):
+        replace(base, geometry_filter=(0.5, 0.1), geometry_offset=2)
+    # A model folder's JSON gives a list: it becomes the same tuple.
+    spec = replace(base, geometry_filter=[0.5, 0.1])  # type: ignore[arg-type]
+    assert spec.geometry_filter == (0.5, 0.1)
 
 
 def test_action_stream_refuses_bad_vectors() -> None:

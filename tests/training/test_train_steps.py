@@ -265,6 +265,32 @@ def test_reid_and_action_training_write_loadable_heads(table: PersonTable, tmp_p
     assert action_head.spec.window == 20
 
 
+def test_an_action_head_trained_with_a_geometry_filter_carries_it(
+    table: PersonTable, tmp_path: Path
+) -> None:
+    """The filter is part of the saved head, pointed at the box part of its vectors."""
+    ctx = DistContext()
+    cfg = ActionConfig(
+        window=20,
+        model_size=16,
+        num_layers=1,
+        num_heads=2,
+        mlp_size=32,
+        steps=2,
+        eval_every=2,
+        batch_size=4,
+        geometry_filter=(0.2, 0.01),
+    )
+    train_action(cfg, table, table, tmp_path / "a", ctx)
+    head, features = load_action_head(tmp_path / "a" / "last" / "action_head.safetensors")
+    assert head.spec.geometry_filter == (0.2, 0.01)
+    d = head.spec.input_size
+    assert features.use_geometry and not features.use_ego
+    assert head.spec.geometry_offset == d - 4  # tokens, colour, then the box
+    with pytest.raises(ValueError, match="geometry_filter needs the geometry"):
+        replace(cfg, features=("tokens", "colour")).feature_spec()
+
+
 def test_make_optimizer_leaves_embeddings_and_norms_undecayed() -> None:
     model = build_detector(TINY)
     opt = make_optimizer(model, 1e-3, 0.05)
