@@ -231,6 +231,18 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(
         assert torch.equal(value, b[name]), name
 
 
+SMALL_ACTION = ActionConfig(
+    window=20,
+    model_size=16,
+    num_layers=1,
+    num_heads=2,
+    mlp_size=32,
+    steps=3,
+    eval_every=3,
+    batch_size=4,
+)
+
+
 def test_reid_and_action_training_write_loadable_heads(table: PersonTable, tmp_path: Path) -> None:
     ctx = DistContext()
     reid_cfg = ReidConfig(
@@ -250,17 +262,7 @@ def test_reid_and_action_training_write_loadable_heads(table: PersonTable, tmp_p
     vectors = table.vectors(features)[:5]
     with torch.no_grad():
         assert torch.allclose(loaded(vectors), head.eval()(vectors))
-    action_cfg = ActionConfig(
-        window=20,
-        model_size=16,
-        num_layers=1,
-        num_heads=2,
-        mlp_size=32,
-        steps=3,
-        eval_every=3,
-        batch_size=4,
-    )
-    train_action(action_cfg, table, table, tmp_path / "action", ctx)
+    train_action(SMALL_ACTION, table, table, tmp_path / "action", ctx)
     action_head, _ = load_action_head(tmp_path / "action" / "last" / "action_head.safetensors")
     assert action_head.spec.window == 20
 
@@ -270,17 +272,7 @@ def test_an_action_head_trained_with_a_geometry_filter_carries_it(
 ) -> None:
     """The filter is part of the saved head, pointed at the box part of its vectors."""
     ctx = DistContext()
-    cfg = ActionConfig(
-        window=20,
-        model_size=16,
-        num_layers=1,
-        num_heads=2,
-        mlp_size=32,
-        steps=2,
-        eval_every=2,
-        batch_size=4,
-        geometry_filter=(0.2, 0.01),
-    )
+    cfg = replace(SMALL_ACTION, geometry_filter=(0.2, 0.01))
     train_action(cfg, table, table, tmp_path / "a", ctx)
     head, features = load_action_head(tmp_path / "a" / "last" / "action_head.safetensors")
     assert head.spec.geometry_filter == (0.2, 0.01)
