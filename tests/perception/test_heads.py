@@ -159,6 +159,12 @@ def test_action_stream_matches_the_batched_head() -> None:
     assert torch.allclose(torch.tensor(probs, dtype=torch.float64), expected, atol=1e-6)
 
 
+# Box (cx, cy, w, h) then ego: the shipped action head's input layout, with the filter.
+FILTERED_ACTION = ActionHeadSpec(
+    input_size=5, model_size=4, window=60, num_heads=2, mlp_size=8, geometry_filter=(0.2, 0.01)
+)
+
+
 def _walking_boxes(frames: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """(true, detected) [T, 5] vectors: a box shrinking as its person drops back, with
     10 % jitter on its size and 2 % on its centre; the last value stands for ego."""
@@ -173,15 +179,7 @@ def _walking_boxes(frames: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tens
 
 
 def test_the_geometry_filter_smooths_detector_jitter_and_keeps_the_trend() -> None:
-    spec = ActionHeadSpec(
-        input_size=5,
-        model_size=4,
-        window=60,
-        num_heads=2,
-        mlp_size=8,
-        geometry_filter=(0.2, 0.01),
-        geometry_offset=0,
-    )
+    spec = FILTERED_ACTION
     stream = ActionStream(_action_head(spec=spec), min_valid_frames=1)
     raw = ActionStream(_action_head(spec=replace(spec, geometry_filter=None)), 1)
     true, noisy = _walking_boxes(60)
@@ -213,15 +211,7 @@ def test_the_geometry_filter_smooths_detector_jitter_and_keeps_the_trend() -> No
 def test_training_filters_a_track_exactly_as_the_stream_does() -> None:
     """The head learns on what it will see: filter_track (training) against the stream,
     with missed frames in between."""
-    spec = ActionHeadSpec(
-        input_size=5,
-        model_size=4,
-        window=30,
-        num_heads=2,
-        mlp_size=8,
-        geometry_filter=(0.3, 0.02),
-        geometry_offset=0,
-    )
+    spec = replace(FILTERED_ACTION, window=30, geometry_filter=(0.3, 0.02))
     _, noisy = _walking_boxes(30, seed=3)
     valid = torch.ones(30, dtype=torch.bool)
     valid[[4, 5, 11]] = False
@@ -237,7 +227,7 @@ def test_training_filters_a_track_exactly_as_the_stream_does() -> None:
 
 
 def test_the_geometry_filter_settings_are_checked() -> None:
-    base = ActionHeadSpec(input_size=5, model_size=4, num_heads=2, mlp_size=8)
+    base = replace(FILTERED_ACTION, geometry_filter=None)
     with pytest.raises(ValueError, match="geometry_filter"):
         replace(base, geometry_filter=(0.0, 0.1))
     with pytest.raises(ValueError, match="geometry_filter"):
