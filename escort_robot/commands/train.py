@@ -134,17 +134,13 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _alpha_beta(text: str) -> tuple[float, float]:
-    """ALPHA,BETA text ("0.2,0.01") -> (0.2, 0.01), or an argparse type error."""
-    parts = text.split(",")
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected ALPHA,BETA (e.g. 0.2,0.01)")
+    """ALPHA,BETA text ("0.2,0.01") -> (0.2, 0.01), checked as the head's spec checks it."""
+    from escort_robot.perception.action_head import geometry_filter_values
+
     try:
-        alpha, beta = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: ALPHA and BETA must be numbers") from None
-    if not (0.0 < alpha <= 1.0 and 0.0 <= beta <= 1.0):
-        raise argparse.ArgumentTypeError(f"{text!r}: need 0 < ALPHA <= 1 and 0 <= BETA <= 1")
-    return alpha, beta
+        return geometry_filter_values(text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _common(p: argparse.ArgumentParser, steps: int, batch: int, lr: float, eval_every: int) -> None:

@@ -42,6 +42,18 @@ from escort_robot.types import N_ACTIONS
 GEOMETRY_FILTER_RESTART_FRAMES = 15  # a longer gap starts the filter afresh
 
 
+def geometry_filter_values(values: Sequence[float | str]) -> tuple[float, float]:
+    """(alpha, beta) of the geometry filter as floats, checked: 0 < alpha <= 1 and
+    0 <= beta <= 1 (ValueError naming the values otherwise)."""
+    try:
+        alpha, beta = (float(v) for v in values)
+    except (TypeError, ValueError):
+        raise ValueError(f"{list(values)}: need two numbers, alpha and beta") from None
+    if not (0.0 < alpha <= 1.0 and 0.0 <= beta <= 1.0):
+        raise ValueError(f"{list(values)}: need 0 < alpha <= 1 and 0 <= beta <= 1")
+    return alpha, beta
+
+
 @dataclass(frozen=True)
 class ActionHeadSpec:
     input_size: int = 192  # d_person; projected to model_size when they differ
@@ -61,13 +73,11 @@ class ActionHeadSpec:
 
     def __post_init__(self) -> None:
         if self.geometry_filter is not None:
-            values = tuple(float(v) for v in self.geometry_filter)  # JSON gives a list
+            try:  # JSON gives a list: it becomes the tuple
+                values = geometry_filter_values(self.geometry_filter)
+            except ValueError as exc:
+                raise ValueError(f"ActionHeadSpec.geometry_filter = {exc}") from None
             object.__setattr__(self, "geometry_filter", values)
-            if len(values) != 2 or not (0.0 < values[0] <= 1.0 and 0.0 <= values[1] <= 1.0):
-                raise ValueError(
-                    f"ActionHeadSpec.geometry_filter = {self.geometry_filter}: need "
-                    "(alpha, beta) with 0 < alpha <= 1 and 0 <= beta <= 1"
-                )
             if not 0 <= self.geometry_offset <= self.input_size - GEOMETRY_SIZE:
                 raise ValueError(
                     f"ActionHeadSpec.geometry_offset = {self.geometry_offset}: the box part "
