@@ -28,6 +28,15 @@ def register(sub: Any) -> None:
     parser.add_argument("--model", type=Path, help="model folder for --perception network")
     parser.add_argument("--out", type=Path, help="write summary.json, commands.csv, timeline.png")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument(
+        "--seeds",
+        metavar="LIST",
+        help="run once per seed (e.g. 11-15 or 3,7,9), each with that seed for the crowd "
+        "and the perception noise; prints how many met the expectations (sweep.json in --out)",
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="--seeds: runs at a time, one process each (default 1)"
+    )
     parser.add_argument("--video", action="store_true", help="also write video.mp4 with overlays")
     parser.add_argument("--record", type=Path, help="record the run to this MCAP file")
     parser.add_argument(
@@ -78,8 +87,12 @@ def run(args: argparse.Namespace) -> int:
         scenario, path = load_scenario(args.scenario)
     except ConfigError as exc:
         raise UsageError(f"bad scenario:\n  {exc}") from None
+    if args.seeds is not None:
+        return run_sweep(args, scenario, path)
     if args.operator:
         return run_operator(scenario, args.port)
+    if args.jobs != 1:
+        raise UsageError("--jobs is for --seeds")
     venue = args.venue or scenario.venue
     perception = network_perception(args.model, venue) if args.perception == "network" else None
     summary = execute(
@@ -96,6 +109,66 @@ def run(args: argparse.Namespace) -> int:
     if args.check and not summary["expectations_met"]:
         return 1
     return 0
+
+
+def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
+    """--seeds: the scenario once per seed; a line per run and the rate met."""
+    from escort_robot.sim.sweep import SeedListError, format_row, parse_seeds, sweep
+
+    clashing = [
+        flag
+        for flag, given in (
+            ("--seed", args.seed is not None),
+            ("--video", args.video),
+            ("--record", args.record is not None),
+            ("--live", args.live),
+            ("--operator", args.operator),
+        )
+        if given
+    ]
+    if clashing:
+        raise UsageError(f"--seeds runs many escorts: {', '.join(clashing)} is for one run")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs {args.jobs}: must be >= 1")
+    try:
+        seeds = parse_seeds(args.seeds)
+    except SeedListError as exc:
+        raise UsageError(f"--seeds {exc}") from None
+    venue = args.venue or scenario.venue
+    # Fail on a bad configuration or an unusable model here, before any run starts.
+    try:
+        load_config(venue, scenario.robot)
+    except ConfigError as exc:
+        raise UsageError(f"bad configuration:\n  {exc}") from None
+    if args.perception == "network":
+        network_perception(args.model, venue)
+    print(
+        f"scenario {scenario.name} ({path}): {len(seeds)} runs, perception {args.perception}, "
+        f"{args.jobs} at a time",
+        flush=True,
+    )
+
+    def done(row: dict[str, Any], n: int, total: int) -> None:
+        print(f"  [{n}/{total}] {format_row(row)}", flush=True)
+
+    rows = sweep(
+        scenario,
+        seeds,
+        venue=args.venue,
+        perception=args.perception,
+        model=args.model,
+        out=args.out,
+        jobs=args.jobs,
+        on_done=done,
+    )
+    met = sum(r["expectations_met"] for r in rows)
+    print("in seed order:")
+    for r in rows:
+        print(f"  {format_row(r)}")
+    print(f"expectations met in {met} of {len(rows)} runs", flush=True)
+    if args.out is not None:
+        print(f"wrote {args.out}/sweep.json and seed_S/ for each run")
+    return 1 if args.check and met < len(rows) else 0
 
 
 def run_operator(scenario: Any, port: int | None) -> int:

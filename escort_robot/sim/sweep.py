@@ -1,0 +1,214 @@
+"""One scenario over many seeds: how often it meets its expectations.
+
+A closed-loop run is one course through the world: change anything in perception and
+the robot's path changes, and with it which passers-by and look-alikes it meets (the
+demo's wrong-person observations with one network went 2 / 2 / 17 / 11 / 0 over crowd
+seeds 11-15). A threshold tuned for a venue on one run is tuned on chance; a sweep
+gives it a rate.
+
+Each run re-seeds the scenario with one seed S: ``seed`` (perception noise, the
+escortee's and the world's randomness) and ``crowd.seed`` (who is in the crowd and how
+they walk) both become S; the venue layout, the route, the escortee's script and the
+expectations stay the scenario's. ``--seeds 11-15`` on a scenario whose two seeds are
+11 (the demo) reruns it exactly at 11.
+
+Runs are independent and deterministic: run in worker processes (``jobs`` > 1), each
+gives the same summary as in turn.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from escort_robot.sim.scenario import Scenario
+
+MAX_SEEDS = 1000
+
+
+class SeedListError(ValueError):
+    """A --seeds value that is not a list of seeds."""
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'11-15', '3,7,9' or '1-3,10' -> seeds in the order given; no repeats."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            raise SeedListError(f"{text!r}: empty entry (write e.g. 11-15 or 3,7,9)")
+        lo_text, dash, hi_text = part.partition("-")
+        try:
+            lo = int(lo_text)
+            hi = int(hi_text) if dash else lo
+        except ValueError:
+            raise SeedListError(
+                f"{text!r}: {part!r} is not a seed or a range A-B of seeds >= 0"
+            ) from None
+        if hi < lo:
+            raise SeedListError(f"{text!r}: range {part!r} runs backwards")
+        if hi - lo + 1 + len(seeds) > MAX_SEEDS:
+            raise SeedListError(f"{text!r}: more than {MAX_SEEDS} seeds")
+        seeds.extend(range(lo, hi + 1))
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise SeedListError(f"{text!r}: seed {repeated[0]} given twice")
+    return seeds
+
+
+def reseeded(scenario: Scenario, seed: int) -> Scenario:
+    """The scenario with its own and its crowd's seed set to ``seed``."""
+    if seed < 0:
+        raise SeedListError(f"seed {seed}: must be >= 0")
+    crowd = scenario.crowd.model_copy(update={"seed": seed})
+    return scenario.model_copy(update={"seed": seed, "crowd": crowd})
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything one worker needs (picklable: no open models or files)."""
+
+    scenario: Scenario
+    seed: int
+    venue: str | None = None
+    perception: str = "oracle"  # oracle | network
+    model: Path | None = None
+    out: Path | None = None  # this run's folder for summary.json, commands.csv, timeline
+
+
+def run_one(spec: RunSpec) -> dict[str, Any]:
+    """Run one re-seeded scenario; its summary (also written to ``spec.out``)."""
+    from escort_robot.sim.closed_loop import run_scenario
+    from escort_robot.sim.sim_report import sim_summary, write_outputs
+
+    perception = None
+    if spec.perception == "network":
+        from escort_robot.commands.sim import network_perception
+
+        perception = network_perception(spec.model, spec.venue or spec.scenario.venue)
+    run = run_scenario(reseeded(spec.scenario, spec.seed), venue=spec.venue, perception=perception)
+    return write_outputs(run, spec.out) if spec.out is not None else sim_summary(run)
+
+
+def row(seed: int, summary: dict[str, Any]) -> dict[str, Any]:
+    """What sweep.json and the table keep of one run."""
+    worst: dict[str, float | None] = {}
+    for e in summary["events"]:
+        kind, lat = e["event"], e["latency_s"]
+        if kind in worst and worst[kind] is None:
+            continue  # one of this kind was never handled: that stays the worst
+        worst[kind] = lat if lat is None else max(lat, worst.get(kind) or 0.0)
+    return {
+        "seed": seed,
+        "outcome": summary["outcome"],
+        "expectations_met": summary["expectations_met"],
+        "failed_expectations": summary["failed_expectations"],
+        "identity_switches": summary["identity_switches"],
+        "worst_latency_s": worst,  # per event kind; None: one was never handled
+        "min_gap_m": summary["min_gap_m"],
+        "duration_s": summary["duration_s"],
+    }
+
+
+def sweep(
+    scenario: Scenario,
+    seeds: Sequence[int],
+    *,
+    venue: str | None = None,
+    perception: str = "oracle",
+    model: Path | None = None,
+    out: Path | None = None,
+    jobs: int = 1,
+    on_done: Callable[[dict[str, Any], int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run ``scenario`` once per seed; rows in seed order. ``out``: each run's outputs in
+    ``out/seed_S/`` and every row in ``out/sweep.json``. ``on_done(row, done, total)``
+    is called as each run finishes (in finishing order)."""
+    if jobs < 1:
+        raise ValueError(f"jobs = {jobs}: must be >= 1")
+    if not seeds:
+        raise SeedListError("no seeds")
+    specs = [
+        RunSpec(
+            scenario,
+            s,
+            venue,
+            perception,
+            model,
+            None if out is None else out / f"seed_{s}",
+        )
+        for s in seeds
+    ]
+    rows: dict[int, dict[str, Any]] = {}
+
+    def finished(seed: int, summary: dict[str, Any]) -> None:
+        rows[seed] = row(seed, summary)
+        if on_done is not None:
+            on_done(rows[seed], len(rows), len(specs))
+
+    if jobs == 1:
+        for spec in specs:
+            finished(spec.seed, run_one(spec))
+    else:
+        # spawn: a fresh interpreter per worker (no forked torch or OpenCV thread state).
+        with ProcessPoolExecutor(
+            max_workers=min(jobs, len(specs)),
+            mp_context=get_context("spawn"),
+            initializer=_single_threaded,
+        ) as pool:
+            futures = {pool.submit(run_one, spec): spec.seed for spec in specs}
+            for future in as_completed(futures):
+                finished(futures[future], future.result())
+    ordered = [rows[s] for s in seeds]
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        record = {
+            "scenario": scenario.name,
+            "perception": perception,
+            "model": None if model is None else str(model),
+            "venue": venue or scenario.venue,
+            "seeds": list(seeds),
+            "met": sum(r["expectations_met"] for r in ordered),
+            "runs": ordered,
+        }
+        (out / "sweep.json").write_text(json.dumps(record, indent=2, default=_finite))
+    return ordered
+
+
+def _single_threaded() -> None:
+    """Worker set-up: one torch / OpenCV thread each, so jobs share the cores."""
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    raise TypeError(f"not JSON: {value!r}")
+
+
+def format_row(r: dict[str, Any]) -> str:
+    """One line of the sweep's table."""
+    lat = ", ".join(
+        f"{k} {'never' if v is None else f'{v:.2f} s'}" for k, v in r["worst_latency_s"].items()
+    )
+    failed = "; ".join(
+        f"{f['name']}: expected {f['expected']}, got {f['actual']}"
+        for f in r["failed_expectations"]
+    )
+    met = "met" if r["expectations_met"] else "NOT met"
+    return (
+        f"seed {r['seed']:>4}: {r['outcome']:<10} {met:<7} identity switches "
+        f"{r['identity_switches']:>3}; min gap {r['min_gap_m']:.2f} m"
+        + (f"; worst {lat}" if lat else "")
+        + (f"  ({failed})" if failed else "")
+    )

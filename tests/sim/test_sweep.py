@@ -1,0 +1,158 @@
+"""`sim --seeds`: one scenario over many seeds, and how often it meets its expectations."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from escort_robot.cli import main
+from escort_robot.sim.closed_loop import run_scenario
+from escort_robot.sim.scenario import load_scenario
+from escort_robot.sim.sim_report import sim_summary
+from escort_robot.sim.sweep import SeedListError, parse_seeds, reseeded, sweep
+
+
+@pytest.fixture(scope="module")
+def short_follow(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """follow_to_goal over 12 m instead of 40 (its seed and crowd seed are both 1)."""
+    _, path = load_scenario("follow_to_goal")
+    text = path.read_text().replace("route_length_m: 40", "route_length_m: 12")
+    out = tmp_path_factory.mktemp("scenario") / "short_follow.yaml"
+    out.write_text(text)
+    return out
+
+
+def test_seed_lists_are_parsed_and_bad_ones_are_named() -> None:
+    assert parse_seeds("11-15") == [11, 12, 13, 14, 15]
+    assert parse_seeds("3, 7,9") == [3, 7, 9]
+    assert parse_seeds("1-3,10") == [1, 2, 3, 10]
+    assert parse_seeds("4") == [4]
+    for bad, words in (
+        ("", "empty entry"),
+        ("1,,2", "empty entry"),
+        ("a", "'a' is not a seed"),
+        ("-3", "is not a seed"),
+        ("5-2", "runs backwards"),
+        ("1-3,2", "seed 2 given twice"),
+        ("0-5000", "more than 1000"),
+    ):
+        with pytest.raises(SeedListError, match=words):
+            parse_seeds(bad)
+
+
+def test_reseeding_changes_the_crowd_and_the_noise_not_the_route() -> None:
+    scenario, _ = load_scenario("demo")
+    other = reseeded(scenario, 12)
+    assert other.seed == 12 and other.crowd.seed == 12
+    assert other.world == scenario.world and other.escortee == scenario.escortee
+    assert other.crowd.count == scenario.crowd.count and other.expect == scenario.expect
+    assert reseeded(scenario, 11) == scenario  # the demo's own seeds are both 11
+
+
+@pytest.mark.slow
+def test_a_sweep_is_the_same_in_parallel_and_its_own_seed_is_the_plain_run(
+    short_follow: Path, tmp_path: Path
+) -> None:
+    scenario, _ = load_scenario(short_follow)
+    serial = sweep(scenario, [1, 2], out=tmp_path / "serial")
+    parallel = sweep(scenario, [1, 2], jobs=2, out=tmp_path / "parallel")
+    assert serial == parallel
+    plain = sim_summary(run_scenario(scenario))
+    assert serial[0]["seed"] == 1 and serial[0]["duration_s"] == plain["duration_s"]
+    assert serial[0]["min_gap_m"] == plain["min_gap_m"]
+    # Another seed is another course: another crowd, other gaps; in parallel, the same.
+    summaries = {
+        (run, seed): (tmp_path / run / f"seed_{seed}" / "summary.json").read_text()
+        for run in ("serial", "parallel")
+        for seed in (1, 2)
+    }
+    assert (
+        json.loads(summaries["serial", 1])["gap_m"] != json.loads(summaries["serial", 2])["gap_m"]
+    )
+    assert summaries["serial", 1] == summaries["parallel", 1]
+    assert summaries["serial", 2] == summaries["parallel", 2]
+    record = json.loads((tmp_path / "serial" / "sweep.json").read_text())
+    assert record["seeds"] == [1, 2] and record["met"] == sum(r["expectations_met"] for r in serial)
+    assert [r["seed"] for r in record["runs"]] == [1, 2]
+
+
+@pytest.mark.slow
+def test_sim_seeds_reports_the_rate_and_check_fails_unless_every_run_meets_it(
+    short_follow: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Same escort, expecting a termination that cannot happen: every run fails it.
+    bad = tmp_path / "expect_wrong.yaml"
+    bad.write_text(short_follow.read_text().replace("outcome: arrived", "outcome: terminated"))
+    out = tmp_path / "sweep"
+    args = ["sim", "--scenario", str(bad), "--seeds", "1-2", "--out", str(out), "--check"]
+    assert main(args) == 1
+    text = capsys.readouterr().out
+    assert "expectations met in 0 of 2 runs" in text
+    assert "outcome: expected terminated, got arrived" in text
+    assert (out / "seed_2" / "summary.json").exists() and (out / "sweep.json").exists()
+    # Without --check the sweep reports and exits 0.
+    assert main(["sim", "--scenario", str(bad), "--seeds", "3"]) == 0
+    assert "expectations met in 0 of 1 runs" in capsys.readouterr().out
+
+
+def test_sim_seeds_refuses_options_for_a_single_run(
+    short_follow: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = ["sim", "--scenario", str(short_follow)]
+    for extra, words in (
+        (["--seeds", "1-2", "--video", "--out", "x"], "--video is for one run"),
+        (["--seeds", "1-2", "--seed", "3"], "--seed is for one run"),
+        (["--seeds", "1-2", "--jobs", "0"], "--jobs 0: must be >= 1"),
+        (["--seeds", "2-1"], "--seeds '2-1': range '2-1' runs backwards"),
+        (["--jobs", "2"], "--jobs is for --seeds"),
+        (["--seeds", "1", "--operator"], "--operator is for one run"),
+        (["--seeds", "1", "--venue", "nowhere"], "bad configuration"),
+    ):
+        assert main(base + extra) == 2
+        assert words in capsys.readouterr().err
+
+
+TINY = """
+venue: mall
+world: {kind: mall, seed: 1, route_length_m: 10}
+escortee:
+  identity: 910001
+  script:
+    - {kind: follow, duration_s: 30}
+crowd: {count: 2, lookalikes: 0, seed: 1}
+duration_s: 3
+seed: 1
+expect:
+  outcome: arrived
+"""
+
+
+def test_a_network_sweep_loads_the_model_in_each_worker(tmp_path: Path) -> None:
+    """--perception network in the sweep's worker processes (a tiny untrained model: the
+    runs cannot arrive in 3 s, and each says so)."""
+    import torch
+
+    from escort_robot.perception import YolosSpec
+    from escort_robot.perception.export import random_parts, write_model_dir
+
+    torch.manual_seed(0)
+    spec = YolosSpec(
+        hidden_size=32,
+        num_layers=1,
+        num_heads=2,
+        mlp_size=64,
+        num_detection_tokens=0,
+        image_size_hw=(96, 160),
+    )
+    model = tmp_path / "model"
+    write_model_dir(model, random_parts(spec, window=60))
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    scenario, _ = load_scenario(path)
+    rows = sweep(scenario, [1, 2], perception="network", model=model, jobs=2)
+    assert [r["seed"] for r in rows] == [1, 2]
+    for r in rows:
+        assert r["outcome"] == "timeout" and not r["expectations_met"]
+        assert r["failed_expectations"][0]["name"] == "outcome"
