@@ -140,8 +140,12 @@ def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
         load_config(venue, scenario.robot)
     except ConfigError as exc:
         raise UsageError(f"bad configuration:\n  {exc}") from None
+    model = None
     if args.perception == "network":
+        from escort_robot.shipped import resolve_model
+
         network_perception(args.model, venue)
+        model = resolve_model(args.model)  # recorded in sweep.json as the folder used
     print(
         f"scenario {scenario.name} ({path}): {len(seeds)} runs, perception {args.perception}, "
         f"{args.jobs} at a time",
@@ -156,7 +160,7 @@ def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
         seeds,
         venue=args.venue,
         perception=args.perception,
-        model=args.model,
+        model=model,
         out=args.out,
         jobs=args.jobs,
         on_done=done,
@@ -279,6 +283,8 @@ def _live_printer(record: Any) -> None:
 
 
 def print_summary(summary: dict[str, Any], path: Path, transitions: bool = True) -> None:
+    from escort_robot.sim.sweep import shown
+
     out = sys.stdout
     print(f"scenario {summary['scenario']} ({path}) in venue {summary['venue']}", file=out)
     if transitions:
@@ -302,4 +308,6 @@ def print_summary(summary: dict[str, Any], path: Path, transitions: bool = True)
     met = "met" if summary["expectations_met"] else "NOT met"
     print(f"outcome: {summary['outcome']}; expectations {met}", file=out)
     for f in summary["failed_expectations"]:
-        print(f"  failed: {f['name']}: expected {f['expected']}, got {f['actual']}", file=out)
+        print(
+            f"  failed: {f['name']}: expected {f['expected']}, got {shown(f['actual'])}", file=out
+        )

@@ -30,6 +30,15 @@ def _iou(a: BoxPx, b: BoxPx) -> float:
     return inter / union if union > 0 else 0.0
 
 
+def _clipped(box: BoxPx, width: float, height: float) -> BoxPx:
+    return BoxPx(
+        min(max(box.x1_px, 0.0), width),
+        min(max(box.y1_px, 0.0), height),
+        min(max(box.x2_px, 0.0), width),
+        min(max(box.y2_px, 0.0), height),
+    )
+
+
 def _inside_fraction(d: BoxPx, p: BoxPx) -> float:
     """Share of box d's area that lies inside box p."""
     ix = max(0.0, min(d.x2_px, p.x2_px) - max(d.x1_px, p.x1_px))
@@ -43,6 +52,8 @@ PART_INSIDE = 0.8  # ... else one lying this much inside a single person's box i
 OWN_FILL = 0.25  # pixel rule: the owner's pixels cover at least this share of the box
 OWN_DOMINANCE = 1.25  # ... and outnumber anyone else's in it this many times (a box
 # on an escortee half hidden by someone crossing in front is still theirs at 831 : 537)
+AMODAL_IOU = 0.5  # short of dominance: the most-pixels person, if the box fits their
+# unoccluded figure (full_box) this well and better than anyone else's
 
 
 def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:
@@ -50,11 +61,15 @@ def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:
 
     With the renderer's pixel owners (``labels.owners``): the person most of the box's
     pixels show, when they fill at least OWN_FILL of it and outnumber anyone else's
-    pixels there OWN_DOMINANCE times; otherwise nobody (a phantom, or a box across
-    several people). This holds where boxes mislead: a person standing right behind a
-    near escortee shows only slivers around them, yet their visible box can overlap a
-    box of the escortee's body better than the escortee's own (cut by the image edges,
-    widened by a bag).
+    pixels there OWN_DOMINANCE times. This holds where boxes mislead: a person standing
+    right behind a near escortee shows only slivers around them, yet their visible box
+    can overlap a box of the escortee's body better than the escortee's own (cut by the
+    image edges, widened by a bag). Short of that dominance — two people overlapping,
+    one half in front of the other — the person with the most pixels there, when the box
+    also fits their unoccluded figure (``full_box``) at IoU >= AMODAL_IOU and better
+    than anyone else's figure: a box around the whole of a half-hidden escortee, their
+    pixels 4362 to the crosser's 3810 (the demo, crowd seed 14), is theirs. Otherwise
+    nobody (a phantom, a box across several people, or pixels and figure disagreeing).
 
     Without owners (labels read back from a dataset), by boxes: the person whose visible
     box it overlaps best, at IoU >= MATCH_IOU; failing that, the one person whose visible
@@ -84,9 +99,21 @@ def _pixel_owner(box: BoxPx, labels: FrameLabels) -> int | None:
     slot = int(counts.argmax())
     mine = int(counts[slot])
     counts[slot] = 0
-    if mine < OWN_FILL * (x2 - x1) * (y2 - y1) or mine < OWN_DOMINANCE * int(counts.max()):
+    if mine < OWN_FILL * (x2 - x1) * (y2 - y1):
         return None
-    return labels.people[slot - 1].identity
+    owner = labels.people[slot - 1]
+    if mine >= OWN_DOMINANCE * int(counts.max()):
+        return owner.identity
+    if mine == int(counts.max()):
+        return None  # a tie: no plurality
+    # Figures as far as the image shows them: the detector's boxes stop at its edges.
+    figures = [
+        (_iou(box, _clipped(p.full_box, w, h)), p) for p in labels.people if p.full_box is not None
+    ]
+    best = max(figures, key=lambda f: f[0], default=None)
+    if best is not None and best[1] is owner and best[0] >= AMODAL_IOU:
+        return owner.identity
+    return None
 
 
 def _scaled(box: BoxPx, s: float) -> BoxPx:

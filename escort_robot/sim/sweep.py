@@ -196,13 +196,18 @@ def _finite(value: Any) -> Any:
     raise TypeError(f"not JSON: {value!r}")
 
 
+def shown(value: Any) -> Any:
+    """A measured value as printed: floats to 2 decimals (4.4399999999999995 -> 4.44)."""
+    return f"{value:.2f}" if isinstance(value, float) else value
+
+
 def format_row(r: dict[str, Any]) -> str:
     """One line of the sweep's table."""
     lat = ", ".join(
         f"{k} {'never' if v is None else f'{v:.2f} s'}" for k, v in r["worst_latency_s"].items()
     )
     failed = "; ".join(
-        f"{f['name']}: expected {f['expected']}, got {f['actual']}"
+        f"{f['name']}: expected {f['expected']}, got {shown(f['actual'])}"
         for f in r["failed_expectations"]
     )
     met = "met" if r["expectations_met"] else "NOT met"

@@ -173,3 +173,40 @@ def test_scoring_by_pixels_gives_the_escortee_a_box_on_them_not_whoever_hides_be
     assert label_identity(BoxPx(206, 50, 290, 150), by_pixels) is None  # across two people
     assert label_identity(BoxPx(196, 50, 290, 150), by_pixels) == 1  # mostly the escortee
     assert by_pixels == by_boxes  # the owner map is not part of the labels' value
+
+
+def test_scoring_settles_a_box_across_two_overlapping_people_by_their_figures() -> None:
+    """A crosser passes right in front of the escortee: a box around the escortee's whole
+    figure holds both people's pixels, neither dominating. It is the escortee's when
+    they show the most pixels there and the box fits their unoccluded figure best; when
+    pixels and figure disagree, or without figures, it is nobody's."""
+    import numpy as np
+
+    from escort_robot.sim.labels import FrameLabels, PersonLabel
+    from escort_robot.sim.network_perception import label_identity
+    from escort_robot.types import Action, BoxPx
+
+    def scene(crosser_right_px: int, figures: bool = True) -> FrameLabels:
+        owners = np.zeros((180, 320), np.uint16)
+        # owners: k + 1 for people[k], nearest first (the crosser, then the escortee)
+        owners[10:180, 120:200] = 2  # the escortee's figure
+        owners[:, 100:crosser_right_px] = 1  # the crosser, nearer, in front of them
+        escortee_full = BoxPx(120, 10, 200, 180) if figures else None
+        crosser_full = BoxPx(100, 0, crosser_right_px, 180) if figures else None
+        escortee = PersonLabel(
+            1, BoxPx(crosser_right_px, 10, 200, 180), 0.5, 1.5, True, escortee_full
+        )
+        crosser = PersonLabel(
+            2, BoxPx(100, 0, crosser_right_px, 180), 1.0, 1.2, False, crosser_full
+        )
+        return FrameLabels(0.0, Action.FOLLOWING, 1.5, escortee, (crosser, escortee), owners=owners)
+
+    around_escortee = BoxPx(120, 10, 200, 180)
+    # Escortee pixels 42 columns to the crosser's 38 (1.1 : 1, short of dominance): theirs.
+    assert label_identity(around_escortee, scene(158)) == 1
+    # The crosser's 42 to the escortee's 38: the most pixels and the best figure disagree.
+    assert label_identity(around_escortee, scene(162)) is None
+    # Without the figures the box stays nobody's, as before.
+    assert label_identity(around_escortee, scene(158, figures=False)) is None
+    # Clear dominance decides as it did: a box on the crosser is the crosser's.
+    assert label_identity(BoxPx(100, 0, 150, 180), scene(158)) == 2

@@ -11,7 +11,7 @@ from escort_robot.cli import main
 from escort_robot.sim.closed_loop import run_scenario
 from escort_robot.sim.scenario import load_scenario
 from escort_robot.sim.sim_report import sim_summary
-from escort_robot.sim.sweep import SeedListError, parse_seeds, reseeded, sweep
+from escort_robot.sim.sweep import SeedListError, parse_seeds, reseeded, shown, sweep
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +29,7 @@ def test_seed_lists_are_parsed_and_bad_ones_are_named() -> None:
     assert parse_seeds("3, 7,9") == [3, 7, 9]
     assert parse_seeds("1-3,10") == [1, 2, 3, 10]
     assert parse_seeds("4") == [4]
+    assert shown(4.4399999999999995) == "4.44" and shown(3) == 3 and shown("x") == "x"
     for bad, words in (
         ("", "empty entry"),
         ("1,,2", "empty entry"),
