@@ -7,7 +7,6 @@ import os
 from pathlib import Path
 
 import pytest
-import torch
 
 from escort_robot.cli import main
 from escort_robot.perception import YolosSpec
@@ -17,41 +16,11 @@ from escort_robot.sim.network_perception import NetworkFramePerception
 from escort_robot.sim.scenario import load_scenario
 from escort_robot.types import MOVING_MODES
 
-SCENARIO = """
-venue: mall
-world: {kind: mall, seed: 1, route_length_m: 10}
-escortee:
-  identity: 910001
-  script:
-    - {kind: follow, duration_s: 30}
-crowd: {count: 2, lookalikes: 0, seed: 1}
-duration_s: 4
-seed: 1
-"""
-
-
-@pytest.fixture(scope="module")
-def untrained_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.set_num_threads(1)
-    spec = YolosSpec(
-        hidden_size=32,
-        num_layers=1,
-        num_heads=2,
-        mlp_size=64,
-        num_detection_tokens=0,
-        image_size_hw=(96, 160),
-    )
-    folder = tmp_path_factory.mktemp("model")
-    write_model_dir(folder, random_parts(spec, window=60))  # the configured w
-    return folder
-
 
 def test_network_perception_runs_the_loop_and_never_escorts_nobody(
-    untrained_model: Path, tmp_path: Path
+    untrained_model: Path, short_escort: Path
 ) -> None:
-    path = tmp_path / "short.yaml"
-    path.write_text(SCENARIO)
-    scenario, _ = load_scenario(path)
+    scenario, _ = load_scenario(short_escort)
     run = run_scenario(scenario, perception=NetworkFramePerception.load(untrained_model))
     assert len(run.frames) >= 100 and all(f.observation.latency_s > 0 for f in run.frames)
     # Random weights find nobody reliably; whatever they report, the robot only moves
@@ -63,11 +32,11 @@ def test_network_perception_runs_the_loop_and_never_escorts_nobody(
             assert r.estimate is not None and r.estimate.measurement_age_s <= allowed_s
 
 
-def test_sim_command_with_the_network(untrained_model: Path, tmp_path: Path) -> None:
-    scenario = tmp_path / "short.yaml"
-    scenario.write_text(SCENARIO)
+def test_sim_command_with_the_network(
+    untrained_model: Path, short_escort: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "out"
-    argv = ["sim", "--scenario", str(scenario), "--perception", "network"]
+    argv = ["sim", "--scenario", str(short_escort), "--perception", "network"]
     assert main([*argv, "--model", str(untrained_model), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] >= 100 and summary["observations"] > 0

@@ -115,44 +115,14 @@ def test_sim_seeds_refuses_options_for_a_single_run(
         assert words in capsys.readouterr().err
 
 
-TINY = """
-venue: mall
-world: {kind: mall, seed: 1, route_length_m: 10}
-escortee:
-  identity: 910001
-  script:
-    - {kind: follow, duration_s: 30}
-crowd: {count: 2, lookalikes: 0, seed: 1}
-duration_s: 3
-seed: 1
-expect:
-  outcome: arrived
-"""
-
-
-def test_a_network_sweep_loads_the_model_in_each_worker(tmp_path: Path) -> None:
-    """--perception network in the sweep's worker processes (a tiny untrained model: the
-    runs cannot arrive in 3 s, and each says so)."""
-    import torch
-
-    from escort_robot.perception import YolosSpec
-    from escort_robot.perception.export import random_parts, write_model_dir
-
-    torch.manual_seed(0)
-    spec = YolosSpec(
-        hidden_size=32,
-        num_layers=1,
-        num_heads=2,
-        mlp_size=64,
-        num_detection_tokens=0,
-        image_size_hw=(96, 160),
-    )
-    model = tmp_path / "model"
-    write_model_dir(model, random_parts(spec, window=60))
-    path = tmp_path / "tiny.yaml"
-    path.write_text(TINY)
-    scenario, _ = load_scenario(path)
-    rows = sweep(scenario, [1, 2], perception="network", model=model, jobs=2)
+def test_a_network_sweep_loads_the_model_in_each_worker(
+    untrained_model: Path, short_escort: Path
+) -> None:
+    """--perception network in the sweep's worker processes (the tiny untrained model:
+    the runs cannot arrive in 4 s, and each says so)."""
+    short_escort.write_text(short_escort.read_text() + "expect:\n  outcome: arrived\n")
+    scenario, _ = load_scenario(short_escort)
+    rows = sweep(scenario, [1, 2], perception="network", model=untrained_model, jobs=2)
     assert [r["seed"] for r in rows] == [1, 2]
     for r in rows:
         assert r["outcome"] == "timeout" and not r["expectations_met"]
