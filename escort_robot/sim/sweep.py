@@ -147,14 +147,39 @@ def sweep(
     ]
     rows: dict[int, dict[str, Any]] = {}
 
-    def finished(seed: int, summary: dict[str, Any]) -> None:
-        rows[seed] = row(seed, summary)
+    def save() -> None:
+        # After every run: an interrupted or failing sweep keeps what it has measured.
+        if out is None:
+            return
+        out.mkdir(parents=True, exist_ok=True)
+        done = [rows[s] for s in seeds if s in rows]
+        record = {
+            "scenario": scenario.name,
+            "perception": perception,
+            "model": None if model is None else str(model),
+            "venue": venue or scenario.venue,
+            "seeds": list(seeds),
+            "complete": len(done) == len(seeds),
+            "met": sum(r["expectations_met"] for r in done),
+            "runs": done,
+        }
+        (out / "sweep.json").write_text(json.dumps(record, indent=2, default=_finite))
+
+    def finished(seed: int, summary: dict[str, Any] | BaseException) -> None:
+        rows[seed] = (
+            failed_row(seed, summary) if isinstance(summary, BaseException) else row(seed, summary)
+        )
+        save()
         if on_done is not None:
             on_done(rows[seed], len(rows), len(specs))
 
     if jobs == 1:
         for spec in specs:
-            finished(spec.seed, run_one(spec))
+            try:
+                result: dict[str, Any] | BaseException = run_one(spec)
+            except Exception as exc:  # one broken run is a result, not the sweep's end
+                result = exc
+            finished(spec.seed, result)
     else:
         # spawn: a fresh interpreter per worker (no forked torch or OpenCV thread state).
         with ProcessPoolExecutor(
@@ -164,21 +189,24 @@ def sweep(
         ) as pool:
             futures = {pool.submit(run_one, spec): spec.seed for spec in specs}
             for future in as_completed(futures):
-                finished(futures[future], future.result())
-    ordered = [rows[s] for s in seeds]
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        record = {
-            "scenario": scenario.name,
-            "perception": perception,
-            "model": None if model is None else str(model),
-            "venue": venue or scenario.venue,
-            "seeds": list(seeds),
-            "met": sum(r["expectations_met"] for r in ordered),
-            "runs": ordered,
-        }
-        (out / "sweep.json").write_text(json.dumps(record, indent=2, default=_finite))
-    return ordered
+                error = future.exception()
+                finished(futures[future], error if error is not None else future.result())
+    return [rows[s] for s in seeds]
+
+
+def failed_row(seed: int, error: BaseException) -> dict[str, Any]:
+    """The row of a run that raised instead of finishing."""
+    message = f"{type(error).__name__}: {error}"
+    return {
+        "seed": seed,
+        "outcome": "error",
+        "expectations_met": False,
+        "failed_expectations": [{"name": "run", "expected": "to finish", "actual": message}],
+        "identity_switches": None,
+        "worst_latency_s": {},
+        "min_gap_m": None,
+        "duration_s": None,
+    }
 
 
 def _single_threaded() -> None:
@@ -211,6 +239,8 @@ def format_row(r: dict[str, Any]) -> str:
         for f in r["failed_expectations"]
     )
     met = "met" if r["expectations_met"] else "NOT met"
+    if r["outcome"] == "error":
+        return f"seed {r['seed']:>4}: {'error':<10} {met:<7} ({failed})"
     return (
         f"seed {r['seed']:>4}: {r['outcome']:<10} {met:<7} identity switches "
         f"{r['identity_switches']:>3}; min gap {r['min_gap_m']:.2f} m"

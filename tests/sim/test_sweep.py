@@ -127,3 +127,34 @@ def test_a_network_sweep_loads_the_model_in_each_worker(
     for r in rows:
         assert r["outcome"] == "timeout" and not r["expectations_met"]
         assert r["failed_expectations"][0]["name"] == "outcome"
+
+
+def test_a_run_that_fails_is_reported_and_the_others_are_kept(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import escort_robot.sim.sweep as sweep_module
+
+    scenario, _ = load_scenario("follow_to_goal")
+    arrived = {
+        "outcome": "arrived",
+        "expectations_met": True,
+        "failed_expectations": [],
+        "events": [],
+        "identity_switches": 0,
+        "min_gap_m": 1.2,
+        "duration_s": 10.0,
+    }
+
+    def run_one(spec: sweep_module.RunSpec) -> dict[str, object]:
+        if spec.seed == 2:
+            raise RuntimeError("camera model exploded")
+        return arrived
+
+    monkeypatch.setattr(sweep_module, "run_one", run_one)
+    seen: list[int] = []
+    rows = sweep(scenario, [1, 2, 3], out=tmp_path, on_done=lambda r, n, t: seen.append(n))
+    assert [r["outcome"] for r in rows] == ["arrived", "error", "arrived"] and seen == [1, 2, 3]
+    assert rows[1]["failed_expectations"][0]["actual"] == "RuntimeError: camera model exploded"
+    assert "seed    2: error" in sweep_module.format_row(rows[1])
+    record = json.loads((tmp_path / "sweep.json").read_text())
+    assert record["complete"] and record["met"] == 2 and len(record["runs"]) == 3
