@@ -27,7 +27,12 @@ def register(sub: Any) -> None:
     )
     parser.add_argument("--model", type=Path, help="model folder for --perception network")
     parser.add_argument("--out", type=Path, help="write summary.json, commands.csv, timeline.png")
-    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        help="run with this seed for the crowd and the perception noise, as --seeds does "
+        "(--video renders at 640x360: with the network that is another course)",
+    )
     parser.add_argument(
         "--seeds",
         metavar="LIST",
@@ -93,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
         return run_operator(scenario, args.port)
     if args.jobs != 1:
         raise UsageError("--jobs is for --seeds")
+    if args.seed is not None:
+        from escort_robot.sim.sweep import reseeded
+
+        scenario = reseeded(scenario, args.seed)
     venue = args.venue or scenario.venue
     perception = network_perception(args.model, venue) if args.perception == "network" else None
     summary = execute(
@@ -101,7 +110,6 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         venue=args.venue,
         perception=perception,
-        seed=args.seed,
         video=args.video,
         record=args.record,
         live=args.live,

@@ -74,6 +74,10 @@ def test_a_sweep_is_the_same_in_parallel_and_its_own_seed_is_the_plain_run(
     )
     assert summaries["serial", 1] == summaries["parallel", 1]
     assert summaries["serial", 2] == summaries["parallel", 2]
+    # --seed S is the sweep's run for S.
+    single = tmp_path / "single"
+    assert main(["sim", "--scenario", str(short_follow), "--seed", "2", "--out", str(single)]) == 0
+    assert (single / "summary.json").read_text() == summaries["serial", 2]
     record = json.loads((tmp_path / "serial" / "sweep.json").read_text())
     assert record["seeds"] == [1, 2] and record["met"] == sum(r["expectations_met"] for r in serial)
     assert [r["seed"] for r in record["runs"]] == [1, 2]
