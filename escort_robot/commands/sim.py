@@ -98,10 +98,6 @@ def run(args: argparse.Namespace) -> int:
         return run_operator(scenario, args.port)
     if args.jobs != 1:
         raise UsageError("--jobs is for --seeds")
-    if args.seed is not None:
-        from escort_robot.sim.sweep import reseeded
-
-        scenario = reseeded(scenario, args.seed)
     venue = args.venue or scenario.venue
     perception = network_perception(args.model, venue) if args.perception == "network" else None
     summary = execute(
@@ -110,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         venue=args.venue,
         perception=perception,
+        seed=args.seed,
         video=args.video,
         record=args.record,
         live=args.live,
@@ -291,7 +288,7 @@ def _live_printer(record: Any) -> None:
 
 
 def print_summary(summary: dict[str, Any], path: Path, transitions: bool = True) -> None:
-    from escort_robot.sim.sweep import shown
+    from escort_robot.sim.sim_report import shown
 
     out = sys.stdout
     print(f"scenario {summary['scenario']} ({path}) in venue {summary['venue']}", file=out)

@@ -34,7 +34,7 @@ from escort_robot.sim.labels import FrameLabels
 from escort_robot.sim.oracle import Oracle
 from escort_robot.sim.render import Renderer
 from escort_robot.sim.route import Route
-from escort_robot.sim.scenario import Scenario
+from escort_robot.sim.scenario import Scenario, reseeded
 from escort_robot.sim.venue import Venue
 from escort_robot.sim.world import EscortScript, Segment, World
 from escort_robot.types import BoxPx, Mode, Observation, Odometry, OperatorCommand
@@ -221,9 +221,10 @@ def run_scenario(
     recorder: Recorder | None = None,
     listeners: Sequence[Callable[[TickRecord], None]] = (),
 ) -> SimRun:
-    """Run one scenario to its outcome (or its duration) and return everything recorded."""
+    """Run one scenario to its outcome (or its duration) and return everything recorded.
+    ``seed``: run it :func:`reseeded` (the crowd too, as `sim --seed` and `--seeds`)."""
     if seed is not None:
-        scenario = scenario.model_copy(update={"seed": seed})
+        scenario = reseeded(scenario, seed)
     cfg = load_config(venue or scenario.venue, scenario.robot)
     world = build_world(scenario)
     camera = mount_camera(cfg)

@@ -99,12 +99,13 @@ def _pixel_owner(box: BoxPx, labels: FrameLabels) -> int | None:
     slot = int(counts.argmax())
     mine = int(counts[slot])
     counts[slot] = 0
+    runner_up = int(counts.max())
     if mine < OWN_FILL * (x2 - x1) * (y2 - y1):
         return None
     owner = labels.people[slot - 1]
-    if mine >= OWN_DOMINANCE * int(counts.max()):
+    if mine >= OWN_DOMINANCE * runner_up:
         return owner.identity
-    if mine == int(counts.max()):
+    if mine == runner_up:
         return None  # a tie: no plurality
     # Figures as far as the image shows them: the detector's boxes stop at its edges.
     figures = [

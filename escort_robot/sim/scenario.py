@@ -126,6 +126,16 @@ class Scenario(_Strict):
     expect: Expectations = Expectations()
 
 
+def reseeded(scenario: Scenario, seed: int) -> Scenario:
+    """The scenario with its own seed (perception noise, the escortee's and the world's
+    randomness) and its crowd's (who is in it, how they walk) set to ``seed``; venue
+    layout, route, script and expectations kept."""
+    if seed < 0:
+        raise ValueError(f"seed {seed}: must be >= 0")
+    crowd = scenario.crowd.model_copy(update={"seed": seed})
+    return scenario.model_copy(update={"seed": seed, "crowd": crowd})
+
+
 def load_scenario(spec: str | Path) -> tuple[Scenario, Path]:
     """A scenario by name (config/scenarios/NAME.yaml) or path; errors name file and key."""
     path = resolve("scenarios", spec)

@@ -203,7 +203,7 @@ def write_outputs(run: SimRun, out_dir: Path) -> dict[str, Any]:
     """summary.json, commands.csv and timeline.png in ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = sim_summary(run)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default))
     with (out_dir / "commands.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t_s", "linear_mps", "angular_radps", "mode"])
@@ -228,7 +228,14 @@ def write_outputs(run: SimRun, out_dir: Path) -> dict[str, Any]:
     return summary
 
 
-def _json_default(value: Any) -> Any:
+def shown(value: Any) -> Any:
+    """A measured value as printed: floats to 2 decimals (4.4399999999999995 -> 4.44)."""
+    return f"{value:.2f}" if isinstance(value, float) else value
+
+
+def json_default(value: Any) -> Any:
+    """``json.dumps(default=...)`` for summaries: non-finite floats as null, numpy
+    scalars as numbers."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, np.floating | np.integer):

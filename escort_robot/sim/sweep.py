@@ -19,7 +19,6 @@ gives the same summary as in turn.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.sim.scenario import Scenario
+from escort_robot.sim.sim_report import json_default, shown
 
 MAX_SEEDS = 1000
 
@@ -62,14 +62,6 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def reseeded(scenario: Scenario, seed: int) -> Scenario:
-    """The scenario with its own and its crowd's seed set to ``seed``."""
-    if seed < 0:
-        raise SeedListError(f"seed {seed}: must be >= 0")
-    crowd = scenario.crowd.model_copy(update={"seed": seed})
-    return scenario.model_copy(update={"seed": seed, "crowd": crowd})
-
-
 @dataclass(frozen=True)
 class RunSpec:
     """Everything one worker needs (picklable: no open models or files)."""
@@ -92,25 +84,27 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         from escort_robot.commands.sim import network_perception
 
         perception = network_perception(spec.model, spec.venue or spec.scenario.venue)
-    run = run_scenario(reseeded(spec.scenario, spec.seed), venue=spec.venue, perception=perception)
+    run = run_scenario(spec.scenario, venue=spec.venue, perception=perception, seed=spec.seed)
     return write_outputs(run, spec.out) if spec.out is not None else sim_summary(run)
 
 
 def row(seed: int, summary: dict[str, Any]) -> dict[str, Any]:
     """What sweep.json and the table keep of one run."""
-    worst: dict[str, float | None] = {}
+    latencies: dict[str, list[float | None]] = {}
     for e in summary["events"]:
-        kind, lat = e["event"], e["latency_s"]
-        if kind in worst and worst[kind] is None:
-            continue  # one of this kind was never handled: that stays the worst
-        worst[kind] = lat if lat is None else max(lat, worst.get(kind) or 0.0)
+        latencies.setdefault(e["event"], []).append(e["latency_s"])
+    # Per event kind the longest latency; None when one of them was never handled.
+    worst: dict[str, float | None] = {}
+    for kind, values in latencies.items():
+        handled = [v for v in values if v is not None]
+        worst[kind] = max(handled) if len(handled) == len(values) else None
     return {
         "seed": seed,
         "outcome": summary["outcome"],
         "expectations_met": summary["expectations_met"],
         "failed_expectations": summary["failed_expectations"],
         "identity_switches": summary["identity_switches"],
-        "worst_latency_s": worst,  # per event kind; None: one was never handled
+        "worst_latency_s": worst,
         "min_gap_m": summary["min_gap_m"],
         "duration_s": summary["duration_s"],
     }
@@ -163,7 +157,7 @@ def sweep(
             "met": sum(r["expectations_met"] for r in done),
             "runs": done,
         }
-        (out / "sweep.json").write_text(json.dumps(record, indent=2, default=_finite))
+        (out / "sweep.json").write_text(json.dumps(record, indent=2, default=json_default))
 
     def finished(seed: int, summary: dict[str, Any] | BaseException) -> None:
         rows[seed] = (
@@ -216,17 +210,6 @@ def _single_threaded() -> None:
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    raise TypeError(f"not JSON: {value!r}")
-
-
-def shown(value: Any) -> Any:
-    """A measured value as printed: floats to 2 decimals (4.4399999999999995 -> 4.44)."""
-    return f"{value:.2f}" if isinstance(value, float) else value
 
 
 def format_row(r: dict[str, Any]) -> str:

@@ -9,9 +9,9 @@ import pytest
 
 from escort_robot.cli import main
 from escort_robot.sim.closed_loop import run_scenario
-from escort_robot.sim.scenario import load_scenario
-from escort_robot.sim.sim_report import sim_summary
-from escort_robot.sim.sweep import SeedListError, parse_seeds, reseeded, shown, sweep
+from escort_robot.sim.scenario import load_scenario, reseeded
+from escort_robot.sim.sim_report import shown, sim_summary
+from escort_robot.sim.sweep import SeedListError, parse_seeds, sweep
 
 
 @pytest.fixture(scope="module")
