@@ -56,7 +56,7 @@ perception:
   window_frames: 60            # action window w: 2 s at 30 fps
   gallery_size: 8
   use_motion_gate: true
-  min_person_score: 0.3        # detector score from which a box is a person
+  min_person_score: null       # detector score from which a box is a person; null: the model's own
   backend: auto                # auto | torch | onnx | onnx-int8 (the model folder's ONNX files);
                                # auto: torch on a CPU with native bf16 (AVX512-BF16/AMX),
                                # else onnx-int8 (bf16 is emulated there, several times slower)

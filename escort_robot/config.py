@@ -197,8 +197,12 @@ class PerceptionConfig(_Section):
     window_frames: int = Field(60, ge=2, le=600, description="action window w")
     gallery_size: int = Field(8, ge=1, le=64)
     use_motion_gate: bool = True
-    min_person_score: float = Field(
-        0.3, gt=0.0, lt=1.0, description="detector score from which a box is a person"
+    min_person_score: float | None = Field(
+        None,
+        gt=0.0,
+        lt=1.0,
+        description="detector score from which a box is a person; None: the model's own "
+        "(dense_head.json's person_score; 0.3 where it has none)",
     )
     backend: Literal["auto", "torch", "onnx", "onnx-int8"] = Field(
         "auto",

@@ -7,7 +7,10 @@ The second form first assembles a model folder from three `escort-robot train` r
 (their best/ weights). With ``--data``, the int8 model's accuracy is measured against
 torch fp32 on the split (``--max-sequences`` / ``--max-frames`` bound the cost). The
 report (ORT-vs-torch output differences, int8 deltas) is printed and written to
-OUT/export.json. Format: docs/model-format.md.
+OUT/export.json. ``--nms-iou X`` sets how the dense head's maps become people (0: the
+heatmap's 3x3 peaks; X in (0, 1): every cell's box through NMS at IoU X) and
+``--person-score S`` the heat from which a box is a person; neither changes a weight.
+Format: docs/model-format.md.
 """
 
 from __future__ import annotations
@@ -33,6 +36,20 @@ def register(sub: Any) -> None:
     p.add_argument("--max-sequences", type=int, default=4)
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument(
+        "--nms-iou",
+        type=float,
+        default=None,
+        help="dense head decoding: 0 keeps the heatmap's 3x3 peaks, X in (0, 1) every "
+        "cell's box through NMS at IoU X (default: as the model has it)",
+    )
+    p.add_argument(
+        "--person-score",
+        type=float,
+        default=None,
+        help="the heat from which a decoded box is a person at run time, unless a venue "
+        "sets perception.min_person_score (default: as the model has it)",
+    )
     p.set_defaults(func=run_export)
 
 
@@ -53,7 +70,13 @@ def run_export(args: argparse.Namespace) -> int:
         if model is None:
             assemble_model_dir(args.out, args.detector, args.reid, args.action)
             model = args.out
-        report = export_model_dir(model, args.out, int8=not args.no_int8)
+        report = export_model_dir(
+            model,
+            args.out,
+            int8=not args.no_int8,
+            nms_iou=args.nms_iou,
+            person_score=args.person_score,
+        )
         if args.data is not None:
             from escort_robot.evaluation.evaluate import compare_backends
             from escort_robot.evaluation.harness import EvalConfig

@@ -439,7 +439,7 @@ def run_split(
             if config.boxes == "truth":
                 people = paper.at_boxes(found, truth.boxes_px)
             else:
-                people = found.above(paper.config.min_person_score)
+                people = found.above(paper.person_score)
             if enrolled_at is None:
                 e = truth.escortee
                 if e is not None and truth.escortee_visible >= ENROL_MIN_VISIBLE:

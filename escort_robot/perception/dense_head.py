@@ -3,8 +3,13 @@
 The patch grid (stride = patch size, 16 px) is upsampled once to stride 8; each cell
 predicts a person-centre heatmap (CenterNet, penalty-reduced focal loss) and the
 distances (left, top, right, bottom) from the cell centre to the person's box edges,
-in cells (FCOS-style, trained with GIoU). Decoding keeps the local maxima of the
-heatmap (a 3x3 max-pool stands in for NMS) and reads each peak's box.
+in cells (FCOS-style, trained with GIoU). Decoding reads each cell's box and keeps
+either the local maxima of the heatmap (a 3x3 max-pool standing in for NMS, CenterNet's
+way) or, with ``nms_iou`` > 0, every cell's box through greedy non-maximum suppression
+at that IoU. At 8 px cells two people side by side in a crowd often have their centres
+in neighbouring cells, and the max-pool then keeps only one of them: on 500 dev frames
+of the synthetic world, 362 of the 534 people the peaks missed had a cell whose own box
+fitted them (docs/training.md).
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import cv2
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -24,6 +31,8 @@ GAUSSIAN_ALPHA = 0.54
 MIN_SIGMA_CELLS = 0.5
 # Cells whose own box's Gaussian exceeds this get a box-regression target.
 BOX_TARGET_MIN_HEAT = 0.1
+# A person from this heat (or token probability) on, where the model does not say.
+DEFAULT_PERSON_SCORE = 0.3
 
 
 @dataclass(frozen=True)
@@ -36,6 +45,13 @@ class DenseHeadSpec:
     # Channels of the backbone's stride-8 stem map joined to the upsampled tokens
     # (YolosSpec.fine_channels; 0: tokens only).
     fine_channels: int = 0
+    # Decoding: 0 keeps the heatmap's 3x3 local maxima; in (0, 1) every cell's box goes
+    # through non-maximum suppression at this IoU (decode_maps).
+    nms_iou: float = 0.0
+    # The heat from which a decoded box is a person at run time (the pipeline's
+    # min_person_score unless the configuration sets one): part of the model, since
+    # what a score means depends on the decoding.
+    person_score: float = DEFAULT_PERSON_SCORE
 
     def __post_init__(self) -> None:
         for name in ("in_size", "channels", "patch_size", "upsample"):
@@ -53,6 +69,12 @@ class DenseHeadSpec:
                 f"DenseHeadSpec.upsample = {self.upsample}: must divide patch_size "
                 f"= {self.patch_size}"
             )
+        if not 0.0 <= self.nms_iou < 1.0:
+            raise ValueError(
+                f"DenseHeadSpec.nms_iou = {self.nms_iou}: must be in [0, 1) (0: 3x3 peaks)"
+            )
+        if not 0.0 < self.person_score < 1.0:
+            raise ValueError(f"DenseHeadSpec.person_score = {self.person_score}: must be in (0, 1)")
         if not 0.0 < self.prior_prob < 1.0:
             raise ValueError(f"DenseHeadSpec.prior_prob = {self.prior_prob}: must be in (0, 1)")
 
@@ -149,6 +171,7 @@ class DensePersonHead(nn.Module):
             out.stride_px,
             min_score=min_score,
             max_people=max_people,
+            nms_iou=self.spec.nms_iou,
         )
 
 
@@ -175,8 +198,14 @@ def decode_maps(
     stride_px: int,
     min_score: float = 0.3,
     max_people: int = 50,
+    nms_iou: float = 0.0,
 ) -> list[DenseDetections]:
-    """Peaks of heat_prob [B, 1, H, W] -> per image boxes and scores, best first."""
+    """heat_prob [B, 1, H, W] -> per image boxes and scores, best first: the heatmap's
+    3x3 local maxima, or with ``nms_iou`` > 0 every cell's box through NMS at that IoU."""
+    if nms_iou > 0.0:
+        return _decode_nms(
+            heat_prob, ltrb_cells, input_size_hw, stride_px, min_score, max_people, nms_iou
+        )
     peaks = heat_prob == F.max_pool2d(heat_prob, 3, stride=1, padding=1)  # local maxima
     scores = torch.where(peaks, heat_prob, torch.zeros_like(heat_prob)).flatten(1)  # [B, H*W]
     boxes = ltrb_to_boxes_px(ltrb_cells, stride_px).flatten(2)  # [B, 4, H*W]
@@ -190,6 +219,44 @@ def decode_maps(
         idx = top_idx[b][keep]
         xyxy = (boxes[b][:, idx].T / scale).clamp(0.0, 1.0)  # [N, 4]
         result.append(DenseDetections(boxes_xyxy=xyxy, scores=top_scores[b][keep]))
+    return result
+
+
+# Cells that may enter NMS per image, best first: bounds its cost (O(n^2)) at low scores.
+NMS_MAX_CANDIDATES = 400
+
+
+def _decode_nms(
+    heat_prob: torch.Tensor,
+    ltrb_cells: torch.Tensor,
+    input_size_hw: tuple[int, int],
+    stride_px: int,
+    min_score: float,
+    max_people: int,
+    nms_iou: float,
+) -> list[DenseDetections]:
+    """decode_maps with non-maximum suppression over every cell's box (OpenCV's)."""
+    scores = heat_prob.flatten(1)  # [B, H*W]
+    boxes = ltrb_to_boxes_px(ltrb_cells, stride_px).flatten(2)  # [B, 4, H*W]
+    h_px, w_px = input_size_hw
+    scale = boxes.new_tensor([w_px, h_px, w_px, h_px])
+    k = min(NMS_MAX_CANDIDATES, scores.shape[1])
+    top_scores, top_idx = scores.topk(k, dim=1)  # [B, k], descending
+    result = []
+    for b in range(heat_prob.shape[0]):
+        keep = top_scores[b] >= min_score
+        cand_scores = top_scores[b][keep]
+        xyxy = (boxes[b][:, top_idx[b][keep]].T / scale).clamp(0.0, 1.0)  # [n, 4]
+        if xyxy.shape[0]:
+            px = (xyxy * scale).detach().cpu().double()
+            xywh = torch.cat((px[:, :2], px[:, 2:] - px[:, :2]), dim=1).tolist()
+            # (OpenCV's top_k would cut the candidates before suppression, not after.)
+            kept = cv2.dnn.NMSBoxes(xywh, cand_scores.tolist(), min_score, nms_iou)
+            order = torch.as_tensor(np.asarray(kept, dtype=np.int64).reshape(-1))
+            order = order[cand_scores[order].argsort(descending=True, stable=True)]
+            order = order[:max_people]
+            xyxy, cand_scores = xyxy[order], cand_scores[order]
+        result.append(DenseDetections(boxes_xyxy=xyxy, scores=cand_scores))
     return result
 
 

@@ -4,7 +4,8 @@ Per frame (docs/model-format.md has the model folder it loads):
 
 1. resize the BGR frame to the model's input size, RGB in [0, 1];
 2. one network pass: YOLOS backbone + dense person head (or detection tokens);
-3. people = heatmap peaks above ``min_person_score``; their person vectors;
+3. people = the decoded boxes (docs/model-format.md) scoring at least the person score
+   (the model's, or ``min_person_score``); their person vectors;
 4. ReID: each person's embedding, its L2 distance to the reference; the subject is
    chosen by the paper's rule (nearest under the threshold) or, when the tracker's
    predicted box is given, by the gated rule below;
@@ -61,7 +62,7 @@ from escort_robot.perception.box_features import (
     people_from_tokens,
     person_vectors,
 )
-from escort_robot.perception.dense_head import decode_maps
+from escort_robot.perception.dense_head import DEFAULT_PERSON_SCORE, decode_maps
 from escort_robot.perception.engine import (
     BACKENDS,
     PRECISIONS,
@@ -77,7 +78,9 @@ from escort_robot.types import BoxPx, Observation, PersonDetection
 @dataclass(frozen=True)
 class PipelineConfig:
     reid_threshold: float | None = None  # L2; None: the model's calibrated one (paper: 1.5)
-    min_person_score: float = 0.3  # heatmap peak (or token probability) to count a person
+    # Heat (or token probability) from which a box is a person; None: the model's own
+    # (its dense head's person_score, DEFAULT_PERSON_SCORE for detection tokens).
+    min_person_score: float | None = None
     max_people: int = 20
     use_motion_gate: bool = True  # use the tracker's predicted box when it is given
     gallery_size: int = 8  # recent confident embeddings kept beside the reference
@@ -119,6 +122,8 @@ class PipelineConfig:
             raise ValueError(f"precision {self.precision!r}: choose auto, fp32 or bf16")
         if self.gallery_size < 1 or self.max_people < 1 or self.gallery_every_frames < 1:
             raise ValueError("gallery_size, max_people and gallery_every_frames must be >= 1")
+        if self.min_person_score is not None and not 0.0 <= self.min_person_score < 1.0:
+            raise ValueError(f"min_person_score = {self.min_person_score}: must be in [0, 1)")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads = {self.threads}: must be >= 1")
         if not 1 <= self.track_min_history <= self.track_history_frames:
@@ -334,7 +339,17 @@ class EscortPerception:
             precision = resolve_precision(precision)
         elif precision == "auto":
             precision = "fp32"  # the ONNX graphs have their own (fp32 or int8 weights)
-        self.config = config = replace(config, backend=backend, precision=precision)
+        person_score = config.min_person_score
+        if person_score is None:
+            person_score = (
+                parts.dense_head.spec.person_score
+                if parts.dense_head is not None
+                else DEFAULT_PERSON_SCORE
+            )
+        self.person_score: float = person_score
+        self.config = config = replace(
+            config, backend=backend, precision=precision, min_person_score=person_score
+        )
         self.timer = timer  # measures latency only; never decides anything
         if config.threads is not None:
             torch.set_num_threads(config.threads)
@@ -480,7 +495,7 @@ class EscortPerception:
 
     def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""
-        score = self.config.min_person_score if min_score is None else min_score
+        score = self.person_score if min_score is None else min_score
         boxes_n, scores, vectors = self._people(net, score)
         return FrameDetections(
             boxes_n,
@@ -641,8 +656,10 @@ class EscortPerception:
             keep = found.scores.argsort(descending=True)[: cfg.max_people]
             return found.boxes_xyxy[keep], found.scores[keep], found.vectors[keep].float()
         assert self.parts.dense_head is not None
-        stride = self.parts.dense_head.spec.stride_px
-        det = decode_maps(heat, ltrb, self.input_size_hw, stride, min_score, cfg.max_people)[0]
+        spec = self.parts.dense_head.spec
+        det = decode_maps(
+            heat, ltrb, self.input_size_hw, spec.stride_px, min_score, cfg.max_people, spec.nms_iou
+        )[0]
         with torch.no_grad():
             vectors = person_vectors(
                 out, det.boxes_xyxy, images_rgb01=net.rgb01, spec=self.parts.reid_features

@@ -17,8 +17,7 @@ import torch
 
 from escort_robot.perception.box_features import PersonFeatureSpec
 from escort_robot.perception.checkpoint import CheckpointError
-from escort_robot.perception.dense_head import DensePersonHead
-from escort_robot.perception.pipeline import PipelineConfig
+from escort_robot.perception.dense_head import DEFAULT_PERSON_SCORE, DensePersonHead
 from escort_robot.perception.yolos import YolosBackbone
 from escort_robot.training.action import ActionConfig, evaluate_action, subject_tracks, train_action
 from escort_robot.training.common import (
@@ -207,7 +206,12 @@ def _cached_or_extracted(
     dense_head: DensePersonHead | None,
 ) -> PersonTable:
     spec = PersonFeatureSpec()
-    fields = [source.description, fingerprint, list(size_hw), spec.colour_bins]
+    fields: list[object] = [source.description, fingerprint, list(size_hw), spec.colour_bins]
+    if dense_head is not None:
+        decoding = [dense_head.spec.nms_iou, dense_head.spec.person_score]
+        if decoding != [0.0, DEFAULT_PERSON_SCORE]:
+            # Decoded otherwise (other detected boxes); the first decoding's keys unchanged.
+            fields.append(decoding)
     if extras:
         fields.append("extras")  # a table with extras serves everything, but costs more
     key = hashlib.sha256(json.dumps(fields).encode()).hexdigest()[:16]
@@ -227,7 +231,9 @@ def _cached_or_extracted(
         show_progress=show_progress,
         extras=extras,
         dense_head=dense_head,
-        min_score=PipelineConfig().min_person_score,
+        min_score=(
+            dense_head.spec.person_score if dense_head is not None else DEFAULT_PERSON_SCORE
+        ),
     )
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")

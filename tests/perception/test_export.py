@@ -180,3 +180,31 @@ def test_export_command_refuses_mixed_or_missing_sources(tmp_path: Path) -> None
     with pytest.raises(UsageError, match=r"no backbone\.safetensors here"):
         args = _export_args(detector=tmp_path, reid=tmp_path, action=tmp_path, out=tmp_path / "o")
         args.func(args)
+
+
+def test_export_sets_the_decoding_and_changes_no_weight(tmp_path: Path) -> None:
+    source = tmp_path / "source"
+    write_model_dir(source, random_parts(TINY, features=FEATURES, window=8, seed=5))
+    out = tmp_path / "model"
+    args = _export_args(model=source, out=out, no_int8=True, nms_iou=0.6, person_score=0.4)
+    assert args.func(args) == 0
+    saved = json.loads((out / "dense_head.json").read_text())
+    assert (saved["spec"]["nms_iou"], saved["spec"]["person_score"]) == (0.6, 0.4)
+    perception = EscortPerception.load(out, PipelineConfig(backend="torch", threads=1))
+    assert perception.person_score == 0.4  # the model's, where the configuration is silent
+    chosen = EscortPerception.load(out, PipelineConfig(min_person_score=0.2, threads=1))
+    assert chosen.person_score == 0.2
+    before, after = read_model_dir(source), read_model_dir(out)
+    assert before.dense_head is not None and after.dense_head is not None
+    assert before.dense_head.spec.nms_iou == 0.0  # the source folder is untouched
+    assert after.dense_head.spec.nms_iou == 0.6
+    for (name, a), (_, b) in zip(
+        before.dense_head.state_dict().items(), after.dense_head.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name
+    with pytest.raises(UsageError, match="nms_iou"):
+        args = _export_args(model=source, out=tmp_path / "bad", no_int8=True, nms_iou=1.5)
+        args.func(args)
+    with pytest.raises(UsageError, match="person_score"):
+        args = _export_args(model=source, out=tmp_path / "bad2", no_int8=True, person_score=0)
+        args.func(args)

@@ -341,6 +341,55 @@ def test_dense_targets_decode_back_to_the_boxes() -> None:
     assert torch.allclose(torch.stack(per_person), torch.tensor([2.0, 1.0]))
 
 
+def test_nms_decoding_finds_two_people_side_by_side_that_the_peaks_merge() -> None:
+    # Two people in a crowd, shoulder to shoulder: their centres fall in neighbouring
+    # 8 px cells, so the 3x3 max-pool keeps only the stronger one.
+    boxes = [torch.tensor([[0.395, 0.30, 0.435, 0.70], [0.42, 0.32, 0.46, 0.72]])]
+    input_hw, stride = (192, 320), 8
+    targets = encode_targets(boxes, input_hw, (24, 40), stride)
+    heat = targets.heatmap.clone()
+    heat[0, 0][heat[0, 0] == 1.0] = torch.tensor([0.9, 0.8])  # distinct peak values
+
+    peaks = decode_maps(heat, targets.ltrb_cells, input_hw, stride, min_score=0.3)[0]
+    nms = decode_maps(heat, targets.ltrb_cells, input_hw, stride, 0.3, 50, nms_iou=0.6)[0]
+
+    assert peaks.boxes_xyxy.shape[0] == 1
+    assert nms.boxes_xyxy.shape[0] == 2
+    assert torch.allclose(nms.scores, torch.tensor([0.9, 0.8]))
+    assert torch.allclose(nms.boxes_xyxy, boxes[0], atol=1e-5)
+
+
+def test_nms_decoding_keeps_one_box_per_person_best_first_and_honours_the_limits() -> None:
+    boxes = [torch.tensor([[0.10, 0.20, 0.30, 0.90], [0.55, 0.10, 0.70, 0.60]])]
+    input_hw, stride = (192, 320), 8
+    targets = encode_targets(boxes, input_hw, (24, 40), stride)
+    # Every cell near a person regresses that person's box: all but one are duplicates.
+    ltrb = targets.ltrb_cells
+    heat = targets.heatmap * torch.tensor([1.0, 0.7]).repeat_interleave(20).repeat(24, 1)
+    found = decode_maps(heat, ltrb, input_hw, stride, min_score=0.3, nms_iou=0.5)[0]
+    assert found.boxes_xyxy.shape == (2, 4)
+    assert bool((found.scores[:-1] >= found.scores[1:]).all())
+    assert torch.allclose(found.boxes_xyxy[0], boxes[0][0], atol=1e-5)
+    one = decode_maps(heat, ltrb, input_hw, stride, min_score=0.3, max_people=1, nms_iou=0.5)
+    assert one[0].boxes_xyxy.shape == (1, 4)
+    none = decode_maps(heat, ltrb, input_hw, stride, min_score=1.01, nms_iou=0.5)
+    assert none[0].boxes_xyxy.shape == (0, 4) and none[0].scores.shape == (0,)
+
+
+def test_the_head_decodes_as_its_spec_says_and_checks_the_setting() -> None:
+    with pytest.raises(ValueError, match="nms_iou"):
+        DenseHeadSpec(nms_iou=1.0)
+    with pytest.raises(ValueError, match="nms_iou"):
+        DenseHeadSpec(nms_iou=-0.1)
+    assert DenseHeadSpec().nms_iou == 0.0  # a head saved before the setting: the peaks
+    torch.manual_seed(0)
+    head = DensePersonHead(DenseHeadSpec(in_size=32, channels=16, nms_iou=0.5))
+    out = head(torch.randn(1, 12, 20, 32))
+    got = head.decode(out, (192, 320), min_score=0.0)[0]
+    want = decode_maps(out.heat_logits.sigmoid(), out.ltrb_cells, (192, 320), 8, 0.0, 50, 0.5)
+    assert torch.equal(got.boxes_xyxy, want[0].boxes_xyxy)
+
+
 def test_dense_head_maps_are_at_stride_8() -> None:
     head = DensePersonHead(DenseHeadSpec(in_size=32, channels=16))
     out = head(torch.randn(2, 12, 20, 32))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -481,3 +482,26 @@ def test_gated_rule_does_not_take_a_part_of_the_escortee_for_them() -> None:
     assert choose_gated(appearance[:1], appearance[:1], ungated, 2.0, config).index == 0
     with pytest.raises(ValueError, match="height_gate"):
         PipelineConfig(height_gate=1.0)
+
+
+class FaintSecondPerson(FixedPeople):
+    """A and B, B at heat 0.35: a person or not, depending on the person score."""
+
+    def forward(self, patch_tokens: torch.Tensor, fine: torch.Tensor | None = None) -> DenseOutput:
+        out = super().forward(patch_tokens, fine)
+        r, c, _ = self.cells[1]
+        out.heat_logits[:, 0, r, c] = float(torch.logit(torch.tensor(0.35)))
+        return out
+
+
+def test_people_count_from_the_models_person_score_unless_the_config_sets_one() -> None:
+    head = FaintSecondPerson([A_CELL, B_CELL])
+    assert len(EscortPerception(_parts(head)).process(_image(), 0.0, 0).people) == 2  # 0.3
+    head.spec = replace(head.spec, person_score=0.4)  # a model calibrated to 0.4
+    perception = EscortPerception(_parts(head))
+    assert perception.person_score == 0.4 and perception.config.min_person_score == 0.4
+    assert len(perception.process(_image(), 0.0, 0).people) == 1
+    venue = EscortPerception(_parts(head), PipelineConfig(min_person_score=0.3))
+    assert len(venue.process(_image(), 0.0, 0).people) == 2
+    with pytest.raises(ValueError, match="min_person_score"):
+        PipelineConfig(min_person_score=1.0)
