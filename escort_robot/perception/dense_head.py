@@ -201,24 +201,28 @@ def decode_maps(
     nms_iou: float = 0.0,
 ) -> list[DenseDetections]:
     """heat_prob [B, 1, H, W] -> per image boxes and scores, best first: the heatmap's
-    3x3 local maxima, or with ``nms_iou`` > 0 every cell's box through NMS at that IoU."""
+    3x3 local maxima, or with ``nms_iou`` > 0 every cell's box through NMS at that IoU
+    (OpenCV's, over the NMS_MAX_CANDIDATES hottest cells)."""
     if nms_iou > 0.0:
-        return _decode_nms(
-            heat_prob, ltrb_cells, input_size_hw, stride_px, min_score, max_people, nms_iou
-        )
-    peaks = heat_prob == F.max_pool2d(heat_prob, 3, stride=1, padding=1)  # local maxima
-    scores = torch.where(peaks, heat_prob, torch.zeros_like(heat_prob)).flatten(1)  # [B, H*W]
+        scores = heat_prob.flatten(1)  # [B, H*W]
+        k = min(NMS_MAX_CANDIDATES, scores.shape[1])
+    else:
+        peaks = heat_prob == F.max_pool2d(heat_prob, 3, stride=1, padding=1)  # local maxima
+        scores = torch.where(peaks, heat_prob, torch.zeros_like(heat_prob)).flatten(1)
+        k = min(max_people, scores.shape[1])
     boxes = ltrb_to_boxes_px(ltrb_cells, stride_px).flatten(2)  # [B, 4, H*W]
     h_px, w_px = input_size_hw
     scale = boxes.new_tensor([w_px, h_px, w_px, h_px])
-    k = min(max_people, scores.shape[1])
     top_scores, top_idx = scores.topk(k, dim=1)  # [B, k], descending
     result = []
     for b in range(heat_prob.shape[0]):
         keep = top_scores[b] >= min_score
-        idx = top_idx[b][keep]
-        xyxy = (boxes[b][:, idx].T / scale).clamp(0.0, 1.0)  # [N, 4]
-        result.append(DenseDetections(boxes_xyxy=xyxy, scores=top_scores[b][keep]))
+        found = top_scores[b][keep]
+        xyxy = (boxes[b][:, top_idx[b][keep]].T / scale).clamp(0.0, 1.0)  # [N, 4]
+        if nms_iou > 0.0 and xyxy.shape[0]:
+            order = _nms(xyxy * scale, found, min_score, nms_iou)[:max_people]
+            xyxy, found = xyxy[order], found[order]
+        result.append(DenseDetections(boxes_xyxy=xyxy, scores=found))
     return result
 
 
@@ -226,38 +230,16 @@ def decode_maps(
 NMS_MAX_CANDIDATES = 400
 
 
-def _decode_nms(
-    heat_prob: torch.Tensor,
-    ltrb_cells: torch.Tensor,
-    input_size_hw: tuple[int, int],
-    stride_px: int,
-    min_score: float,
-    max_people: int,
-    nms_iou: float,
-) -> list[DenseDetections]:
-    """decode_maps with non-maximum suppression over every cell's box (OpenCV's)."""
-    scores = heat_prob.flatten(1)  # [B, H*W]
-    boxes = ltrb_to_boxes_px(ltrb_cells, stride_px).flatten(2)  # [B, 4, H*W]
-    h_px, w_px = input_size_hw
-    scale = boxes.new_tensor([w_px, h_px, w_px, h_px])
-    k = min(NMS_MAX_CANDIDATES, scores.shape[1])
-    top_scores, top_idx = scores.topk(k, dim=1)  # [B, k], descending
-    result = []
-    for b in range(heat_prob.shape[0]):
-        keep = top_scores[b] >= min_score
-        cand_scores = top_scores[b][keep]
-        xyxy = (boxes[b][:, top_idx[b][keep]].T / scale).clamp(0.0, 1.0)  # [n, 4]
-        if xyxy.shape[0]:
-            px = (xyxy * scale).detach().cpu().double()
-            xywh = torch.cat((px[:, :2], px[:, 2:] - px[:, :2]), dim=1).tolist()
-            # (OpenCV's top_k would cut the candidates before suppression, not after.)
-            kept = cv2.dnn.NMSBoxes(xywh, cand_scores.tolist(), min_score, nms_iou)
-            order = torch.as_tensor(np.asarray(kept, dtype=np.int64).reshape(-1))
-            order = order[cand_scores[order].argsort(descending=True, stable=True)]
-            order = order[:max_people]
-            xyxy, cand_scores = xyxy[order], cand_scores[order]
-        result.append(DenseDetections(boxes_xyxy=xyxy, scores=cand_scores))
-    return result
+def _nms(
+    boxes_px: torch.Tensor, scores: torch.Tensor, min_score: float, iou: float
+) -> torch.Tensor:
+    """Indices of the boxes [N, 4] (xyxy) greedy NMS keeps, best score first."""
+    px = boxes_px.detach().cpu().double()
+    xywh = torch.cat((px[:, :2], px[:, 2:] - px[:, :2]), dim=1).tolist()
+    # (OpenCV's top_k would cut the candidates before suppression, not after.)
+    kept = cv2.dnn.NMSBoxes(xywh, scores.tolist(), min_score, iou)
+    order = torch.as_tensor(np.asarray(kept, dtype=np.int64).reshape(-1))
+    return order[scores[order].argsort(descending=True, stable=True)]
 
 
 def encode_targets(
