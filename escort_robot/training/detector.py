@@ -64,7 +64,6 @@ DENSE_HEAD_KIND = "dense_person_head"
 # AP50 "near": people shorter than this fraction of the image are ignored too -- the
 # crowd within ~10 m (default camera), where the escortee and anyone taken for them walk.
 NEAR_HEIGHT_FRACTION = 0.15
-ESCORTEE_MIN_SCORE = 0.3  # the run-time pipeline's default min_person_score
 _NO_DECAY_NAMES = ("position_embeddings", "cls_token", "detection_tokens")
 
 
@@ -281,7 +280,9 @@ def evaluate_detector(
             truths.append(ImageTruth(batch.boxes[b], hard))
             heights = batch.boxes[b][:, 3] - batch.boxes[b][:, 1]
             near_truths.append(ImageTruth(batch.boxes[b], hard | (heights < NEAR_HEIGHT_FRACTION)))
-            escortee_hits += _escortee_found(batch, b, det.boxes_xyxy.cpu(), det.scores.cpu())
+            escortee_hits += _escortee_found(
+                batch, b, det.boxes_xyxy.cpu(), det.scores.cpu(), model.head.spec.person_score
+            )
             if out.logits.shape[1] > 0:
                 score = out.logits[b].float().softmax(-1)[:, out.person_class_index]
                 token_dets.append(
@@ -301,13 +302,14 @@ def evaluate_detector(
 
 
 def _escortee_found(
-    batch: FrameBatch, b: int, boxes: torch.Tensor, scores: torch.Tensor
+    batch: FrameBatch, b: int, boxes: torch.Tensor, scores: torch.Tensor, min_score: float
 ) -> list[bool]:
-    """[hit] when frame b shows the escortee well: a detection scored >= 0.3 at IoU >= 0.5."""
+    """[hit] when frame b shows the escortee well: a detection scored at least the
+    model's person score (what the robot counts as a person) at IoU >= 0.5."""
     rows = torch.nonzero(batch.is_escortee[b] & ~batch.hard(b)).flatten()
     if rows.numel() == 0:
         return []
-    keep = boxes[scores >= ESCORTEE_MIN_SCORE]
+    keep = boxes[scores >= min_score]
     if keep.numel() == 0:
         return [False]
     iou, _ = pairwise_iou(batch.boxes[b][rows[:1]], keep)
