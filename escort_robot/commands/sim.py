@@ -288,7 +288,7 @@ def _live_printer(record: Any) -> None:
 
 
 def print_summary(summary: dict[str, Any], path: Path, transitions: bool = True) -> None:
-    from escort_robot.sim.sim_report import shown
+    from escort_robot.sim.sim_report import failed_text
 
     out = sys.stdout
     print(f"scenario {summary['scenario']} ({path}) in venue {summary['venue']}", file=out)
@@ -313,6 +313,4 @@ def print_summary(summary: dict[str, Any], path: Path, transitions: bool = True)
     met = "met" if summary["expectations_met"] else "NOT met"
     print(f"outcome: {summary['outcome']}; expectations {met}", file=out)
     for f in summary["failed_expectations"]:
-        print(
-            f"  failed: {f['name']}: expected {f['expected']}, got {shown(f['actual'])}", file=out
-        )
+        print(f"  failed: {failed_text(f)}", file=out)

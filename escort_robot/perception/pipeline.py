@@ -346,7 +346,6 @@ class EscortPerception:
                 if parts.dense_head is not None
                 else DEFAULT_PERSON_SCORE
             )
-        self.person_score: float = person_score
         self.config = config = replace(
             config, backend=backend, precision=precision, min_person_score=person_score
         )
@@ -435,6 +434,13 @@ class EscortPerception:
             return None
         median = float(np.median(self._subject_distances))
         return min(self.threshold, max(c.track_floor * self.threshold, c.track_factor * median))
+
+    @property
+    def person_score(self) -> float:
+        """The heat from which a box is a person: the configuration's, else the model's."""
+        score = self.config.min_person_score
+        assert score is not None  # resolved when constructed
+        return score
 
     @property
     def enrolled(self) -> bool:

@@ -233,6 +233,11 @@ def shown(value: Any) -> Any:
     return f"{value:.2f}" if isinstance(value, float) else value
 
 
+def failed_text(failed: dict[str, Any]) -> str:
+    """One failed expectation of a summary's ``failed_expectations``, as printed."""
+    return f"{failed['name']}: expected {failed['expected']}, got {shown(failed['actual'])}"
+
+
 def json_default(value: Any) -> Any:
     """``json.dumps(default=...)`` for summaries: non-finite floats as null, numpy
     scalars as numbers."""

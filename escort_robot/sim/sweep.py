@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.sim.scenario import Scenario
-from escort_robot.sim.sim_report import json_default, shown
+from escort_robot.sim.sim_report import failed_text, json_default
 
 MAX_SEEDS = 1000
 
@@ -217,10 +217,7 @@ def format_row(r: dict[str, Any]) -> str:
     lat = ", ".join(
         f"{k} {'never' if v is None else f'{v:.2f} s'}" for k, v in r["worst_latency_s"].items()
     )
-    failed = "; ".join(
-        f"{f['name']}: expected {f['expected']}, got {shown(f['actual'])}"
-        for f in r["failed_expectations"]
-    )
+    failed = "; ".join(failed_text(f) for f in r["failed_expectations"])
     met = "met" if r["expectations_met"] else "NOT met"
     if r["outcome"] == "error":
         return f"seed {r['seed']:>4}: {'error':<10} {met:<7} ({failed})"
