@@ -45,6 +45,7 @@ tracking:
   lateral_noise_m: 0.08
   gate_probability: 0.999      # chi-square gate on the innovation
   max_position_sigma_m: 2.5
+  reacquire_frames: 5          # consecutive consistent boxes that restart a track gone unseen
   action_filter: hmm           # hmm | ema (tracking/README in the docs says why hmm)
   action_stay_probability: 0.97
   action_ema_alpha: 0.2

@@ -166,6 +166,13 @@ class TrackingConfig(_Section):
     max_position_sigma_m: float = Field(
         2.5, gt=0.0, description="coasting beyond this uncertainty: track lost"
     )
+    reacquire_frames: int = Field(
+        5,
+        ge=1,
+        le=30,
+        description="once the escortee has gone unseen (max_perception_age_s), this many "
+        "consecutive mutually consistent subject boxes restart the track; 1: the first one",
+    )
     action_filter: Literal["hmm", "ema"] = "hmm"
     action_stay_probability: float = Field(
         0.97, gt=0.5, lt=1.0, description="HMM: chance per frame that the action persists"

@@ -4,7 +4,18 @@ Per camera frame, :meth:`SubjectTracker.observe` turns the subject's box (or a m
 distance plus the box's bearing) into a robot-frame floor position, moves it into the
 world frame with the base pose at capture time and feeds the :class:`PositionFilter`
 (gated; a lost track re-initialises). The network's action probabilities go to the
-action filter. Per control tick, :meth:`SubjectTracker.estimate` predicts the world
+action filter.
+
+Re-acquisition. Once the escortee has gone unseen (no accepted measurement for
+``max_perception_age_s``), a single box no longer restarts the track: the boxes go to a
+candidate filter instead, and only ``tracking.reacquire_frames`` consecutive boxes, each
+inside the candidate's gate, hand the candidate over as the track (M-of-M track
+initiation). A frame without a usable subject, or a box outside the candidate's gate,
+starts the count again. The first track after :meth:`reset` starts at once (the
+operator's enrolment chose that person). Why: after an occlusion the coasting track's
+gate is wide, and a stranger matched for three or four frames used to pull it metres
+away, where the escortee's own boxes were then gated out (the demo, 640×360, traced in
+docs/tracking.md). Per control tick, :meth:`SubjectTracker.estimate` predicts the world
 state to *now* without touching the filter and expresses it in the robot frame of the
 pose at *now*.
 
@@ -94,6 +105,8 @@ class SubjectTracker:
         self._last_action_s: float | None = None
         self.rejected_measurements = 0  # gated out since the last accepted one
         self.unusable_boxes = 0  # boxes geometry could not turn into a position
+        self._candidate: PositionFilter | None = None  # re-acquisition (module docstring)
+        self._candidate_boxes = 0
 
     @property
     def position_filter(self) -> PositionFilter:
@@ -117,18 +130,50 @@ class SubjectTracker:
         self._observe_actions(obs)
         z_robot = self._measure_robot_frame(obs)
         if z_robot is None:
+            self._candidate = None  # the candidate's boxes must be consecutive
             self._coast(obs.stamp_s)
             return False
         (x_r, y_r), sigma_hint = z_robot
         z_world, r_world = self._to_world(x_r, y_r, sigma_hint, pose)
-        result = self._filter.measure(obs.stamp_s, z_world, r_world)
-        if not result.accepted:
-            self.rejected_measurements += 1
-            return False
+        if self._reacquiring(obs.stamp_s):
+            if not self._candidate_confirms(obs.stamp_s, z_world, r_world):
+                self._coast(obs.stamp_s)
+                return False
+        else:
+            result = self._filter.measure(obs.stamp_s, z_world, r_world)
+            if not result.accepted:
+                self.rejected_measurements += 1
+                return False
         self.rejected_measurements = 0
         self._last_accept_s = obs.stamp_s
         f = self._filter
         self._last_posterior = (f.time_s, f.state, f.covariance)
+        return True
+
+    def _reacquiring(self, stamp_s: float) -> bool:
+        """The escortee was tracked once and has gone unseen since: boxes must confirm."""
+        if self.tracking.reacquire_frames <= 1 or self._last_accept_s is None:
+            return False
+        return stamp_s - self._last_accept_s > self.max_perception_age_s
+
+    def _candidate_confirms(self, stamp_s: float, z_world: Array, r_world: Array) -> bool:
+        """Fold one box into the re-acquisition candidate; True once it has
+        ``reacquire_frames`` consecutive consistent boxes (it then becomes the track)."""
+        c = self._candidate
+        consistent = False
+        if c is not None:
+            c.predict_to(stamp_s)
+            consistent = c.gate(z_world, r_world)[1]
+        if c is None or not consistent:
+            c = PositionFilter.from_config(self.tracking)
+            c.initialise(z_world, r_world, stamp_s)
+            self._candidate, self._candidate_boxes = c, 1
+        else:
+            c.update(z_world, r_world)
+            self._candidate_boxes += 1
+        if self._candidate_boxes < self.tracking.reacquire_frames:
+            return False
+        self._filter, self._candidate = c, None
         return True
 
     def _observe_actions(self, obs: Observation) -> None:
