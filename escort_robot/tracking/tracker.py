@@ -4,7 +4,9 @@ Per camera frame, :meth:`SubjectTracker.observe` turns the subject's box (or a m
 distance plus the box's bearing) into a robot-frame floor position, moves it into the
 world frame with the base pose at capture time and feeds the :class:`PositionFilter`
 (gated; a lost track re-initialises). The network's action probabilities go to the
-action filter.
+action filter. Per control tick, :meth:`SubjectTracker.estimate` predicts the world
+state to *now* without touching the filter and expresses it in the robot frame of the
+pose at *now*.
 
 Re-acquisition. Once the escortee has gone unseen (no accepted measurement for
 ``max_perception_age_s``), a single box no longer restarts the track: the boxes go to a
@@ -15,9 +17,7 @@ starts the count again. The first track after :meth:`reset` starts at once (the
 operator's enrolment chose that person). Why: after an occlusion the coasting track's
 gate is wide, and a stranger matched for three or four frames used to pull it metres
 away, where the escortee's own boxes were then gated out (the demo, 640×360, traced in
-docs/tracking.md). Per control tick, :meth:`SubjectTracker.estimate` predicts the world
-state to *now* without touching the filter and expresses it in the robot frame of the
-pose at *now*.
+docs/tracking.md).
 
 Measurement noise, robot frame: range std σ_r = max(range_noise_fraction · range,
 geometry's sigma hint) along the camera->person ray, ``lateral_noise_m`` across it;
