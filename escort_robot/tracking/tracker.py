@@ -105,8 +105,10 @@ class SubjectTracker:
         self._last_action_s: float | None = None
         self.rejected_measurements = 0  # gated out since the last accepted one
         self.unusable_boxes = 0  # boxes geometry could not turn into a position
-        self._candidate: PositionFilter | None = None  # re-acquisition (module docstring)
+        # Re-acquisition (module docstring): the candidate's consecutive boxes so far (0:
+        # no candidate) and the filter they feed, swapped with the track's on handover.
         self._candidate_boxes = 0
+        self._candidate = PositionFilter.from_config(self.tracking)
 
     @property
     def position_filter(self) -> PositionFilter:
@@ -130,7 +132,7 @@ class SubjectTracker:
         self._observe_actions(obs)
         z_robot = self._measure_robot_frame(obs)
         if z_robot is None:
-            self._candidate = None  # the candidate's boxes must be consecutive
+            self._candidate_boxes = 0  # the candidate's boxes must be consecutive
             self._coast(obs.stamp_s)
             return False
         (x_r, y_r), sigma_hint = z_robot
@@ -161,19 +163,19 @@ class SubjectTracker:
         ``reacquire_frames`` consecutive consistent boxes (it then becomes the track)."""
         c = self._candidate
         consistent = False
-        if c is not None:
+        if self._candidate_boxes:
             c.predict_to(stamp_s)
             consistent = c.gate(z_world, r_world)[1]
-        if c is None or not consistent:
-            c = PositionFilter.from_config(self.tracking)
-            c.initialise(z_world, r_world, stamp_s)
-            self._candidate, self._candidate_boxes = c, 1
-        else:
+        if consistent:
             c.update(z_world, r_world)
             self._candidate_boxes += 1
+        else:
+            c.initialise(z_world, r_world, stamp_s)
+            self._candidate_boxes = 1
         if self._candidate_boxes < self.tracking.reacquire_frames:
             return False
-        self._filter, self._candidate = c, None
+        self._filter, self._candidate = c, self._filter
+        self._candidate_boxes = 0
         return True
 
     def _observe_actions(self, obs: Observation) -> None:

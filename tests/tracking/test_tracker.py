@@ -194,11 +194,8 @@ def test_lost_track_reinitialises_on_a_far_detection() -> None:
     lost = tr.estimate(6.0, pose_at(6.0))
     assert not lost.seen and lost.confidence == 0.0
     # Re-acquisition: the fifth consecutive consistent box (reacquire_frames) restarts it.
-    verdicts = []
-    for k in range(5):
-        t = 6.0 + k / FPS
-        verdicts.append(tr.observe(obs_of(t, box_of((-5.0, 2.5), pose_at(t))), pose_at(t)))
-    assert verdicts == [False] * 4 + [True]
+    assert boxes_at(tr, 6.0, [(-5.0, 2.5)] * 5) == [False] * 4 + [True]
+    t = 6.0 + 4 / FPS
     est = tr.estimate(t, pose_at(t))
     assert est.seen and est.gap_m == pytest.approx(math.hypot(5.0, 2.5), abs=0.3)
 
@@ -211,25 +208,30 @@ def unseen_for(tr: SubjectTracker, t0: float, seconds: float) -> float:
     return t0 + n / FPS
 
 
+def boxes_at(tr: SubjectTracker, t0: float, places: list[tuple[float, float]]) -> list[bool]:
+    """One frame per world position from ``t0`` (a standing robot): the tracker's verdicts."""
+    verdicts = []
+    for k, xy in enumerate(places):
+        t = t0 + k / FPS
+        verdicts.append(tr.observe(obs_of(t, box_of(xy, pose_at(t))), pose_at(t)))
+    return verdicts
+
+
 def test_after_an_occlusion_a_strangers_few_boxes_do_not_take_the_track() -> None:
     tr = make_tracker()
     follow(tr, 2.0, lambda t: (-2.3, 0.0))
     t = unseen_for(tr, 2.0, 0.6)  # hidden behind a passer-by: unseen, track still alive
     assert not tr.estimate(t, pose_at(t)).seen and tr.position_filter.alive
-    for k in range(4):  # a stranger 0.8 m beyond, at the image's side, for four frames
-        tk = t + k / FPS
-        assert not tr.observe(obs_of(tk, box_of((-3.1, 1.2), pose_at(tk))), pose_at(tk))
+    # A stranger 0.8 m beyond, at the image's side, for four frames.
+    assert boxes_at(tr, t, [(-3.1, 1.2)] * 4) == [False] * 4
     t += 4 / FPS
     est = tr.estimate(t, pose_at(t))
     assert not est.seen and est.gap_m == pytest.approx(2.3, abs=0.2)  # not pulled away
     # A frame without them breaks the run; the escortee's own five boxes then restart it.
     t = unseen_for(tr, t, 1.0 / FPS)
-    verdicts = []
-    for k in range(5):
-        tk = t + k / FPS
-        verdicts.append(tr.observe(obs_of(tk, box_of((-2.3, 0.0), pose_at(tk))), pose_at(tk)))
-    assert verdicts == [False] * 4 + [True]
-    est = tr.estimate(tk, pose_at(tk))
+    assert boxes_at(tr, t, [(-2.3, 0.0)] * 5) == [False] * 4 + [True]
+    t += 4 / FPS
+    est = tr.estimate(t, pose_at(t))
     assert est.seen and est.gap_m == pytest.approx(2.3, abs=0.15)
 
 
@@ -238,18 +240,14 @@ def test_re_acquisition_restarts_its_count_on_an_inconsistent_box() -> None:
     follow(tr, 1.0, lambda t: (-2.0, 0.0))
     t = unseen_for(tr, 1.0, 0.5)
     places = [(-2.0, 0.0)] * 3 + [(-4.5, -2.0)] + [(-2.0, 0.0)] * 5  # a stranger's box between
-    verdicts = []
-    for k, xy in enumerate(places):
-        tk = t + k / FPS
-        verdicts.append(tr.observe(obs_of(tk, box_of(xy, pose_at(tk))), pose_at(tk)))
-    assert verdicts == [False] * 8 + [True]
+    assert boxes_at(tr, t, places) == [False] * 8 + [True]
 
 
 def test_re_acquisition_from_the_first_box_when_configured() -> None:
     tr = SubjectTracker(TrackingConfig(reacquire_frames=1), MOUNT, MAX_AGE_S)
     follow(tr, 1.0, lambda t: (-2.0, 0.0))
     t = unseen_for(tr, 1.0, 0.5)
-    assert tr.observe(obs_of(t, box_of((-2.0, 0.0), pose_at(t))), pose_at(t))
+    assert boxes_at(tr, t, [(-2.0, 0.0)]) == [True]
     with pytest.raises(ValueError, match="reacquire_frames"):
         TrackingConfig(reacquire_frames=0)
 
