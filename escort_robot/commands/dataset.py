@@ -3,6 +3,7 @@
     escort-robot dataset render --out DIR --sequences N --seed S [--size WxH]
                                 [--frames-per-sequence N] [--fps F] [--quality Q]
                                 [--splits train,dev,test] [--max-per-split N]
+    escort-robot dataset merge --out DIR SRC [SRC ...] [--copy]
 
 The format is documented in docs/dataset-format.md (escort_robot.sim.dataset_format).
 """
@@ -87,6 +88,27 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     render.add_argument("--no-progress", action="store_true", help="no progress bar")
     render.set_defaults(func=run_render)
 
+    merge = sub.add_parser(
+        "merge",
+        help="merge dataset folders into one (frames linked, not copied)",
+        description=(
+            "Merge datasets of this format into one: the union of their splits (e.g. renders "
+            "with other seeds as more training data for the same test split). Frames are "
+            "linked to the sources' folders unless --copy; the first source's sequences keep "
+            "their names, source k's are prefixed srcK_. Refused: different frame rates, "
+            "sizes, cameras or identity ranges, and an escortee in two splits."
+        ),
+    )
+    merge.add_argument("--out", required=True, type=Path, metavar="DIR", help="new or empty folder")
+    merge.add_argument(
+        "sources", nargs="+", type=Path, metavar="SRC", help="dataset folders (manifest.json)"
+    )
+    merge.add_argument(
+        "--copy", action="store_true", help="copy the frames instead of linking to them"
+    )
+    merge.add_argument("--no-progress", action="store_true", help="no progress bar")
+    merge.set_defaults(func=run_merge)
+
 
 def run_render(args: argparse.Namespace) -> int:
     from escort_robot.sim.dataset_format import read_manifest, render_dataset
@@ -130,4 +152,25 @@ def run_render(args: argparse.Namespace) -> int:
     manifest = read_manifest(out)
     counts = ", ".join(f"{s} {len(v)}" for s, v in manifest.splits.items())
     print(f"wrote {manifest_path} ({counts} sequences, {size[0]}x{size[1]})")
+    return 0
+
+
+def run_merge(args: argparse.Namespace) -> int:
+    from escort_robot.sim.dataset_format import DatasetFormatError, read_manifest
+    from escort_robot.sim.dataset_merge import merge_datasets
+
+    out: Path = args.out
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UsageError(f"--out {out} already exists and is not an empty folder")
+    if out.resolve() in {Path(s).resolve() for s in args.sources}:
+        raise UsageError(f"--out {out} is one of the sources")
+    try:
+        manifest_path = merge_datasets(
+            out, args.sources, copy=args.copy, progress=not args.no_progress
+        )
+    except DatasetFormatError as exc:
+        raise UsageError(str(exc)) from None
+    manifest = read_manifest(out)
+    counts = ", ".join(f"{s} {len(v)}" for s, v in manifest.splits.items())
+    print(f"wrote {manifest_path} ({counts} sequences from {len(args.sources)} datasets)")
     return 0
