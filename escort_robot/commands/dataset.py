@@ -159,18 +159,13 @@ def run_merge(args: argparse.Namespace) -> int:
     from escort_robot.sim.dataset_format import DatasetFormatError, read_manifest
     from escort_robot.sim.dataset_merge import merge_datasets
 
-    out: Path = args.out
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"--out {out} already exists and is not an empty folder")
-    if out.resolve() in {Path(s).resolve() for s in args.sources}:
-        raise UsageError(f"--out {out} is one of the sources")
-    try:
+    try:  # a non-empty --out (every source is one) is refused before anything is written
         manifest_path = merge_datasets(
-            out, args.sources, copy=args.copy, progress=not args.no_progress
+            args.out, args.sources, copy=args.copy, progress=not args.no_progress
         )
     except DatasetFormatError as exc:
         raise UsageError(str(exc)) from None
-    manifest = read_manifest(out)
+    manifest = read_manifest(args.out)
     counts = ", ".join(f"{s} {len(v)}" for s, v in manifest.splits.items())
     print(f"wrote {manifest_path} ({counts} sequences from {len(args.sources)} datasets)")
     return 0
