@@ -111,7 +111,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from escort_robot.sim.dataset_format import read_manifest, render_dataset
+    from escort_robot.sim.dataset_format import (
+        read_manifest,
+        render_dataset,
+        require_empty_folder,
+    )
 
     size = parse_size(args.size)
     if args.sequences < 1:
@@ -135,8 +139,10 @@ def run_render(args: argparse.Namespace) -> int:
     if args.max_per_split is not None and args.max_per_split < 1:
         raise UsageError(f"--max-per-split must be at least 1 (got {args.max_per_split})")
     out: Path = args.out
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"--out {out} already exists and is not an empty folder")
+    try:
+        require_empty_folder(out)
+    except FileExistsError as exc:
+        raise UsageError(f"--out {exc}") from None
     manifest_path = render_dataset(
         out,
         sequences=args.sequences,
@@ -163,7 +169,7 @@ def run_merge(args: argparse.Namespace) -> int:
         manifest_path = merge_datasets(
             args.out, args.sources, copy=args.copy, progress=not args.no_progress
         )
-    except DatasetFormatError as exc:
+    except (DatasetFormatError, FileExistsError) as exc:
         raise UsageError(str(exc)) from None
     manifest = read_manifest(args.out)
     counts = ", ".join(f"{s} {len(v)}" for s, v in manifest.splits.items())

@@ -351,6 +351,12 @@ def write_json(path: Path, model: BaseModel) -> None:
     )
 
 
+def require_empty_folder(path: Path) -> None:
+    """A dataset is written into a new or empty folder: refuse a file or a non-empty one."""
+    if path.exists() and (not path.is_dir() or any(path.iterdir())):
+        raise FileExistsError(f"{path} already exists and is not an empty folder")
+
+
 def split_counts(n_sequences: int) -> dict[str, int]:
     """Sequences per split in the paper's 250 / 49 / 60 proportions (each >= 1 from 3 up)."""
     if n_sequences < 1:

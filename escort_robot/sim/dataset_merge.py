@@ -33,6 +33,7 @@ from escort_robot.sim.dataset_format import (
     SequenceEntry,
     read_manifest,
     read_sequence,
+    require_empty_folder,
     write_json,
 )
 from escort_robot.sim.dataset_writer import generator_version
@@ -42,8 +43,7 @@ from escort_robot.sim.dataset_writer import generator_version
 class MergedSequence:
     source: Path
     name: str  # in the source
-    new_name: str  # in the merged dataset
-    entry: SequenceEntry
+    entry: SequenceEntry  # in the merged dataset: its new name and split
 
 
 def _prefix(k: int) -> str:
@@ -108,24 +108,23 @@ def plan_merge(sources: Sequence[Path]) -> tuple[Manifest, list[MergedSequence]]
                 MergedSequence(
                     source=root,
                     name=entry.name,
-                    new_name=new_name,
                     entry=entry.model_copy(update={"name": new_name, "split": split}),
                 )
             )
     first = manifests[0]
-    seeds = ", ".join(
+    provenance = ", ".join(
         f"{r} (seed {m.seed}, {m.generator})" for r, m in zip(roots, manifests, strict=True)
     )
     merged = Manifest(
         format=FORMAT_NAME,
         format_version=FORMAT_VERSION,
-        generator=f"{generator_version()} merge of {seeds}",
+        generator=f"{generator_version()} merge of {provenance}",
         seed=first.seed if all(m.seed == first.seed for m in manifests) else None,
         fps=first.fps,
         width_px=first.width_px,
         height_px=first.height_px,
         camera=first.camera,
-        splits={s: [p.new_name for p in plan if p.entry.split == s] for s in SPLITS},
+        splits={s: [p.entry.name for p in plan if p.entry.split == s] for s in SPLITS},
         identity_ranges=first.identity_ranges,
         sequences=[p.entry for p in plan],
     )
@@ -142,13 +141,12 @@ def merge_datasets(
     from tqdm import tqdm
 
     out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise DatasetFormatError(f"{out} already exists and is not an empty folder")
+    require_empty_folder(out)
     manifest, plan = plan_merge([Path(s) for s in sources])
     out.mkdir(parents=True, exist_ok=True)
     for item in tqdm(plan, desc="merge", unit="seq", disable=not progress):
         annotations = read_sequence(item.source, item.name)
-        target = out / item.new_name
+        target = out / item.entry.name
         target.mkdir()
         frames = (item.source / item.name / "frames").resolve()
         if not frames.is_dir():
@@ -158,7 +156,8 @@ def merge_datasets(
         else:
             os.symlink(frames, target / "frames", target_is_directory=True)
         write_json(
-            target / "annotations.json", annotations.model_copy(update={"sequence": item.new_name})
+            target / "annotations.json",
+            annotations.model_copy(update={"sequence": item.entry.name}),
         )
     path = out / "manifest.json"
     tmp = out / "manifest.json.tmp"

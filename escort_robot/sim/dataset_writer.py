@@ -29,6 +29,7 @@ from escort_robot.sim.dataset_format import (
     SequenceAnnotations,
     SequenceEntry,
     frame_record,
+    require_empty_folder,
     split_counts,
     write_json,
 )
@@ -128,8 +129,7 @@ def render_dataset(
         raise ValueError(f"frames_per_sequence must be at least 1, got {frames_per_sequence}")
     if not 1 <= jpeg_quality <= 100:
         raise ValueError(f"jpeg_quality must be in [1, 100], got {jpeg_quality}")
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise FileExistsError(f"{out} already exists and is not an empty folder")
+    require_empty_folder(out)
     if splits is not None:
         unknown = sorted(set(splits) - set(SPLITS))
         if unknown or not splits:
