@@ -11,6 +11,7 @@ from escort_robot.cli import UsageError
 from escort_robot.config_load import ConfigError, load_config
 
 VIDEO_WH = (640, 360)
+MAX_EPISODES_SHOWN = 5  # wrong-person episodes printed; summary.json has them all
 
 
 def register(sub: Any) -> None:
@@ -289,6 +290,7 @@ def _live_printer(record: Any) -> None:
 
 def print_summary(summary: dict[str, Any], path: Path, transitions: bool = True) -> None:
     from escort_robot.sim.sim_report import failed_text
+    from escort_robot.sim.wrong_person import describe
 
     out = sys.stdout
     print(f"scenario {summary['scenario']} ({path}) in venue {summary['venue']}", file=out)
@@ -310,6 +312,12 @@ def print_summary(summary: dict[str, Any], path: Path, transitions: bool = True)
         f"|jerk| {summary['max_abs_jerk_mps3']:.2f} m/s^3",
         file=out,
     )
+    shown_episodes = summary["wrong_person_episodes"][:MAX_EPISODES_SHOWN]
+    for e in shown_episodes:
+        print(f"  wrong person {describe(e)}", file=out)
+    more = len(summary["wrong_person_episodes"]) - len(shown_episodes)
+    if more:
+        print(f"  ... and {more} more wrong-person episodes (summary.json)", file=out)
     met = "met" if summary["expectations_met"] else "NOT met"
     print(f"outcome: {summary['outcome']}; expectations {met}", file=out)
     for f in summary["failed_expectations"]:

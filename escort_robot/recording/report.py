@@ -120,8 +120,11 @@ def plot_timeline(
     title: str = "",
     follow_gap_m: float | None = None,
     lag_gap_m: float | None = None,
+    marked: Sequence[tuple[float, float]] = (),
 ) -> Path:
-    """Mode band, gap, speeds and action probabilities against time, to ``out_png``."""
+    """Mode band, gap, speeds and action probabilities against time, to ``out_png``.
+    ``marked``: (start_s, end_s) spans shaded on the gap plot as "wrong person" (the
+    simulator's episodes of someone else accepted as the escortee)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -163,6 +166,12 @@ def plot_timeline(
     for value, name in ((follow_gap_m, "follow gap"), (lag_gap_m, "lag gap")):
         if value is not None:
             ax_gap.axhline(value, color="grey", lw=0.8, ls=":", label=name)
+    for k, (start, end) in enumerate(marked):
+        # At least 0.15 s wide: a one-frame episode would not show at this scale.
+        label = "wrong person" if k == 0 else None
+        ax_gap.axvspan(
+            start, max(end, start + 0.15), color="#e7298a", alpha=0.45, lw=0, label=label
+        )
     ax_gap.set_ylabel("gap (m)")
     ax_gap.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
 

@@ -13,6 +13,9 @@ peak |acceleration| and |jerk|):
   after an absence that halted the robot → escorting again);
 - ``identity_switches``: observations of someone else the controller accepted as its
   escortee (``perception_identity_errors``: frames where perception chose someone else);
+- ``wrong_person_episodes``: those observations grouped in time, each with start_s,
+  end_s, observations, people (whose boxes), person_range_m, escortee_visible,
+  escortee_range_m and reid_distance as [min, max] (``escort_robot.sim.wrong_person``);
 - ``min_gap_m`` / ``max_gap_m``: true gap between base centre and escortee;
 - ``state_timeline``: [{t_s, mode, reason}] at every transition.
 """
@@ -29,6 +32,7 @@ import numpy as np
 
 from escort_robot.recording.report import Timeline, plot_timeline, summarize
 from escort_robot.sim.closed_loop import SimRun
+from escort_robot.sim.wrong_person import episodes, wrong_observations
 from escort_robot.types import MOVING_MODES, Mode
 
 HALTED_MPS = 0.05
@@ -181,6 +185,7 @@ def sim_summary(run: SimRun) -> dict[str, Any]:
             "events": events(run),
             "identity_switches": identity_switches(run),
             "perception_identity_errors": perception_identity_errors(run),
+            "wrong_person_episodes": [e.to_json() for e in episodes(wrong_observations(run))],
             "frames": len(run.frames),
             "min_gap_m": float(gaps.min()) if len(gaps) else math.nan,
             "max_gap_m": float(gaps.max()) if len(gaps) else math.nan,
@@ -224,6 +229,7 @@ def write_outputs(run: SimRun, out_dir: Path) -> dict[str, Any]:
         title=f"{run.scenario.name} ({run.cfg.venue.name}): {run.outcome}",
         follow_gap_m=run.cfg.escort.follow_gap_m,
         lag_gap_m=run.cfg.escort.lag_gap_m,
+        marked=[(e["start_s"], e["end_s"]) for e in summary["wrong_person_episodes"]],
     )
     return summary
 
