@@ -28,6 +28,7 @@ from typing import Any
 
 from escort_robot.sim.scenario import Scenario
 from escort_robot.sim.sim_report import failed_text, json_default
+from escort_robot.sim.wrong_person import by_kind
 
 MAX_SEEDS = 1000
 
@@ -104,6 +105,7 @@ def row(seed: int, summary: dict[str, Any]) -> dict[str, Any]:
         "expectations_met": summary["expectations_met"],
         "failed_expectations": summary["failed_expectations"],
         "identity_switches": summary["identity_switches"],
+        "wrong_person": by_kind(summary["wrong_person_episodes"]),
         "worst_latency_s": worst,
         "min_gap_m": summary["min_gap_m"],
         "duration_s": summary["duration_s"],
@@ -197,6 +199,7 @@ def failed_row(seed: int, error: BaseException) -> dict[str, Any]:
         "expectations_met": False,
         "failed_expectations": [{"name": "run", "expected": "to finish", "actual": message}],
         "identity_switches": None,
+        "wrong_person": {},
         "worst_latency_s": {},
         "min_gap_m": None,
         "duration_s": None,
@@ -221,9 +224,11 @@ def format_row(r: dict[str, Any]) -> str:
     met = "met" if r["expectations_met"] else "NOT met"
     if r["outcome"] == "error":
         return f"seed {r['seed']:>4}: {'error':<10} {met:<7} ({failed})"
+    kinds = ", ".join(f"{k} {n}" for k, n in r["wrong_person"].items())
     return (
         f"seed {r['seed']:>4}: {r['outcome']:<10} {met:<7} identity switches "
-        f"{r['identity_switches']:>3}; min gap {r['min_gap_m']:.2f} m"
+        f"{r['identity_switches']:>3}" + (f" ({kinds})" if kinds else "") + "; "
+        f"min gap {r['min_gap_m']:.2f} m"
         + (f"; worst {lat}" if lat else "")
         + (f"  ({failed})" if failed else "")
     )

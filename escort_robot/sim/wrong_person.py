@@ -11,6 +11,7 @@ and how far away, and how closely the box matched the escortee's appearance.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -19,6 +20,8 @@ from escort_robot.sim.closed_loop import SimRun
 from escort_robot.sim.identity import is_lookalike
 
 EPISODE_GAP_S = 0.5  # wrong-person observations at most this far apart: one episode
+NOBODY = "nobody's box"  # a phantom, or a box across several people
+KINDS = ("look-alike", "passer-by", NOBODY)
 
 
 @dataclass(frozen=True)
@@ -39,9 +42,9 @@ class WrongPersonEpisode:
     end_s: float
     observations: tuple[WrongObservation, ...]
 
-    def people(self) -> list[str]:
-        """Who the boxes were, in order of first appearance."""
-        return list(dict.fromkeys(who(o.identity) for o in self.observations))
+    def people(self) -> dict[str, int]:
+        """Whose boxes they were -> how many observations, in order of first appearance."""
+        return dict(Counter(who(o.identity) for o in self.observations))
 
     def to_json(self) -> dict[str, Any]:
         obs = self.observations
@@ -66,15 +69,37 @@ def describe(episode: dict[str, Any]) -> str:
     reid = "" if j["reid_distance"] is None else f"; ReID distance {_fmt(j['reid_distance'])}"
     return (
         f"{_fmt([j['start_s'], j['end_s']], ' s')}, {j['observations']} obs.: "
-        f"{', '.join(j['people'])}{where}; the escortee "
+        f"{_people(j['people'])}{where}; the escortee "
         f"{_fmt(j['escortee_range_m'], ' m')} away, {visible} in view{reid}"
     )
 
 
 def who(identity: int | None) -> str:
     if identity is None:
-        return "nobody's box"
-    return f"look-alike {identity}" if is_lookalike(identity) else f"passer-by {identity}"
+        return NOBODY
+    return f"{kind_of(identity)} {identity}"
+
+
+def kind_of(identity: int | None) -> str:
+    """look-alike | passer-by | nobody's box."""
+    if identity is None:
+        return NOBODY
+    return "look-alike" if is_lookalike(identity) else "passer-by"
+
+
+def by_kind(episodes_json: Iterable[dict[str, Any]]) -> dict[str, int]:
+    """Observations per kind of box over episodes' JSON (a sweep row's summary)."""
+    counts: Counter[str] = Counter()
+    for e in episodes_json:
+        for name, n in e["people"].items():
+            counts[name if name == NOBODY else name.split(" ")[0]] += n
+    return {k: counts[k] for k in KINDS if counts[k]}
+
+
+def _people(people: dict[str, int]) -> str:
+    if len(people) == 1:
+        return next(iter(people))
+    return ", ".join(f"{name} ({n})" for name, n in people.items())
 
 
 def wrong_observations(run: SimRun) -> list[WrongObservation]:

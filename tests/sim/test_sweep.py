@@ -145,6 +145,7 @@ def test_a_run_that_fails_is_reported_and_the_others_are_kept(
         "failed_expectations": [],
         "events": [],
         "identity_switches": 0,
+        "wrong_person_episodes": [],
         "min_gap_m": 1.2,
         "duration_s": 10.0,
     }
@@ -162,3 +163,30 @@ def test_a_run_that_fails_is_reported_and_the_others_are_kept(
     assert "seed    2: error" in sweep_module.format_row(rows[1])
     record = json.loads((tmp_path / "sweep.json").read_text())
     assert record["complete"] and record["met"] == 2 and len(record["runs"]) == 3
+
+
+def test_a_row_says_what_kind_of_boxes_were_taken_for_the_escortee() -> None:
+    import escort_robot.sim.sweep as sweep_module
+
+    episode = {
+        "start_s": 57.97,
+        "end_s": 58.6,
+        "observations": 18,
+        "people": {"look-alike 1014560177": 12, "nobody's box": 6},
+    }
+    summary = {
+        "outcome": "arrived",
+        "expectations_met": False,
+        "failed_expectations": [],
+        "events": [],
+        "identity_switches": 18,
+        "wrong_person_episodes": [episode],
+        "min_gap_m": 1.2,
+        "duration_s": 80.0,
+    }
+    r = sweep_module.row(11, summary)
+    assert r["wrong_person"] == {"look-alike": 12, "nobody's box": 6}
+    line = sweep_module.format_row(r)
+    assert "identity switches  18 (look-alike 12, nobody's box 6); min gap 1.20 m" in line
+    clean = sweep_module.row(12, {**summary, "identity_switches": 0, "wrong_person_episodes": []})
+    assert "identity switches   0; min gap" in sweep_module.format_row(clean)

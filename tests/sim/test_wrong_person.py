@@ -11,7 +11,7 @@ import pytest
 from escort_robot.cli import main
 from escort_robot.sim.identity import lookalike_identity
 from escort_robot.sim.scenario import shipped_scenarios
-from escort_robot.sim.wrong_person import WrongObservation, describe, episodes
+from escort_robot.sim.wrong_person import WrongObservation, by_kind, describe, episodes
 
 LOOKALIKE = lookalike_identity(910006, 0)
 
@@ -36,15 +36,19 @@ def test_observations_close_in_time_are_one_episode_and_a_pause_starts_another()
         (2.5, 2.5, 1),
     ]
     first, second = (e.to_json() for e in found)
-    assert first["people"] == [f"look-alike {LOOKALIKE}", "nobody's box"]
+    assert first["people"] == {f"look-alike {LOOKALIKE}": 2, "nobody's box": 1}
+    assert list(first["people"]) == [f"look-alike {LOOKALIKE}", "nobody's box"]
     assert first["person_range_m"] == [0.7, 1.3]  # nobody's box has no range
     assert first["escortee_visible"] == [0.3, 0.3]
-    assert second["people"] == ["passer-by 973284"]
+    assert second["people"] == {"passer-by 973284": 1}
     line = describe(first)
-    assert line.startswith("1.00-1.90 s, 3 obs.: look-alike")
+    assert line.startswith(f"1.00-1.90 s, 3 obs.: look-alike {LOOKALIKE} (2), nobody's box (1)")
     assert "at 0.70-1.30 m" in line and "30 % in view" in line
     assert describe(second).startswith("2.50 s, 1 obs.: passer-by 973284 at 1.20 m")
     assert episodes([]) == []
+    # A sweep row counts observations by kind of box, kinds without any left out.
+    assert by_kind([first, second]) == {"look-alike": 2, "passer-by": 1, "nobody's box": 1}
+    assert by_kind([second]) == {"passer-by": 1} and by_kind([]) == {}
 
 
 @pytest.mark.slow
@@ -67,6 +71,7 @@ def test_sim_lists_each_episode_of_an_injected_look_alike(
         assert e["start_s"] <= e["end_s"]
         # The oracle confuses the escortee only with look-alikes in view.
         assert all(p.startswith("look-alike ") for p in e["people"])
+        assert sum(e["people"].values()) == e["observations"]
         assert 0.0 <= e["escortee_visible"][0] <= e["escortee_visible"][1] <= 1.0
         assert 0.0 < e["person_range_m"][0] <= e["person_range_m"][1]
         lo, hi = e["escortee_range_m"]
