@@ -14,7 +14,8 @@ peak |acceleration| and |jerk|):
 - ``identity_switches``: observations of someone else the controller accepted as its
   escortee (``perception_identity_errors``: frames where perception chose someone else);
 - ``wrong_person_episodes``: those observations grouped in time, each with start_s,
-  end_s, observations, people (whose boxes), person_range_m, escortee_visible,
+  end_s, observations, people and kinds (observations per box owner and per kind of
+  box: look-alike, passer-by, nobody's box), person_range_m, escortee_visible,
   escortee_range_m and reid_distance as [min, max] (``escort_robot.sim.wrong_person``);
 - ``min_gap_m`` / ``max_gap_m``: true gap between base centre and escortee;
 - ``state_timeline``: [{t_s, mode, reason}] at every transition.

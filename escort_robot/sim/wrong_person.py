@@ -46,6 +46,10 @@ class WrongPersonEpisode:
         """Whose boxes they were -> how many observations, in order of first appearance."""
         return dict(Counter(who(o.identity) for o in self.observations))
 
+    def kinds(self) -> dict[str, int]:
+        """The same by kind of box (look-alike, passer-by, nobody's box)."""
+        return dict(Counter(kind_of(o.identity) for o in self.observations))
+
     def to_json(self) -> dict[str, Any]:
         obs = self.observations
         return {
@@ -53,6 +57,7 @@ class WrongPersonEpisode:
             "end_s": round(self.end_s, 3),
             "observations": len(obs),
             "people": self.people(),
+            "kinds": self.kinds(),
             "person_range_m": _span(o.person_range_m for o in obs),
             "escortee_visible": _span(o.escortee_visible for o in obs),
             "escortee_range_m": _span(o.escortee_range_m for o in obs),
@@ -75,9 +80,8 @@ def describe(episode: dict[str, Any]) -> str:
 
 
 def who(identity: int | None) -> str:
-    if identity is None:
-        return NOBODY
-    return f"{kind_of(identity)} {identity}"
+    """``look-alike 1014560177``, ``passer-by 973284`` or ``nobody's box``."""
+    return NOBODY if identity is None else f"{kind_of(identity)} {identity}"
 
 
 def kind_of(identity: int | None) -> str:
@@ -91,8 +95,7 @@ def by_kind(episodes_json: Iterable[dict[str, Any]]) -> dict[str, int]:
     """Observations per kind of box over episodes' JSON (a sweep row's summary)."""
     counts: Counter[str] = Counter()
     for e in episodes_json:
-        for name, n in e["people"].items():
-            counts[name if name == NOBODY else name.split(" ")[0]] += n
+        counts.update(e["kinds"])
     return {k: counts[k] for k in KINDS if counts[k]}
 
 
@@ -112,9 +115,7 @@ def wrong_observations(run: SimRun) -> list[WrongObservation]:
             continue
         if obs.subject.identity == run.escortee_identity:
             continue
-        labels = labels_at.get(obs.stamp_s)
-        if labels is None:  # not a rendered frame's observation (cannot happen in a sim run)
-            continue
+        labels = labels_at[obs.stamp_s]  # every observation of a sim run is a frame's
         person = next((p for p in labels.people if p.identity == obs.subject.identity), None)
         found.append(
             WrongObservation(

@@ -173,6 +173,7 @@ def test_a_row_says_what_kind_of_boxes_were_taken_for_the_escortee() -> None:
         "end_s": 58.6,
         "observations": 18,
         "people": {"look-alike 1014560177": 12, "nobody's box": 6},
+        "kinds": {"look-alike": 12, "nobody's box": 6},
     }
     summary = {
         "outcome": "arrived",

@@ -40,6 +40,7 @@ def test_observations_close_in_time_are_one_episode_and_a_pause_starts_another()
     assert list(first["people"]) == [f"look-alike {LOOKALIKE}", "nobody's box"]
     assert first["person_range_m"] == [0.7, 1.3]  # nobody's box has no range
     assert first["escortee_visible"] == [0.3, 0.3]
+    assert first["kinds"] == {"look-alike": 2, "nobody's box": 1}
     assert second["people"] == {"passer-by 973284": 1}
     line = describe(first)
     assert line.startswith(f"1.00-1.90 s, 3 obs.: look-alike {LOOKALIKE} (2), nobody's box (1)")
@@ -72,6 +73,7 @@ def test_sim_lists_each_episode_of_an_injected_look_alike(
         # The oracle confuses the escortee only with look-alikes in view.
         assert all(p.startswith("look-alike ") for p in e["people"])
         assert sum(e["people"].values()) == e["observations"]
+        assert e["kinds"] == {"look-alike": e["observations"]}
         assert 0.0 <= e["escortee_visible"][0] <= e["escortee_visible"][1] <= 1.0
         assert 0.0 < e["person_range_m"][0] <= e["person_range_m"][1]
         lo, hi = e["escortee_range_m"]
