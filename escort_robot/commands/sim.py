@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
 
 def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
     """--seeds: the scenario once per seed; a line per run and the rate met."""
-    from escort_robot.sim.sweep import SeedListError, format_row, parse_seeds, sweep
+    from escort_robot.sim.sweep import SeedListError, format_row, format_total, parse_seeds, sweep
 
     clashing = [
         flag
@@ -175,6 +175,7 @@ def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
     print("in seed order:")
     for r in rows:
         print(f"  {format_row(r)}")
+    print(format_total(rows))
     print(f"expectations met in {met} of {len(rows)} runs", flush=True)
     if args.out is not None:
         print(f"wrote {args.out}/sweep.json and seed_S/ for each run")

@@ -19,6 +19,7 @@ gives the same summary as in turn.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from typing import Any
 
 from escort_robot.sim.scenario import Scenario
 from escort_robot.sim.sim_report import failed_text, json_default
-from escort_robot.sim.wrong_person import by_kind
+from escort_robot.sim.wrong_person import KINDS, by_kind
 
 MAX_SEEDS = 1000
 
@@ -157,6 +158,7 @@ def sweep(
             "seeds": list(seeds),
             "complete": len(done) == len(seeds),
             "met": sum(r["expectations_met"] for r in done),
+            "wrong_person": wrong_person_total(done),
             "runs": done,
         }
         (out / "sweep.json").write_text(json.dumps(record, indent=2, default=json_default))
@@ -188,6 +190,29 @@ def sweep(
                 error = future.exception()
                 finished(futures[future], error if error is not None else future.result())
     return [rows[s] for s in seeds]
+
+
+def wrong_person_total(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Accepted wrong-person observations over the runs that finished, and by kind."""
+    finished = [r for r in rows if r["identity_switches"] is not None]
+    kinds: Counter[str] = Counter()
+    for r in finished:
+        kinds.update(r["wrong_person"])
+    return {
+        "observations": sum(r["identity_switches"] for r in finished),
+        "by_kind": {k: kinds[k] for k in KINDS if kinds[k]},
+    }
+
+
+def format_total(rows: Sequence[dict[str, Any]]) -> str:
+    """``wrong-person observations accepted: 223 in 8 runs (look-alike 150, ...)``."""
+    total = wrong_person_total(rows)
+    kinds = ", ".join(f"{k} {n}" for k, n in total["by_kind"].items())
+    finished = sum(r["identity_switches"] is not None for r in rows)
+    runs = f"{finished} run" + ("" if finished == 1 else "s")
+    return f"wrong-person observations accepted: {total['observations']} in {runs}" + (
+        f" ({kinds})" if kinds else ""
+    )
 
 
 def failed_row(seed: int, error: BaseException) -> dict[str, Any]:

@@ -95,6 +95,7 @@ def test_sim_seeds_reports_the_rate_and_check_fails_unless_every_run_meets_it(
     assert main(args) == 1
     text = capsys.readouterr().out
     assert "expectations met in 0 of 2 runs" in text
+    assert "wrong-person observations accepted: 0 in 2 runs" in text
     assert "outcome: expected terminated, got arrived" in text
     assert (out / "seed_2" / "summary.json").exists() and (out / "sweep.json").exists()
     # Without --check the sweep reports and exits 0.
@@ -163,6 +164,7 @@ def test_a_run_that_fails_is_reported_and_the_others_are_kept(
     assert "seed    2: error" in sweep_module.format_row(rows[1])
     record = json.loads((tmp_path / "sweep.json").read_text())
     assert record["complete"] and record["met"] == 2 and len(record["runs"]) == 3
+    assert record["wrong_person"] == {"observations": 0, "by_kind": {}}  # 2 runs finished
 
 
 def test_a_row_says_what_kind_of_boxes_were_taken_for_the_escortee() -> None:
@@ -191,3 +193,14 @@ def test_a_row_says_what_kind_of_boxes_were_taken_for_the_escortee() -> None:
     assert "identity switches  18 (look-alike 12, nobody's box 6); min gap 1.20 m" in line
     clean = sweep_module.row(12, {**summary, "identity_switches": 0, "wrong_person_episodes": []})
     assert "identity switches   0; min gap" in sweep_module.format_row(clean)
+    # The sweep's total: over the runs that finished (a run that raised has no count).
+    broken = sweep_module.failed_row(13, RuntimeError("camera model exploded"))
+    rows = [r, clean, broken, sweep_module.row(14, summary)]
+    assert sweep_module.wrong_person_total(rows) == {
+        "observations": 36,
+        "by_kind": {"look-alike": 24, "nobody's box": 12},
+    }
+    assert sweep_module.format_total(rows) == (
+        "wrong-person observations accepted: 36 in 3 runs (look-alike 24, nobody's box 12)"
+    )
+    assert sweep_module.format_total([clean]) == "wrong-person observations accepted: 0 in 1 run"
