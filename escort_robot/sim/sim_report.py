@@ -90,18 +90,6 @@ def _event(kind: str, start: float, done: float | None) -> dict[str, Any]:
     }
 
 
-def identity_switches(run: SimRun) -> int:
-    """Observations of someone else that the controller accepted as its escortee."""
-    return sum(
-        1
-        for r in run.ticks
-        if r.accepted
-        and r.observation is not None
-        and r.observation.subject is not None
-        and r.observation.subject.identity != run.escortee_identity
-    )
-
-
 def perception_identity_errors(run: SimRun) -> int:
     """Frames on which perception chose someone other than the escortee."""
     return sum(
@@ -178,15 +166,16 @@ def sim_summary(run: SimRun) -> dict[str, Any]:
     timeline = Timeline.from_ticks(run.ticks, true_gap_m=run.true_gap_m)
     summary = summarize(run.ticks, timeline=timeline)
     gaps = np.asarray(run.true_gap_m, dtype=float)
+    wrong = wrong_observations(run)  # observations of someone else accepted as the escortee
     summary.update(
         {
             "scenario": run.scenario.name,
             "venue": run.cfg.venue.name,
             "outcome": run.outcome,
             "events": events(run),
-            "identity_switches": identity_switches(run),
+            "identity_switches": len(wrong),
             "perception_identity_errors": perception_identity_errors(run),
-            "wrong_person_episodes": [e.to_json() for e in episodes(wrong_observations(run))],
+            "wrong_person_episodes": [e.to_json() for e in episodes(wrong)],
             "frames": len(run.frames),
             "min_gap_m": float(gaps.min()) if len(gaps) else math.nan,
             "max_gap_m": float(gaps.max()) if len(gaps) else math.nan,

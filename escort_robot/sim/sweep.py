@@ -19,7 +19,6 @@ gives the same summary as in turn.
 from __future__ import annotations
 
 import json
-from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -29,7 +28,7 @@ from typing import Any
 
 from escort_robot.sim.scenario import Scenario
 from escort_robot.sim.sim_report import failed_text, json_default
-from escort_robot.sim.wrong_person import KINDS, by_kind
+from escort_robot.sim.wrong_person import add_kinds, by_kind, kinds_text
 
 MAX_SEEDS = 1000
 
@@ -195,19 +194,16 @@ def sweep(
 def wrong_person_total(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Accepted wrong-person observations over the runs that finished, and by kind."""
     finished = [r for r in rows if r["identity_switches"] is not None]
-    kinds: Counter[str] = Counter()
-    for r in finished:
-        kinds.update(r["wrong_person"])
     return {
         "observations": sum(r["identity_switches"] for r in finished),
-        "by_kind": {k: kinds[k] for k in KINDS if kinds[k]},
+        "by_kind": add_kinds(r["wrong_person"] for r in finished),
     }
 
 
 def format_total(rows: Sequence[dict[str, Any]]) -> str:
     """``wrong-person observations accepted: 223 in 8 runs (look-alike 150, ...)``."""
     total = wrong_person_total(rows)
-    kinds = ", ".join(f"{k} {n}" for k, n in total["by_kind"].items())
+    kinds = kinds_text(total["by_kind"])
     finished = sum(r["identity_switches"] is not None for r in rows)
     runs = f"{finished} run" + ("" if finished == 1 else "s")
     return f"wrong-person observations accepted: {total['observations']} in {runs}" + (
@@ -249,7 +245,7 @@ def format_row(r: dict[str, Any]) -> str:
     met = "met" if r["expectations_met"] else "NOT met"
     if r["outcome"] == "error":
         return f"seed {r['seed']:>4}: {'error':<10} {met:<7} ({failed})"
-    kinds = ", ".join(f"{k} {n}" for k, n in r["wrong_person"].items())
+    kinds = kinds_text(r["wrong_person"])
     return (
         f"seed {r['seed']:>4}: {r['outcome']:<10} {met:<7} identity switches "
         f"{r['identity_switches']:>3}" + (f" ({kinds})" if kinds else "") + "; "

@@ -93,10 +93,20 @@ def kind_of(identity: int | None) -> str:
 
 def by_kind(episodes_json: Iterable[dict[str, Any]]) -> dict[str, int]:
     """Observations per kind of box over episodes' JSON (a sweep row's summary)."""
-    counts: Counter[str] = Counter()
-    for e in episodes_json:
-        counts.update(e["kinds"])
-    return {k: counts[k] for k in KINDS if counts[k]}
+    return add_kinds(e["kinds"] for e in episodes_json)
+
+
+def add_kinds(counts: Iterable[dict[str, int]]) -> dict[str, int]:
+    """Sums of {kind: observations} counts, in KINDS order, kinds without any left out."""
+    total: Counter[str] = Counter()
+    for c in counts:
+        total.update(c)
+    return {k: total[k] for k in KINDS if total[k]}
+
+
+def kinds_text(counts: dict[str, int]) -> str:
+    """``look-alike 12, nobody's box 6`` (empty for no observations)."""
+    return ", ".join(f"{k} {n}" for k, n in counts.items())
 
 
 def _people(people: dict[str, int]) -> str:
@@ -106,7 +116,8 @@ def _people(people: dict[str, int]) -> str:
 
 
 def wrong_observations(run: SimRun) -> list[WrongObservation]:
-    """The accepted observations of someone else (``identity_switches``), in time order."""
+    """The observations of someone else the controller accepted as its escortee (the
+    summary's ``identity_switches`` counts them), in time order."""
     labels_at = {f.stamp_s: f.labels for f in run.frames}
     found: list[WrongObservation] = []
     for r in run.ticks:
