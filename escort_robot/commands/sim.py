@@ -43,6 +43,13 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--jobs", type=int, default=1, help="--seeds: runs at a time, one process each (default 1)"
     )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        metavar="SWEEP",
+        help="--seeds: compare with an earlier sweep of the scenario (its sweep.json or "
+        "folder), seed by seed, and say whether the difference is more than chance",
+    )
     parser.add_argument("--video", action="store_true", help="also write video.mp4 with overlays")
     parser.add_argument("--record", type=Path, help="record the run to this MCAP file")
     parser.add_argument(
@@ -93,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         scenario, path = load_scenario(args.scenario)
     except ConfigError as exc:
         raise UsageError(f"bad scenario:\n  {exc}") from None
+    if args.baseline is not None and args.seeds is None:
+        raise UsageError("--baseline compares sweeps: it needs --seeds")
     if args.seeds is not None:
         return run_sweep(args, scenario, path)
     if args.operator:
@@ -140,6 +149,19 @@ def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
         seeds = parse_seeds(args.seeds)
     except SeedListError as exc:
         raise UsageError(f"--seeds {exc}") from None
+    baseline = None
+    if args.baseline is not None:
+        from escort_robot.sim.compare import CompareError, load_sweep
+
+        try:  # before any run: a wrong path should not cost a sweep
+            baseline = load_sweep(args.baseline)
+        except CompareError as exc:
+            raise UsageError(f"--baseline {exc}") from None
+        if baseline.get("scenario") != scenario.name:
+            raise UsageError(
+                f"--baseline {args.baseline} is a sweep of {baseline.get('scenario')!r}, "
+                f"not of {scenario.name!r}"
+            )
     venue = args.venue or scenario.venue
     # Fail on a bad configuration or an unusable model here, before any run starts.
     try:
@@ -177,9 +199,36 @@ def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
         print(f"  {format_row(r)}")
     print(format_total(rows))
     print(f"expectations met in {met} of {len(rows)} runs", flush=True)
+    if baseline is not None:
+        compared_with(baseline, args.baseline, scenario.name, rows, args.out)
     if args.out is not None:
         print(f"wrote {args.out}/sweep.json and seed_S/ for each run")
     return 1 if args.check and met < len(rows) else 0
+
+
+def compared_with(
+    baseline: dict[str, Any],
+    path: Path,
+    scenario: str,
+    rows: list[dict[str, Any]],
+    out: Path | None,
+) -> None:
+    """--baseline: the paired comparison, printed (and comparison.json in --out)."""
+    import json
+
+    from escort_robot.sim.compare import CompareError, compare, format_comparison
+
+    try:
+        result = compare(baseline, {"scenario": scenario, "runs": rows})
+    except CompareError as exc:
+        print(f"against {path}: cannot compare: {exc}", flush=True)
+        return
+    print(f"against the baseline {path}:")
+    for line in format_comparison(result):
+        print(line)
+    if out is not None:
+        record = {"baseline": str(path), **result}
+        (out / "comparison.json").write_text(json.dumps(record, indent=2))
 
 
 def run_operator(scenario: Any, port: int | None) -> int:

@@ -1,0 +1,163 @@
+"""Two sweeps of one scenario, seed by seed: did a change help, or is it chance?
+
+A closed-loop run is one course through the world, so a change anywhere moves every run
+onto another path (``sweep``'s docstring); comparing two single runs, or two met counts,
+reads chance as an effect. The same seeds in both sweeps pair the runs: each seed meets
+the same crowd script, and a change shows as a shift over the pairs.
+
+- Expectations met: the runs that changed (met in one sweep, not in the other) are
+  tested with the exact sign test (binomial, p = 1/2): 2 of 8 met against 1 of 8 is one
+  run lost, p = 1.
+- Wrong-person observations: the per-seed differences with the Wilcoxon signed-rank
+  test (two-sided, seeds without a difference dropped), which weighs a run that went
+  from 171 to 11 more than one that went from 3 to 2, without assuming the counts are
+  normal.
+
+Both are scipy's. Runs that did not finish (an error row) in either sweep are left out
+of the pairs, and said so.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from scipy import stats
+
+SIGNIFICANT_P = 0.05
+
+
+class CompareError(ValueError):
+    """The two sweeps cannot be compared (missing, unreadable, another scenario)."""
+
+
+def load_sweep(path: Path) -> dict[str, Any]:
+    """A sweep.json (or the folder holding one), checked for what a comparison needs."""
+    if path.is_dir():
+        path = path / "sweep.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CompareError(
+            f"{path}: no such sweep (sim --seeds ... --out DIR writes one)"
+        ) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CompareError(f"{path}: cannot read it as a sweep: {exc}") from None
+    runs = data.get("runs") if isinstance(data, dict) else None
+    if not isinstance(runs, list) or not all(
+        isinstance(r, dict) and {"seed", "expectations_met", "identity_switches"} <= r.keys()
+        for r in runs
+    ):
+        raise CompareError(f"{path}: not a sweep.json (no runs with seed, expectations_met)")
+    return data
+
+
+def _p_text(test: str, p: float | None) -> str:
+    return "" if p is None else f"; {test} p = {p:.2f}"
+
+
+def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    """The paired comparison of ``new`` against ``baseline`` (module docstring)."""
+    if baseline.get("scenario") != new.get("scenario"):
+        raise CompareError(
+            f"the baseline is of scenario {baseline.get('scenario')!r}, this sweep of "
+            f"{new.get('scenario')!r}: compare sweeps of one scenario"
+        )
+    old_rows = {r["seed"]: r for r in baseline["runs"]}
+    new_rows = {r["seed"]: r for r in new["runs"]}
+    common = sorted(old_rows.keys() & new_rows.keys())
+    unfinished = [
+        s
+        for s in common
+        if old_rows[s]["identity_switches"] is None or new_rows[s]["identity_switches"] is None
+    ]
+    paired = [s for s in common if s not in unfinished]
+    if not paired:
+        raise CompareError("the two sweeps share no finished seed: nothing to pair")
+    pairs = [(old_rows[s], new_rows[s]) for s in paired]
+    gained = sum(not a["expectations_met"] and b["expectations_met"] for a, b in pairs)
+    lost = sum(a["expectations_met"] and not b["expectations_met"] for a, b in pairs)
+    met_p = None if gained + lost == 0 else stats.binomtest(gained, gained + lost).pvalue
+    diffs = [b["identity_switches"] - a["identity_switches"] for a, b in pairs]
+    nonzero = [d for d in diffs if d]
+    wrong_p = None if not nonzero else float(stats.wilcoxon(nonzero).pvalue)
+    return {
+        "seeds": paired,
+        "only_in_baseline": sorted(old_rows.keys() - new_rows.keys()),
+        "only_in_new": sorted(new_rows.keys() - old_rows.keys()),
+        "unfinished": unfinished,
+        "met": {
+            "baseline": sum(a["expectations_met"] for a, _ in pairs),
+            "new": sum(b["expectations_met"] for _, b in pairs),
+            "gained": gained,
+            "lost": lost,
+            "p": met_p,
+        },
+        "wrong_person": {
+            "baseline": sum(a["identity_switches"] for a, _ in pairs),
+            "new": sum(b["identity_switches"] for _, b in pairs),
+            "fewer": sum(d < 0 for d in diffs),
+            "more": sum(d > 0 for d in diffs),
+            "p": wrong_p,
+        },
+        "per_seed": [
+            {
+                "seed": s,
+                "met": [a["expectations_met"], b["expectations_met"]],
+                "wrong_person": [a["identity_switches"], b["identity_switches"]],
+            }
+            for s, (a, b) in zip(paired, pairs, strict=True)
+        ],
+    }
+
+
+def _verdict(better: int, worse: int, p: float | None) -> str:
+    if p is None:
+        return "unchanged in every run"
+    if p >= SIGNIFICANT_P:
+        return "no evidence of a change (chance gives as much)"
+    return "better" if better > worse else "worse"
+
+
+def _runs(n: int) -> str:
+    return f"{n} run" + ("" if n == 1 else "s")
+
+
+def format_comparison(result: dict[str, Any]) -> list[str]:
+    """The printed lines: one per seed, then the two tests and their verdicts."""
+    lines = []
+    for r in result["per_seed"]:
+        a, b = ("met" if m else "NOT met" for m in r["met"])
+        wa, wb = r["wrong_person"]
+        lines.append(f"  seed {r['seed']:>4}: {a:>7} -> {b:<7} wrong-person {wa:>4} -> {wb}")
+    m, w = result["met"], result["wrong_person"]
+    n = len(result["seeds"])
+    lines.append(
+        f"expectations met: {m['baseline']} -> {m['new']} of {n} paired runs "
+        f"({m['gained']} gained, {m['lost']} lost{_p_text('sign test', m['p'])}): "
+        + _verdict(m["gained"], m["lost"], m["p"])
+    )
+    lines.append(
+        f"wrong-person observations: {w['baseline']} -> {w['new']} (fewer in "
+        f"{_runs(w['fewer'])}, more in {_runs(w['more'])}{_p_text('Wilcoxon', w['p'])}): "
+        + _verdict(w["fewer"], w["more"], w["p"])
+    )
+    left_out = _left_out(result)
+    if left_out:
+        lines.append("left out of the pairs: " + left_out)
+    return lines
+
+
+def _left_out(result: dict[str, Any]) -> str:
+    parts: list[str] = []
+    for key, what in (
+        ("only_in_baseline", "only in the baseline"),
+        ("only_in_new", "only in this sweep"),
+        ("unfinished", "did not finish"),
+    ):
+        seeds: Sequence[int] = result[key]
+        if seeds:
+            parts.append(f"seeds {', '.join(map(str, seeds))} ({what})")
+    return "; ".join(parts)
