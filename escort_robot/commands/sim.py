@@ -151,17 +151,16 @@ def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
         raise UsageError(f"--seeds {exc}") from None
     baseline = None
     if args.baseline is not None:
-        from escort_robot.sim.compare import CompareError, load_sweep
+        from escort_robot.sim.compare import CompareError, check_pairs, load_sweep
 
-        try:  # before any run: a wrong path should not cost a sweep
-            baseline = load_sweep(args.baseline)
+        try:  # before any run: a wrong baseline should not cost a sweep
+            baseline = load_sweep(args.baseline)  # its errors name the file
         except CompareError as exc:
             raise UsageError(f"--baseline {exc}") from None
-        if baseline.get("scenario") != scenario.name:
-            raise UsageError(
-                f"--baseline {args.baseline} is a sweep of {baseline.get('scenario')!r}, "
-                f"not of {scenario.name!r}"
-            )
+        try:
+            check_pairs(baseline, scenario.name, seeds)
+        except CompareError as exc:
+            raise UsageError(f"--baseline {args.baseline}: {exc}") from None
     venue = args.venue or scenario.venue
     # Fail on a bad configuration or an unusable model here, before any run starts.
     try:

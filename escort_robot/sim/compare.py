@@ -54,17 +54,29 @@ def load_sweep(path: Path) -> dict[str, Any]:
     return data
 
 
+def check_pairs(baseline: dict[str, Any], scenario: str, seeds: Sequence[int]) -> None:
+    """CompareError unless ``baseline`` is a sweep of ``scenario`` sharing a seed with
+    ``seeds`` (checked before a sweep starts: a wrong baseline should not cost one)."""
+    if baseline.get("scenario") != scenario:
+        raise CompareError(
+            f"the baseline is a sweep of {baseline.get('scenario')!r}, this one of "
+            f"{scenario!r}: compare sweeps of one scenario"
+        )
+    theirs = {r["seed"] for r in baseline["runs"]}
+    if not theirs & set(seeds):
+        raise CompareError(
+            f"the baseline ran seeds {', '.join(map(str, sorted(theirs)))}, none of these: "
+            "nothing to pair"
+        )
+
+
 def _p_text(test: str, p: float | None) -> str:
     return "" if p is None else f"; {test} p = {p:.2f}"
 
 
 def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
     """The paired comparison of ``new`` against ``baseline`` (module docstring)."""
-    if baseline.get("scenario") != new.get("scenario"):
-        raise CompareError(
-            f"the baseline is of scenario {baseline.get('scenario')!r}, this sweep of "
-            f"{new.get('scenario')!r}: compare sweeps of one scenario"
-        )
+    check_pairs(baseline, new.get("scenario"), [r["seed"] for r in new["runs"]])
     old_rows = {r["seed"]: r for r in baseline["runs"]}
     new_rows = {r["seed"]: r for r in new["runs"]}
     common = sorted(old_rows.keys() & new_rows.keys())

@@ -57,8 +57,10 @@ def test_only_shared_finished_seeds_are_paired_and_the_rest_are_named() -> None:
 def test_sweeps_that_cannot_be_compared_are_refused_with_the_reason(tmp_path: Path) -> None:
     with pytest.raises(CompareError, match="compare sweeps of one scenario"):
         compare(sweep_of([1]), sweep_of([1], scenario="crowd_occlusion"))
-    with pytest.raises(CompareError, match="share no finished seed"):
+    with pytest.raises(CompareError, match="ran seeds 1, none of these"):
         compare(sweep_of([1], seed0=1), sweep_of([1], seed0=9))
+    with pytest.raises(CompareError, match="share no finished seed"):
+        compare(sweep_of([None], seed0=1), sweep_of([1], seed0=1))
     with pytest.raises(CompareError, match="no such sweep"):
         load_sweep(tmp_path / "missing")
     (tmp_path / "sweep.json").write_text("{not json")
@@ -87,7 +89,8 @@ def test_sim_seeds_with_a_baseline_prints_the_comparison_and_writes_it(
     for extra, words in (
         (["--baseline", str(tmp_path / "a")], "--baseline compares sweeps: it needs --seeds"),
         (["--seeds", "1", "--baseline", str(tmp_path / "none")], "no such sweep"),
-        (["--seeds", "1", "--baseline", str(tmp_path / "other.json")], "is a sweep of 'demo'"),
+        (["--seeds", "1", "--baseline", str(tmp_path / "other.json")], "a sweep of 'demo'"),
+        (["--seeds", "5-6", "--baseline", str(tmp_path / "a")], "ran seeds 1, 2, none of these"),
     ):
         assert main(["sim", "--scenario", str(short_escort), *extra]) == 2
         assert words in capsys.readouterr().err
