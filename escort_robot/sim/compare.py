@@ -76,7 +76,7 @@ def _p_text(test: str, p: float | None) -> str:
 
 def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
     """The paired comparison of ``new`` against ``baseline`` (module docstring)."""
-    check_pairs(baseline, new.get("scenario"), [r["seed"] for r in new["runs"]])
+    check_pairs(baseline, str(new.get("scenario")), [r["seed"] for r in new["runs"]])
     old_rows = {r["seed"]: r for r in baseline["runs"]}
     new_rows = {r["seed"]: r for r in new["runs"]}
     common = sorted(old_rows.keys() & new_rows.keys())
