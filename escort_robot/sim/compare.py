@@ -12,6 +12,9 @@ the same crowd script, and a change shows as a shift over the pairs.
   test (two-sided, seeds without a difference dropped), which weighs a run that went
   from 171 to 11 more than one that went from 3 to 2, without assuming the counts are
   normal.
+- Latencies (each scripted event kind: stop, lag, reappear), the worst of each run, the
+  same way over the seeds where both runs handled every such event; the runs where one
+  of them never did are counted beside it.
 
 Both are scipy's. Runs that did not finish (an error row) in either sweep are left out
 of the pairs, and said so.
@@ -24,6 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from scipy import stats
 
 SIGNIFICANT_P = 0.05
@@ -97,6 +101,7 @@ def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
     wrong_p = None if not nonzero else float(stats.wilcoxon(nonzero).pvalue)
     return {
         "seeds": paired,
+        "latency_s": {kind: _latency(kind, pairs) for kind in _event_kinds(pairs)},
         "only_in_baseline": sorted(old_rows.keys() - new_rows.keys()),
         "only_in_new": sorted(new_rows.keys() - old_rows.keys()),
         "unfinished": unfinished,
@@ -122,6 +127,42 @@ def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
             }
             for s, (a, b) in zip(paired, pairs, strict=True)
         ],
+    }
+
+
+def _event_kinds(pairs: Sequence[tuple[dict[str, Any], dict[str, Any]]]) -> list[str]:
+    kinds: dict[str, None] = {}
+    for a, b in pairs:
+        for kind in (*a.get("worst_latency_s", {}), *b.get("worst_latency_s", {})):
+            kinds[kind] = None
+    return list(kinds)
+
+
+def _latency(kind: str, pairs: Sequence[tuple[dict[str, Any], dict[str, Any]]]) -> dict[str, Any]:
+    """One event kind's worst latency per run, paired (None in a row: never handled)."""
+    both: list[tuple[float, float]] = []
+    never = [0, 0]
+    for a, b in pairs:
+        la, lb = a.get("worst_latency_s", {}), b.get("worst_latency_s", {})
+        if kind not in la or kind not in lb:
+            continue  # no such event in one of the runs (a reappearance: another course)
+        va, vb = la[kind], lb[kind]
+        never[0] += va is None
+        never[1] += vb is None
+        if va is not None and vb is not None:
+            both.append((va, vb))
+    diffs = [round(vb - va, 6) for va, vb in both]
+    nonzero = [d for d in diffs if d]
+    return {
+        "runs": len(both),
+        "median": [
+            float(np.median([va for va, _ in both])) if both else None,
+            float(np.median([vb for _, vb in both])) if both else None,
+        ],
+        "shorter": sum(d < 0 for d in diffs),
+        "longer": sum(d > 0 for d in diffs),
+        "p": None if not nonzero else float(stats.wilcoxon(nonzero).pvalue),
+        "never_handled": never,
     }
 
 
@@ -156,6 +197,18 @@ def format_comparison(result: dict[str, Any]) -> list[str]:
         f"{_runs(w['fewer'])}, more in {_runs(w['more'])}{_p_text('Wilcoxon', w['p'])}): "
         + _verdict(w["fewer"], w["more"], w["p"])
     )
+    for kind, lat in result["latency_s"].items():
+        if not lat["runs"]:
+            continue
+        before, after = lat["median"]
+        never = lat["never_handled"]
+        lines.append(
+            f"{kind} latency, worst per run: median {before:.2f} -> {after:.2f} s over "
+            f"{_runs(lat['runs'])} (shorter in {_runs(lat['shorter'])}, longer in "
+            f"{_runs(lat['longer'])}{_p_text('Wilcoxon', lat['p'])}): "
+            + _verdict(lat["shorter"], lat["longer"], lat["p"])
+            + (f"; never handled in {never[0]} -> {never[1]} runs" if any(never) else "")
+        )
     left_out = _left_out(result)
     if left_out:
         lines.append("left out of the pairs: " + left_out)

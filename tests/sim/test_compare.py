@@ -41,6 +41,24 @@ def test_a_shift_over_many_seeds_is_a_change_and_one_lucky_run_is_not() -> None:
     assert lines[7] == "  seed    8:     met -> NOT met wrong-person    0 -> 36"
 
 
+def test_latencies_are_compared_per_event_kind_and_never_handled_ones_counted() -> None:
+    before, after = sweep_of([0] * 8), sweep_of([0] * 8)
+    for i, (a, b) in enumerate(zip(before["runs"], after["runs"], strict=True)):
+        a["worst_latency_s"] = {"stop": 3.0 + 0.1 * i}
+        b["worst_latency_s"] = {"stop": 2.5 + 0.1 * i, "reappear": 1.0}
+    after["runs"][7]["worst_latency_s"]["stop"] = None  # that stop was never handled
+    result = compare(before, after)
+    stop = result["latency_s"]["stop"]
+    assert stop["runs"] == 7 and stop["shorter"] == 7 and stop["p"] < 0.05
+    assert stop["never_handled"] == [0, 1]
+    assert result["latency_s"]["reappear"]["runs"] == 0  # only in one sweep: not paired
+    lines = format_comparison(result)
+    assert lines[-1] == (
+        "stop latency, worst per run: median 3.30 -> 2.80 s over 7 runs (shorter in 7 runs, "
+        "longer in 0 runs; Wilcoxon p = 0.02): better; never handled in 0 -> 1 runs"
+    )
+
+
 def test_only_shared_finished_seeds_are_paired_and_the_rest_are_named() -> None:
     before = sweep_of([5, 0, 7, None], seed0=1)  # seed 4 raised
     after = sweep_of([5, 0, 2, 1, 0], seed0=2)  # seeds 2-6
