@@ -95,10 +95,8 @@ def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
     pairs = [(old_rows[s], new_rows[s]) for s in paired]
     gained = sum(not a["expectations_met"] and b["expectations_met"] for a, b in pairs)
     lost = sum(a["expectations_met"] and not b["expectations_met"] for a, b in pairs)
-    met_p = None if gained + lost == 0 else stats.binomtest(gained, gained + lost).pvalue
+    met_p = None if gained + lost == 0 else float(stats.binomtest(gained, gained + lost).pvalue)
     diffs = [b["identity_switches"] - a["identity_switches"] for a, b in pairs]
-    nonzero = [d for d in diffs if d]
-    wrong_p = None if not nonzero else float(stats.wilcoxon(nonzero).pvalue)
     return {
         "seeds": paired,
         "latency_s": {kind: _latency(kind, pairs) for kind in _event_kinds(pairs)},
@@ -117,7 +115,7 @@ def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
             "new": sum(b["identity_switches"] for _, b in pairs),
             "fewer": sum(d < 0 for d in diffs),
             "more": sum(d > 0 for d in diffs),
-            "p": wrong_p,
+            **signed_rank(diffs),
         },
         "per_seed": [
             {
@@ -128,6 +126,18 @@ def compare(baseline: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
             for s, (a, b) in zip(paired, pairs, strict=True)
         ],
     }
+
+
+def signed_rank(diffs: Sequence[float]) -> dict[str, Any]:
+    """The Wilcoxon signed-rank test of paired differences (zeros dropped): its two-sided
+    ``p`` (None with no difference) and ``direction``, -1 where the ranks of the
+    decreases outweigh those of the increases, +1 the other way, 0 when they balance."""
+    nonzero = np.array([d for d in diffs if d], dtype=float)
+    if not nonzero.size:
+        return {"p": None, "direction": 0}
+    ranks = stats.rankdata(np.abs(nonzero))
+    balance = float(ranks[nonzero > 0].sum() - ranks[nonzero < 0].sum())
+    return {"p": float(stats.wilcoxon(nonzero).pvalue), "direction": int(np.sign(balance))}
 
 
 def _event_kinds(pairs: Sequence[tuple[dict[str, Any], dict[str, Any]]]) -> list[str]:
@@ -152,7 +162,6 @@ def _latency(kind: str, pairs: Sequence[tuple[dict[str, Any], dict[str, Any]]]) 
         if va is not None and vb is not None:
             both.append((va, vb))
     diffs = [round(vb - va, 6) for va, vb in both]
-    nonzero = [d for d in diffs if d]
     return {
         "runs": len(both),
         "median": [
@@ -161,17 +170,18 @@ def _latency(kind: str, pairs: Sequence[tuple[dict[str, Any], dict[str, Any]]]) 
         ],
         "shorter": sum(d < 0 for d in diffs),
         "longer": sum(d > 0 for d in diffs),
-        "p": None if not nonzero else float(stats.wilcoxon(nonzero).pvalue),
+        **signed_rank(diffs),
         "never_handled": never,
     }
 
 
-def _verdict(better: int, worse: int, p: float | None) -> str:
+def _verdict(p: float | None, better: bool) -> str:
+    """``better``: the shift (where significant) is the wanted way."""
     if p is None:
         return "unchanged in every run"
     if p >= SIGNIFICANT_P:
         return "no evidence of a change (chance gives as much)"
-    return "better" if better > worse else "worse"
+    return "better" if better else "worse"
 
 
 def _runs(n: int) -> str:
@@ -190,12 +200,12 @@ def format_comparison(result: dict[str, Any]) -> list[str]:
     lines.append(
         f"expectations met: {m['baseline']} -> {m['new']} of {n} paired runs "
         f"({m['gained']} gained, {m['lost']} lost{_p_text('sign test', m['p'])}): "
-        + _verdict(m["gained"], m["lost"], m["p"])
+        + _verdict(m["p"], m["gained"] > m["lost"])
     )
     lines.append(
         f"wrong-person observations: {w['baseline']} -> {w['new']} (fewer in "
         f"{_runs(w['fewer'])}, more in {_runs(w['more'])}{_p_text('Wilcoxon', w['p'])}): "
-        + _verdict(w["fewer"], w["more"], w["p"])
+        + _verdict(w["p"], w["direction"] < 0)
     )
     for kind, lat in result["latency_s"].items():
         if not lat["runs"]:
@@ -206,7 +216,7 @@ def format_comparison(result: dict[str, Any]) -> list[str]:
             f"{kind} latency, worst per run: median {before:.2f} -> {after:.2f} s over "
             f"{_runs(lat['runs'])} (shorter in {_runs(lat['shorter'])}, longer in "
             f"{_runs(lat['longer'])}{_p_text('Wilcoxon', lat['p'])}): "
-            + _verdict(lat["shorter"], lat["longer"], lat["p"])
+            + _verdict(lat["p"], lat["direction"] < 0)
             + (f"; never handled in {never[0]} -> {never[1]} runs" if any(never) else "")
         )
     left_out = _left_out(result)

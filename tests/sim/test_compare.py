@@ -9,7 +9,13 @@ from typing import Any
 import pytest
 
 from escort_robot.cli import main
-from escort_robot.sim.compare import CompareError, compare, format_comparison, load_sweep
+from escort_robot.sim.compare import (
+    CompareError,
+    compare,
+    format_comparison,
+    load_sweep,
+    signed_rank,
+)
 
 
 def sweep_of(
@@ -57,6 +63,16 @@ def test_latencies_are_compared_per_event_kind_and_never_handled_ones_counted() 
         "stop latency, worst per run: median 3.30 -> 2.80 s over 7 runs (shorter in 7 runs, "
         "longer in 0 runs; Wilcoxon p = 0.02): better; never handled in 0 -> 1 runs"
     )
+
+
+def test_the_direction_follows_the_ranks_not_the_count_of_runs() -> None:
+    # Two small rises, eight large falls, and the reverse.
+    assert signed_rank([1, 2, -30, -40, -50, -60, -70, -80, -90, -99])["direction"] == -1
+    assert signed_rank([-1, -2, 30, 40, 50, 60, 70, 80, 90, 99])["direction"] == 1
+    assert signed_rank([0, 0]) == {"p": None, "direction": 0}
+    result = compare(sweep_of([50, 60, 0, 0]), sweep_of([0, 0, 1, 1]))
+    assert result["wrong_person"]["fewer"] == 2 == result["wrong_person"]["more"]
+    assert result["wrong_person"]["direction"] == -1
 
 
 def test_only_shared_finished_seeds_are_paired_and_the_rest_are_named() -> None:
