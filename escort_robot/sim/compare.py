@@ -16,8 +16,8 @@ the same crowd script, and a change shows as a shift over the pairs.
   same way over the seeds where both runs handled every such event; the runs where one
   of them never did are counted beside it.
 
-Both are scipy's. Runs that did not finish (an error row) in either sweep are left out
-of the pairs, and said so.
+The tests are scipy's. Runs that did not finish (an error row) in either sweep are left
+out of the pairs, and said so.
 """
 
 from __future__ import annotations
@@ -189,7 +189,8 @@ def _runs(n: int) -> str:
 
 
 def format_comparison(result: dict[str, Any]) -> list[str]:
-    """The printed lines: one per seed, then the two tests and their verdicts."""
+    """The printed lines: one per seed, then each test (runs met, wrong-person
+    observations, each event kind's latency) with its verdict."""
     lines = []
     for r in result["per_seed"]:
         a, b = ("met" if m else "NOT met" for m in r["met"])
