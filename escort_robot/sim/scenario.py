@@ -35,7 +35,7 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
       max_halt_latency_s: 2.5         # stop onset → robot below 0.05 m/s
       max_slowdown_latency_s: 3.0     # lag onset → speed reduced
       max_reacquire_latency_s: 2.0    # escortee visible again → escorting
-      max_identity_switches: 0        # frames whose chosen subject was someone else
+      max_identity_switches: 0        # accepted observations of someone else, until the outcome
       min_gap_m: 0.5
       prompts_min: 1
       prompts_max: 3

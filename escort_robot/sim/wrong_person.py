@@ -16,7 +16,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from escort_robot.sim.closed_loop import SimRun
+from escort_robot.sim.closed_loop import FINAL_MODES, SimRun
 from escort_robot.sim.identity import is_lookalike
 
 EPISODE_GAP_S = 0.5  # wrong-person observations at most this far apart: one episode
@@ -117,10 +117,14 @@ def _people(people: dict[str, int]) -> str:
 
 def wrong_observations(run: SimRun) -> list[WrongObservation]:
     """The observations of someone else the controller accepted as its escortee (the
-    summary's ``identity_switches`` counts them), in time order."""
+    summary's ``identity_switches`` counts them), in time order, while it escorted: from
+    the tick the run reached its outcome (arrived, terminated, fault) the robot only
+    brakes, and what the tracker takes then steers nothing."""
     labels_at = {f.stamp_s: f.labels for f in run.frames}
     found: list[WrongObservation] = []
     for r in run.ticks:
+        if r.decision.mode in FINAL_MODES:
+            break  # the escort is over; the ticks after it show the brake
         obs = r.observation
         if not r.accepted or obs is None or obs.subject is None:
             continue

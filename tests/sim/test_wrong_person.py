@@ -4,14 +4,23 @@ from __future__ import annotations
 
 import itertools
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from escort_robot.cli import main
+from escort_robot.sim.closed_loop import FINAL_MODES, run_scenario
 from escort_robot.sim.identity import lookalike_identity
-from escort_robot.sim.scenario import shipped_scenarios
-from escort_robot.sim.wrong_person import WrongObservation, by_kind, describe, episodes
+from escort_robot.sim.scenario import load_scenario, shipped_scenarios
+from escort_robot.sim.sim_report import sim_summary
+from escort_robot.sim.wrong_person import (
+    WrongObservation,
+    by_kind,
+    describe,
+    episodes,
+    wrong_observations,
+)
 
 LOOKALIKE = lookalike_identity(910006, 0)
 
@@ -85,3 +94,28 @@ def test_sim_lists_each_episode_of_an_injected_look_alike(
     assert len(listed) == min(len(found), 5)
     assert describe(found[0]) in listed[0]
     assert (out / "timeline.png").stat().st_size > 10_000
+
+
+def test_only_observations_before_the_outcome_count(tmp_path: Path) -> None:
+    # A short escort to its goal with the oracle; someone else's box is put in one
+    # accepted observation before the arrival and in one after it, while the robot brakes.
+    _, path = load_scenario("follow_to_goal")
+    short = tmp_path / "short_goal.yaml"
+    short.write_text(path.read_text().replace("route_length_m: 40", "route_length_m: 6"))
+    run = run_scenario(load_scenario(str(short))[0], seed=1)
+    assert run.outcome == "arrived"
+    end = next(i for i, r in enumerate(run.ticks) if r.decision.mode in FINAL_MODES)
+    taken = [i for i, r in enumerate(run.ticks) if r.accepted and r.observation is not None]
+    before = max(i for i in taken if i < end)
+    after = min(i for i in taken if i > end)
+    assert wrong_observations(run) == []
+    for i in (before, after):
+        tick = run.ticks[i]
+        assert tick.observation is not None and tick.observation.subject is not None
+        stranger = replace(tick.observation.subject, identity=973284)
+        run.ticks[i] = replace(tick, observation=replace(tick.observation, subject=stranger))
+    found = wrong_observations(run)
+    changed = run.ticks[before].observation
+    assert changed is not None and [o.stamp_s for o in found] == [changed.stamp_s]
+    assert found[0].identity == 973284
+    assert sim_summary(run)["identity_switches"] == 1
