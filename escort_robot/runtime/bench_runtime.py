@@ -7,8 +7,10 @@ the GIL) and reports:
 
 - latency from frame capture to the command of the tick that used it (p50/p99), split
   into capture -> observation and observation -> command;
-- frames processed and dropped per second (dropped at the camera, before perception,
-  and observations the control loop never took), and repeated frames;
+- frames processed per second, from the capture times of the first and the last frame
+  perceived ((n - 1) / their span: a count over the run's duration is a frame short or
+  over by where the window falls), and dropped per second (at the camera, before
+  perception, and observations the control loop never took), and repeated frames;
 - control-loop tick cost and start jitter while perception runs beside it.
 """
 
@@ -37,6 +39,22 @@ GOAL_JITTER_P99_MS = 2.0
 # With a real model (issue 7): every frame of a 30 fps camera, capture -> command p99.
 GOAL_MODEL_FPS = 30.0
 GOAL_MODEL_LATENCY_P99_MS = 66.0
+
+
+def sustained_rate(frames: int, span_s: float | None) -> float:
+    """Frames a second over ``span_s`` of capture time from the first of ``frames`` to
+    the last: ``(frames - 1) / span_s``; 0.0 with fewer than two frames."""
+    if frames < 2 or span_s is None or not span_s > 0.0:
+        return 0.0
+    return (frames - 1) / span_s
+
+
+def keeps_up(frames: int, span_s: float | None, rate_hz: float) -> bool:
+    """``frames`` over ``span_s`` are every frame a ``rate_hz`` camera gives in that
+    time: less than half a frame short (the stamps' rounding and jitter are far less)."""
+    if frames < 2 or span_s is None or not span_s > 0.0:
+        return False
+    return frames - 1 >= rate_hz * span_s - 0.5
 
 
 class StandInPerception:
@@ -200,6 +218,7 @@ def bench_runtime(
         clock.sleep_until(clock.now_s() + duration_s)
         # Taken before the stop: braking at the end runs without perception.
         c = runtime.counters()
+        perceived, span_s = runtime.perception_worker.perceived_span
         c["frames_skipped_before_start"] = skipped_at_start
         c["frames_dropped_at_camera"] -= skipped_at_start
         lat = list(runtime.latencies)
@@ -217,7 +236,7 @@ def bench_runtime(
         + c["observations_dropped_before_control"]
     )
     latency_p99 = _pct_ms(total, 99)
-    fps = c["frames_perceived"] / duration_s
+    fps = sustained_rate(perceived, span_s)
     latency_goal = GOAL_LATENCY_P99_MS if model is None else GOAL_MODEL_LATENCY_P99_MS
     return {
         "benchmark": "runtime",
@@ -233,6 +252,8 @@ def bench_runtime(
         "latency_capture_to_observation_p50_ms": _pct_ms(perceive, 50),
         "latency_observation_to_command_p50_ms": _pct_ms(handoff, 50),
         "frames_processed_per_s": fps,
+        "frames_perceived_span_s": span_s,  # capture time from the first to the last
+        "frames_perceived_over_duration_per_s": c["frames_perceived"] / duration_s,
         "frames_dropped_per_s": dropped / duration_s,
         "frames_repeated_per_s": c["frames_repeated"] / duration_s,
         "counters": c,
@@ -246,7 +267,10 @@ def bench_runtime(
             **(
                 {}
                 if model is None
-                else {"frames_per_s": GOAL_MODEL_FPS, "frames_per_s_met": fps >= GOAL_MODEL_FPS}
+                else {
+                    "frames_per_s": GOAL_MODEL_FPS,
+                    "frames_per_s_met": keeps_up(perceived, span_s, GOAL_MODEL_FPS),
+                }
             ),
         },
     }

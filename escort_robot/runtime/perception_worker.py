@@ -68,6 +68,7 @@ class PerceptionWorker:
         self._request_stop = request_stop
         self._lock = threading.RLock()
         self._perceived = 0
+        self._stamps_s: tuple[float, float] | None = None  # first and last frame perceived
         self._enrolled = False
         self._arm_requested = False  # arm() called; the perception thread takes it
         self._armed_until_s: float | None = None  # enrolling until enrolled or this time
@@ -77,6 +78,13 @@ class PerceptionWorker:
         """Frames processed so far."""
         with self._lock:
             return self._perceived
+
+    @property
+    def perceived_span(self) -> tuple[int, float | None]:
+        """(frames processed, capture time between the first and the last of them)."""
+        with self._lock:
+            first_last = self._stamps_s
+            return self._perceived, None if first_last is None else first_last[1] - first_last[0]
 
     def arm(self) -> None:
         """Enrol the escortee from the next frames (a new escort)."""
@@ -148,6 +156,8 @@ class PerceptionWorker:
         self.stack.submit(replace(obs, latency_s=self.clock.now_s() - frame.stamp_s))
         with self._lock:
             self._perceived += 1
+            first = frame.stamp_s if self._stamps_s is None else self._stamps_s[0]
+            self._stamps_s = (first, frame.stamp_s)
             done = self.max_frames is not None and self._perceived >= self.max_frames
         if done:
             self._request_stop(f"{self.max_frames} frames processed")

@@ -63,3 +63,24 @@ def test_a_bad_venue_is_refused_naming_the_key(
     assert code == 2
     err = capsys.readouterr().err
     assert "control.rate_hz" in err and "whole number of milliseconds" in err
+
+
+def test_the_frame_rate_is_read_from_capture_times_not_the_window() -> None:
+    # 600 frames of a 30 fps camera span 599 frame periods: every frame, 30 a second,
+    # though a 20 s window counted 599 or 601 of them by where it fell.
+    assert br.sustained_rate(600, 599 / 30.0) == pytest.approx(30.0)
+    assert br.sustained_rate(599, 599 / 30.0) < 30.0  # one frame lost on the way
+    assert br.sustained_rate(1, 0.0) == 0.0 and br.sustained_rate(0, None) == 0.0
+    # The goal: every frame of a 30 fps camera (or more), whatever the float rounding.
+    assert br.keeps_up(600, 599 / 30.0 + 1e-9, 30.0)
+    assert not br.keeps_up(599, 599 / 30.0, 30.0)
+    assert br.keeps_up(801, 20.0, 30.0)  # a faster camera, frames dropped, still 40 a second
+    assert not br.keeps_up(501, 20.0, 30.0) and not br.keeps_up(1, 0.0, 30.0)
+
+
+def test_a_perception_that_keeps_up_perceives_every_frame_at_the_camera_rate(
+    tmp_path: Path,
+) -> None:
+    result = br.bench_runtime(_frames(tmp_path), duration_s=1.5, perception_cost_s=0.002)
+    assert result["counters"]["frames_dropped_before_perception"] == 0
+    assert result["frames_processed_per_s"] == pytest.approx(30.0, abs=0.5)

@@ -86,7 +86,8 @@ def test_bench_runtime_runs_a_model_folder_end_to_end(
     assert result["perception_stages"] == (2 if len(os.sched_getaffinity(0)) >= 2 else 1)
     goals = result["goals"]  # a model is judged by issue 7's goals, not the stand-in's
     assert (goals["frames_per_s"], goals["latency_p99_ms"]) == (30.0, 66.0)
-    assert goals["frames_per_s_met"] == (result["frames_processed_per_s"] >= 30.0)
+    span_s = result["frames_perceived_span_s"]  # every frame of a 30 fps camera, or more
+    assert goals["frames_per_s_met"] == (result["frames_processed_per_s"] >= 30.0 - 0.5 / span_s)
     # A corrupt model folder is a usage error naming the file, not a traceback.
     bad = tmp_path / "bad"
     bad.mkdir()
