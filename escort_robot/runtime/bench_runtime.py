@@ -50,8 +50,9 @@ def sustained_rate(frames: int, span_s: float | None) -> float:
 
 
 def keeps_up(frames: int, span_s: float | None, rate_hz: float) -> bool:
-    """``frames`` over ``span_s`` are every frame a ``rate_hz`` camera gives in that
-    time: less than half a frame short (the stamps' rounding and jitter are far less)."""
+    """``frames`` over ``span_s`` of capture time are at least every frame a
+    ``rate_hz`` camera gives in that time: less than half a frame short (the stamps'
+    rounding and jitter are far less)."""
     if frames < 2 or span_s is None or not span_s > 0.0:
         return False
     return frames - 1 >= rate_hz * span_s - 0.5

@@ -12,8 +12,8 @@ peak |acceleration| and |jerk|):
   ``lag`` (lag onset → target speed reduced), ``reappear`` (escortee visible again
   after an absence that halted the robot → escorting again);
 - ``identity_switches``: observations of someone else the controller accepted as its
-  escortee until the outcome (the ticks after it only show the brake; those steer nothing)
-  (``perception_identity_errors``: frames where perception chose someone else, whole run);
+  escortee until the outcome (the ticks after it only show the brake and steer nothing;
+  ``perception_identity_errors``: frames where perception chose someone else, whole run);
 - ``wrong_person_episodes``: those observations grouped in time, each with start_s,
   end_s, observations, people and kinds (observations per box owner and per kind of
   box: look-alike, passer-by, nobody's box), person_range_m, escortee_visible,
