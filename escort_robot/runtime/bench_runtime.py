@@ -219,7 +219,9 @@ def bench_runtime(
         clock.sleep_until(clock.now_s() + duration_s)
         # Taken before the stop: braking at the end runs without perception.
         c = runtime.counters()
+        # One reading of the frames perceived for the count, the span and the rates.
         perceived, span_s = runtime.perception_worker.perceived_span
+        c["frames_perceived"] = perceived
         c["frames_skipped_before_start"] = skipped_at_start
         c["frames_dropped_at_camera"] -= skipped_at_start
         lat = list(runtime.latencies)
