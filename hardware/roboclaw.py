@@ -49,6 +49,14 @@ from typing import TypeVar
 
 import serial
 
+try:  # POSIX: pyserial's buffer flushes raise termios.error, which is not an OSError
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - Windows
+
+    class _TermiosError(Exception):  # type: ignore[no-redef]
+        """Never raised: stands in where termios does not exist."""
+
+
 from escort_robot.clock import Clock
 from escort_robot.config import RobotConfig
 from escort_robot.types import Odometry, Twist
@@ -77,6 +85,12 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+# What a vanished or failing serial device raises, from pyserial or beneath it: the
+# tcflush behind reset_input_buffer raises termios.error (EIO once a pty's far end
+# is gone), the ioctl behind in_waiting an OSError.
+_LINK_ERRORS: tuple[type[Exception], ...] = (serial.SerialException, OSError, _TermiosError)
+_OPEN_ERRORS: tuple[type[Exception], ...] = (*_LINK_ERRORS, ValueError)  # + a bad setting
 
 _BITS_PER_BYTE = 10  # 8N1: start + 8 data + stop
 _RESYNC_QUIET_S = 0.012  # > the controller's 10 ms partial-packet reset
@@ -134,7 +148,7 @@ class RoboClawDriver(MotorDriver):
                     exclusive=True,  # a second process on the same controller is a hazard
                 )
                 self._port.reset_input_buffer()
-            except (serial.SerialException, OSError, ValueError) as exc:
+            except _OPEN_ERRORS as exc:
                 self._close_port()
                 raise DriverDisconnectedError(
                     f"{self._name}: cannot open the port: {exc}"
@@ -316,13 +330,21 @@ class RoboClawDriver(MotorDriver):
                 raise ProtocolError(f"firmware string not terminated: {text[:16]!r}...")
             return rp.check_reply(self.config.address, rp.Cmd.READ_FIRMWARE, text + port.read(2))
 
-        port.timeout = self._firmware_timeout_s
+        self._set_timeout(port, self._firmware_timeout_s, "read the firmware version")
         try:
             data, _ = self._transact(attempt, "read firmware version (command 21)")
         finally:
             if self._port is not None:
-                self._port.timeout = self._reply_timeout_s
+                self._set_timeout(self._port, self._reply_timeout_s, "read the firmware version")
         return rp.parse_firmware(data)
+
+    def _set_timeout(self, port: serial.Serial, timeout_s: float, what: str) -> None:
+        """Change the read timeout (pyserial reconfigures the tty: it can fail too)."""
+        try:
+            port.timeout = timeout_s
+        except _LINK_ERRORS as exc:
+            self._lose_link()
+            raise DriverDisconnectedError(f"{self._name}: link lost to {what}: {exc}") from None
 
     def _transact(self, attempt: Callable[[serial.Serial], T], what: str) -> tuple[T, float]:
         """Run ``attempt`` up to retries + 1 times; typed error when every one fails."""
@@ -345,7 +367,7 @@ class RoboClawDriver(MotorDriver):
                 self.stats["garbled"] += 1
                 garbled = exc
                 continue
-            except (serial.SerialException, OSError) as exc:
+            except _LINK_ERRORS as exc:
                 self._lose_link()
                 raise DriverDisconnectedError(
                     f"{self._name}: link lost during {what}: {exc}"
@@ -380,7 +402,7 @@ class RoboClawDriver(MotorDriver):
         if port is not None:
             try:
                 port.close()
-            except (serial.SerialException, OSError) as exc:
+            except _LINK_ERRORS as exc:
                 log.debug("%s: close failed: %s", self._name, exc)
 
     def _integrate(self, prev: Twist, now: Twist, dt_s: float) -> None:

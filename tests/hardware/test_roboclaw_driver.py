@@ -6,6 +6,7 @@ Hardware-in-the-loop tier: real pyserial, real bytes, real time (short timeouts)
 from __future__ import annotations
 
 import math
+import termios
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -385,6 +386,54 @@ def test_unplugged_link_is_typed_and_reconnects_when_back(emu: RoboClawEmulator)
     driver.connect()
     driver.send(Twist(0.1, 0.0))
     assert driver.odometry().stamp_s > 0
+    driver.disconnect()
+
+
+def _fails_like_a_vanished_pty(*_args: object) -> None:
+    # What pyserial's tcflush raises once a pty's far end is gone: not an OSError.
+    raise termios.error(5, "Input/output error")
+
+
+def test_a_flush_failing_on_a_vanished_device_is_a_disconnect(
+    emu: RoboClawEmulator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    driver = make_driver(emu)
+    driver.connect()
+    driver.send(Twist(0.2, 0.0))
+    assert driver._port is not None
+    monkeypatch.setattr(driver._port, "reset_input_buffer", _fails_like_a_vanished_pty)
+    with pytest.raises(DriverDisconnectedError, match="Input/output error"):
+        driver.send(Twist(0.2, 0.0))
+    assert driver.info["state"] == "link lost"
+    monkeypatch.undo()
+    driver.connect()  # the device answers again: the same driver carries on
+    driver.send(Twist(0.1, 0.0))
+    assert emu.target_cps[0] > 0
+    driver.disconnect()
+
+
+@pytest.mark.parametrize("where", ["reset_input_buffer", "_reconfigure_port"])
+def test_a_device_vanishing_while_connecting_is_a_disconnect(
+    emu: RoboClawEmulator, monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    driver = make_driver(emu)
+    real = getattr(serial.Serial, where)
+    calls = {"n": 0}
+
+    def flaky(self: serial.Serial, *args: object, **kwargs: object) -> object:
+        calls["n"] += 1
+        # the first reconfigure is the open itself; fail the one after (a timeout change)
+        if where == "reset_input_buffer" or calls["n"] > 1:
+            _fails_like_a_vanished_pty()
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(serial.Serial, where, flaky)
+    with pytest.raises(DriverDisconnectedError, match="Input/output error"):
+        driver.connect()
+    assert not driver.is_connected
+    monkeypatch.undo()
+    driver.connect()
+    driver.send(Twist(0.1, 0.0))
     driver.disconnect()
 
 
