@@ -374,3 +374,6 @@ class ControlStack:
             self.driver.stop()
         except HardwareError as exc:
             log.error("stop on shutdown failed: %s", exc)
+        except Exception as exc:  # a driver's own bug must not end the exit path here
+            log.error("stop on shutdown failed (%s: %s)", type(exc).__name__, exc)
+            log.debug("driver traceback", exc_info=True)

@@ -365,3 +365,21 @@ def test_a_venue_config_with_an_error(
     (line,) = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
     assert line.startswith("refusing to start: configuration invalid:")
     assert str(venue) in line and "escort.cruise_speed_mps" in line
+
+
+def test_shutdown_outlives_a_driver_that_raises_something_unexpected(
+    caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The exit path's last stop is best effort: a third-party driver's own bug (not a
+    HardwareError) is logged, never raised out of the control thread's ``finally``."""
+    cfg = load_config(overrides=SMALL)
+    clock = MonotonicClock()
+    base = MockBase(MockBaseConfig.from_robot(cfg.robot), clock)
+
+    def broken_stop() -> None:
+        raise RuntimeError("driver bug")
+
+    monkeypatch.setattr(base, "stop", broken_stop)
+    stack = ControlStack(cfg, base, clock, ExternalHeading(), RecordingPrompter())
+    stack.shutdown()
+    assert "stop on shutdown failed (RuntimeError: driver bug)" in caplog.text
