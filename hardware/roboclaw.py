@@ -344,7 +344,9 @@ class RoboClawDriver(MotorDriver):
             port.timeout = timeout_s
         except _LINK_ERRORS as exc:
             self._lose_link()
-            raise DriverDisconnectedError(f"{self._name}: link lost to {what}: {exc}") from None
+            raise DriverDisconnectedError(
+                f"{self._name}: link lost changing the read timeout to {what}: {exc}"
+            ) from None
 
     def _transact(self, attempt: Callable[[serial.Serial], T], what: str) -> tuple[T, float]:
         """Run ``attempt`` up to retries + 1 times; typed error when every one fails."""
