@@ -25,6 +25,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "train",
     "eval",
     "export",
+    "models",
+    "detect",
     "recording",
     "base",
 )

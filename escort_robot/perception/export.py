@@ -36,6 +36,7 @@ from escort_robot.perception.checkpoint import (
     save_checkpoint,
 )
 from escort_robot.perception.dense_head import DenseHeadSpec, DensePersonHead
+from escort_robot.perception.real_detector import RealDetectorSpec
 from escort_robot.perception.reid import DEFAULT_THRESHOLD, ReidHead, ReidHeadSpec
 from escort_robot.perception.yolos import YolosBackbone
 from escort_robot.perception.yolos_spec import YolosSpec
@@ -70,6 +71,8 @@ class ModelParts:
     reid_threshold: float = DEFAULT_THRESHOLD  # calibrated on dev by training
     input_size_hw: tuple[int, int] | None = None  # None: the backbone's native size
     onnx: dict[str, Path] = field(default_factory=dict)  # ONNX_FILES key -> file
+    # The fetched real-image detector fused with the dense head (None: dense head alone).
+    real_detector: RealDetectorSpec | None = None
 
     def __post_init__(self) -> None:
         if self.input_size_hw is None:
@@ -191,6 +194,12 @@ def read_model_dir(folder: Path | str) -> ModelParts:
     action_features = features_from_json(config.get("features", {}), path)
     size = meta.get("input_size_hw")
     onnx = {k: root / v for k, v in dict(meta.get("onnx", {})).items() if k in ONNX_FILES}
+    real_detector = None
+    if meta.get("real_detector") is not None:
+        try:
+            real_detector = RealDetectorSpec.from_json(meta["real_detector"])
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(meta_path, f"real_detector: {exc}") from exc
     try:
         return ModelParts(
             backbone=backbone,
@@ -202,6 +211,7 @@ def read_model_dir(folder: Path | str) -> ModelParts:
             reid_threshold=threshold,
             input_size_hw=(int(size[0]), int(size[1])) if size else None,
             onnx=onnx,
+            real_detector=real_detector,
         )
     except ValueError as exc:
         raise CheckpointError(meta_path, str(exc)) from exc
@@ -256,6 +266,8 @@ def _write_meta(root: Path, parts: ModelParts, names: dict[str, str]) -> Path:
         "parts": names,
         "onnx": onnx,
     }
+    if parts.real_detector is not None:
+        meta["real_detector"] = asdict(parts.real_detector)
     path = root / MODEL_FILE
     path.write_text(json.dumps(meta, indent=2) + "\n")
     return path

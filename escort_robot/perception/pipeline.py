@@ -44,10 +44,12 @@ A far-away person never enters the gallery: the motion gate rules them out first
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -70,9 +72,14 @@ from escort_robot.perception.engine import (
     resolve_precision,
 )
 from escort_robot.perception.export import ModelParts, read_model_dir
+from escort_robot.perception.real_detector import OnnxPersonDetector, fuse_boxes
 from escort_robot.perception.reid import choose_reference_person
+from escort_robot.perception.supply import SupplyError
 from escort_robot.perception.yolos import YolosOutput, normalise_pixels
 from escort_robot.types import BoxPx, Observation, PersonDetection
+
+REAL_DETECTOR_MODES = ("auto", "on", "off")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -110,6 +117,10 @@ class PipelineConfig:
     backend: str = "torch"  # auto | torch | onnx | onnx-int8 (perception.engine)
     precision: str = "fp32"  # torch backend: auto | fp32 | bf16 (autocast)
     threads: int | None = None  # torch / ORT / OpenCV threads; None: leave as is
+    # The model's real-image detector (perception.real_detector), fused with the dense
+    # head: "auto" uses it when it has been fetched (a warning once when not), "on"
+    # requires it (an error naming the fetch command), "off" runs the dense head alone.
+    real_detector: str = "auto"
 
     def __post_init__(self) -> None:
         if self.reid_threshold is not None and not (
@@ -124,6 +135,11 @@ class PipelineConfig:
             raise ValueError("gallery_size, max_people and gallery_every_frames must be >= 1")
         if self.min_person_score is not None and not 0.0 <= self.min_person_score < 1.0:
             raise ValueError(f"min_person_score = {self.min_person_score}: must be in [0, 1)")
+        if self.real_detector not in REAL_DETECTOR_MODES:
+            raise ValueError(
+                f"real_detector {self.real_detector!r}: choose one of "
+                f"{', '.join(REAL_DETECTOR_MODES)}"
+            )
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads = {self.threads}: must be >= 1")
         if not 1 <= self.track_min_history <= self.track_history_frames:
@@ -185,6 +201,8 @@ class NetworkPass:
     heat: torch.Tensor | None  # dense path: person probability map
     ltrb: torch.Tensor | None  # dense path: box sides per cell
     started_s: float  # timer reading when the frame arrived
+    # The real-image detector's people (boxes [N, 4] normalised xyxy, scores [N]), or None.
+    real: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 @dataclass
@@ -396,6 +414,34 @@ class EscortPerception:
         self._subject_distances: deque[float] = deque(maxlen=config.track_history_frames)
         self._last_match_frame: int | None = None
         self.last_timing = FrameTiming(0.0, 0.0, 0.0, 0.0)
+        self.real_detector = self._real_detector(parts, config)
+        # The real-image detector runs on its own thread beside the frame network (both
+        # release the GIL in ONNX Runtime / torch), so a frame costs the slower of the two.
+        self._beside: ThreadPoolExecutor | None = None
+        if self.real_detector is not None:
+            self._beside = ThreadPoolExecutor(1, thread_name_prefix="real-detector")
+
+    @staticmethod
+    def _real_detector(parts: ModelParts, config: PipelineConfig) -> OnnxPersonDetector | None:
+        if parts.real_detector is None or config.real_detector == "off":
+            if config.real_detector == "on":
+                raise ValueError("real_detector 'on': this model folder names no real_detector")
+            return None
+        try:
+            return OnnxPersonDetector.fetched(parts.real_detector, threads=config.threads or 1)
+        except SupplyError as exc:
+            if config.real_detector == "on":
+                raise ValueError(str(exc)) from exc
+            log.warning(
+                "perception runs on the synthetic-trained dense head alone, which misses "
+                "most real people: %s",
+                exc,
+            )
+            return None
+
+    @property
+    def uses_real_detector(self) -> bool:
+        return self.real_detector is not None
 
     # --- construction -------------------------------------------------------------------
 
@@ -496,8 +542,12 @@ class EscortPerception:
         """
         t0 = self.timer()
         rgb01, scale = self._prepare(image_bgr)
+        beside: Future[tuple[torch.Tensor, torch.Tensor]] | None = None
+        if self.real_detector is not None and self._beside is not None:
+            beside = self._beside.submit(self.real_detector, image_bgr)
         out, heat, ltrb = self._net(rgb01)
-        return NetworkPass(rgb01, scale, out, heat, ltrb, t0)
+        real = beside.result() if beside is not None else None
+        return NetworkPass(rgb01, scale, out, heat, ltrb, t0, real)
 
     def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""
@@ -666,11 +716,23 @@ class EscortPerception:
         det = decode_maps(
             heat, ltrb, self.input_size_hw, spec.stride_px, min_score, cfg.max_people, spec.nms_iou
         )[0]
+        boxes, scores = det.boxes_xyxy, det.scores
+        if net.real is not None and self.parts.real_detector is not None:
+            boxes, scores = fuse_boxes(
+                *net.real,
+                boxes,
+                scores,
+                self.parts.real_detector,
+                self.person_score,
+                cfg.max_people,
+            )
+            keep = scores >= min_score
+            boxes, scores = boxes[keep], scores[keep]
         with torch.no_grad():
             vectors = person_vectors(
-                out, det.boxes_xyxy, images_rgb01=net.rgb01, spec=self.parts.reid_features
+                out, boxes, images_rgb01=net.rgb01, spec=self.parts.reid_features
             )
-        return det.boxes_xyxy, det.scores, vectors
+        return boxes, scores, vectors
 
     def _embed(self, vectors: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():

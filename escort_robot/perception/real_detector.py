@@ -1,0 +1,146 @@
+"""A real-image person detector (ONNX) beside the synthetic-trained dense head.
+
+The shipped dense head learnt people from this project's renders only; on real footage
+it finds about a third of the people and boxes bollards. A COCO-style detector trained
+on photographs (fetched and converted by ``escort-robot models fetch``, see
+:mod:`supply`) finds real people but misses most rendered ones (measured: recall 0.10 at
+score 0.5 on the synthetic test split). The default model therefore runs both on every
+frame and fuses their boxes (:func:`fuse_boxes`): the union, de-duplicated by IoU, the
+real detector's box kept where both found someone (its boxes are tighter on real
+people), and a box that only the dense head found kept only from a stricter heat
+(``dense_only_score``), which removes the dense head's false boxes on real scenes while
+it still carries rendered people, whose heat is high.
+
+The graph's interface is the TensorFlow Object Detection API's: ``image_tensor`` uint8
+[1, H, W, 3] RGB of any size -> ``detection_boxes`` [1, K, 4] (y1, x1, y2, x2 in [0, 1]),
+``detection_scores`` [1, K], ``detection_classes`` [1, K] (1 = person),
+``num_detections`` [1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from escort_robot.perception.box_ops import pairwise_iou
+from escort_robot.perception.supply import fetched_path
+
+INPUT = "image_tensor:0"
+OUTPUTS = ("detection_boxes:0", "detection_scores:0", "detection_classes:0", "num_detections:0")
+PERSON_CLASS = 1
+
+
+@dataclass(frozen=True)
+class RealDetectorSpec:
+    """How the real-image detector is read and fused (model.json's ``real_detector``)."""
+
+    name: str = "ssdlite-person"  # the fetched network (supply.CATALOGUE)
+    min_score: float = 0.4  # a real-detector box from this score is a person
+    # A box only the dense head found needs this heat (the dense head's own threshold is
+    # lower): measured on real and synthetic frames, docs/real-footage.md.
+    dense_only_score: float = 0.5
+    merge_iou: float = 0.5  # boxes of both overlapping this much are one person
+    input_max_side_px: int = 640  # frames are shrunk to this before the graph (it resizes
+    # to 300x300 itself; a 1080p frame through the graph's own resize costs more)
+
+    def __post_init__(self) -> None:
+        for name in ("min_score", "dense_only_score", "merge_iou"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"real_detector.{name} = {v}: must be in [0, 1]")
+        if self.input_max_side_px < 32:
+            raise ValueError(f"real_detector.input_max_side_px = {self.input_max_side_px}")
+
+    @classmethod
+    def from_json(cls, data: object) -> RealDetectorSpec:
+        if not isinstance(data, dict):
+            raise ValueError("real_detector must be an object")
+        allowed = set(cls.__dataclass_fields__)
+        unknown = set(data) - allowed
+        if unknown:
+            raise ValueError(f"real_detector: unknown keys {sorted(unknown)}")
+        return cls(**data)
+
+
+class OnnxPersonDetector:
+    """The fetched detector in ONNX Runtime: BGR frame -> person boxes (normalised xyxy)."""
+
+    def __init__(self, path: Path, spec: RealDetectorSpec, threads: int | None = None) -> None:
+        import onnxruntime as ort
+
+        self.spec = spec
+        self.path = path
+        options = ort.SessionOptions()
+        if threads is not None:
+            options.intra_op_num_threads = threads
+            options.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(
+                str(path), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # onnxruntime raises its own untyped errors
+            raise ValueError(f"{path}: not a loadable ONNX graph ({exc})") from exc
+        names = {i.name for i in self.session.get_inputs()}
+        if INPUT not in names:
+            raise ValueError(f"{path}: no input {INPUT!r} (found {sorted(names)})")
+
+    @classmethod
+    def fetched(
+        cls, spec: RealDetectorSpec, threads: int | None = None, store: Path | None = None
+    ) -> OnnxPersonDetector:
+        """The network ``spec.name`` from the store, its checksum verified."""
+        return cls(fetched_path(spec.name, store), spec, threads)
+
+    def __call__(self, image_bgr: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(boxes [N, 4] xyxy in [0, 1] of the frame, scores [N]), best first."""
+        import cv2
+
+        h, w = image_bgr.shape[:2]
+        scale = self.spec.input_max_side_px / max(h, w)
+        if scale < 1.0:
+            image_bgr = cv2.resize(
+                image_bgr, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA
+            )
+        rgb = np.ascontiguousarray(image_bgr[None, ..., ::-1])
+        boxes, scores, classes, num = self.session.run(list(OUTPUTS), {INPUT: rgb})
+        n = int(num[0])
+        boxes, scores, classes = boxes[0, :n], scores[0, :n], classes[0, :n]
+        keep = (classes.astype(np.int64) == PERSON_CLASS) & (scores >= self.spec.min_score)
+        yxyx = torch.from_numpy(np.ascontiguousarray(boxes[keep], dtype=np.float32))
+        xyxy = yxyx[:, [1, 0, 3, 2]].clamp(0.0, 1.0)  # [N, 4]
+        s = torch.from_numpy(np.ascontiguousarray(scores[keep], dtype=np.float32))
+        order = s.argsort(descending=True)
+        return xyxy[order], s[order]
+
+
+def fuse_boxes(
+    real_boxes: torch.Tensor,
+    real_scores: torch.Tensor,
+    dense_boxes: torch.Tensor,
+    dense_scores: torch.Tensor,
+    spec: RealDetectorSpec,
+    person_score: float,
+    max_people: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One person list from both detectors (module docstring); boxes [N, 4], scores [N].
+
+    Every real-detector box is kept with its score; a dense box overlapping one (IoU >=
+    merge_iou) is the same person and dropped; the other dense boxes are rescaled,
+
+        s' = s * person_score / dense_only_score          (s: the dense head's heat)
+
+    so that the pipeline's one threshold ``person_score`` keeps a dense-only box exactly
+    when its heat reaches ``dense_only_score``, and the ranking an AP curve needs is kept.
+    """
+    if dense_boxes.numel() and real_boxes.numel():
+        overlap = pairwise_iou(dense_boxes, real_boxes)[0].max(dim=1).values  # [Nd]
+        new = overlap < spec.merge_iou
+        dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
+    scale = min(1.0, person_score / max(spec.dense_only_score, 1e-6))
+    boxes = torch.cat((real_boxes.reshape(-1, 4), dense_boxes.reshape(-1, 4)))
+    scores = torch.cat((real_scores.reshape(-1), dense_scores.reshape(-1) * scale))
+    order = scores.argsort(descending=True)[:max_people]
+    return boxes[order], scores[order]

@@ -1,0 +1,141 @@
+"""The real-image detector beside the dense head: reading its graph, fusing the boxes,
+finding the fetched network (and refusing an altered one), the pipeline's modes."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from escort_robot.perception.box_features import PersonFeatureSpec
+from escort_robot.perception.dense_head import DenseHeadSpec, DenseOutput, DensePersonHead
+from escort_robot.perception.export import random_parts, read_model_dir, write_model_dir
+from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
+from escort_robot.perception.real_detector import (
+    OnnxPersonDetector,
+    RealDetectorSpec,
+    fuse_boxes,
+)
+from escort_robot.perception.supply import SOURCE_FILE, SupplyError, fetched_path
+from escort_robot.perception.yolos_spec import YolosSpec
+
+torch.set_num_threads(1)
+
+TINY = YolosSpec(hidden_size=32, num_layers=1, num_heads=2, mlp_size=64, image_size_hw=(64, 96))
+FEATURES = PersonFeatureSpec(colour_bins=2, colour_samples_hw=(8, 4), token_samples_hw=(4, 2))
+# Two people for the fake detector (y1, x1, y2, x2 normalised), a car (class 3) and a
+# person below the score: the last two must not come out.
+BOXES = [[0.1, 0.1, 0.9, 0.3], [0.2, 0.6, 0.8, 0.8], [0.0, 0.0, 0.5, 0.5], [0.3, 0.4, 0.6, 0.5]]
+SCORES = [0.9, 0.7, 0.95, 0.2]
+CLASSES = [1.0, 1.0, 3.0, 1.0]
+
+
+class DenseAt(DensePersonHead):
+    """A dense head that finds people at fixed cells with a fixed heat."""
+
+    def __init__(self, cells: list[tuple[int, int, float, float]]) -> None:
+        super().__init__(DenseHeadSpec(in_size=TINY.hidden_size, patch_size=TINY.patch_size))
+        self.cells = cells  # (row, column, half size in cells, heat logit)
+
+    def forward(self, patch_tokens: torch.Tensor, fine: torch.Tensor | None = None) -> DenseOutput:
+        b, gh, gw, _ = patch_tokens.shape
+        heat = torch.full((b, 1, 2 * gh, 2 * gw), -10.0)
+        ltrb = torch.ones(b, 4, 2 * gh, 2 * gw)
+        for r, c, half, logit in self.cells:
+            heat[:, 0, r, c] = logit
+            ltrb[:, :, r, c] = half
+        return DenseOutput(heat_logits=heat, ltrb_cells=ltrb, stride_px=8)
+
+
+def _perception(config: PipelineConfig, cells=()) -> EscortPerception:
+    parts = random_parts(TINY, features=FEATURES, window=8, seed=0)
+    parts.dense_head = DenseAt(list(cells))
+    parts.real_detector = RealDetectorSpec()
+    return EscortPerception(parts, config)
+
+
+def _image(h: int = 128, w: int = 192) -> np.ndarray:
+    return np.random.default_rng(0).integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+
+
+def test_graph_reading_keeps_people_above_the_score_as_xyxy(fake_store) -> None:
+    path = fake_store(BOXES, SCORES, CLASSES)
+    boxes, scores = OnnxPersonDetector(path, RealDetectorSpec(min_score=0.4))(_image())
+    assert scores.tolist() == pytest.approx([0.9, 0.7])
+    # (y1, x1, y2, x2) -> (x1, y1, x2, y2)
+    assert torch.allclose(boxes, torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.2, 0.8, 0.8]]))
+
+
+def test_fusion_drops_dense_duplicates_and_demotes_dense_only_boxes() -> None:
+    spec = RealDetectorSpec(dense_only_score=0.5, merge_iou=0.5)
+    real = torch.tensor([[0.1, 0.1, 0.3, 0.9]])
+    dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.6, 0.2, 0.8, 0.8], [0.0, 0.0, 0.1, 0.1]])
+    dense_scores = torch.tensor([0.9, 0.6, 0.4])
+    boxes, scores = fuse_boxes(real, torch.tensor([0.8]), dense, dense_scores, spec, 0.3, 10)
+    # the first dense box is the real one's person: one box for them, the real one's
+    assert boxes.shape == (3, 4)
+    assert boxes[0].tolist() == pytest.approx(real[0].tolist())
+    # dense-only heat 0.6 -> 0.36 (kept by the 0.3 threshold), 0.4 -> 0.24 (not)
+    assert scores.tolist() == pytest.approx([0.8, 0.36, 0.24])
+    assert int((scores >= 0.3).sum()) == 2
+
+
+def test_pipeline_fuses_the_fetched_detector_into_people(fake_store) -> None:
+    fake_store(BOXES, SCORES, CLASSES)
+    # one dense person far from both real ones, heat sigmoid(3) = 0.95
+    perception = _perception(PipelineConfig(real_detector="on"), cells=[(2, 10, 1.0, 3.0)])
+    assert perception.uses_real_detector
+    found = perception.detect(_image())
+    assert found.boxes_px.shape[0] == 3
+    # the real boxes in the input's pixels (192 x 128)
+    px = found.boxes_px[:2].tolist()
+    assert px[0] == pytest.approx([0.1 * 192, 0.1 * 128, 0.3 * 192, 0.9 * 128], abs=1e-3)
+    assert px[1] == pytest.approx([0.6 * 192, 0.2 * 128, 0.8 * 192, 0.8 * 128], abs=1e-3)
+    assert found.vectors.shape[0] == 3  # every person has a ReID vector
+
+
+def test_without_the_fetched_detector_auto_warns_and_on_refuses(fake_store, caplog) -> None:
+    with caplog.at_level(logging.WARNING):
+        perception = _perception(PipelineConfig(real_detector="auto"))
+    assert not perception.uses_real_detector
+    assert "models fetch ssdlite-person" in caplog.text
+    with pytest.raises(ValueError, match="models fetch ssdlite-person"):
+        _perception(PipelineConfig(real_detector="on"))
+    off = _perception(PipelineConfig(real_detector="off"))
+    assert not off.uses_real_detector
+
+
+def test_an_altered_fetched_file_is_refused(fake_store) -> None:
+    path = fake_store(BOXES, SCORES, CLASSES)
+    assert fetched_path("ssdlite-person") == path
+    with path.open("ab") as f:
+        f.write(b"\0")
+    with pytest.raises(SupplyError, match="sha256"):
+        fetched_path("ssdlite-person")
+    (path.parent / SOURCE_FILE).write_text("{not json")
+    with pytest.raises(SupplyError, match="unreadable"):
+        fetched_path("ssdlite-person")
+
+
+def test_model_folder_round_trips_the_real_detector_and_rejects_bad_values(
+    tmp_path: Path,
+) -> None:
+    parts = random_parts(TINY, features=FEATURES, window=8, seed=0)
+    parts.real_detector = RealDetectorSpec(min_score=0.35, dense_only_score=0.6)
+    meta = write_model_dir(tmp_path / "m", parts)
+    assert read_model_dir(tmp_path / "m").real_detector == parts.real_detector
+    data = json.loads(meta.read_text())
+    data["real_detector"]["min_score"] = 7
+    meta.write_text(json.dumps(data))
+    from escort_robot.perception.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="min_score = 7"):
+        read_model_dir(tmp_path / "m")
+    data["real_detector"] = {"name": "ssdlite-person", "colour": 1}
+    meta.write_text(json.dumps(data))
+    with pytest.raises(CheckpointError, match="unknown keys"):
+        read_model_dir(tmp_path / "m")
