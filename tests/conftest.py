@@ -30,5 +30,3 @@ def fetched_models(monkeypatch) -> Path:
         pytest.skip("the real-image detector is not fetched (escort-robot models fetch)")
     monkeypatch.setenv(STORE_ENV, str(_REAL_STORE))
     return _REAL_STORE
-
-

@@ -4,6 +4,8 @@
                                 [--frames-per-sequence N] [--fps F] [--quality Q]
                                 [--splits train,dev,test] [--max-per-split N]
     escort-robot dataset merge --out DIR SRC [SRC ...] [--copy]
+    escort-robot dataset label --input VIDEO|FOLDER|MCAP --out DIR [--teacher NAME[,NAME]]
+                               [--split train|dev|test] [--test-fraction F] [--every N]
 
 The format is documented in docs/dataset-format.md (escort_robot.sim.dataset_format).
 """
@@ -109,6 +111,45 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     merge.add_argument("--no-progress", action="store_true", help="no progress bar")
     merge.set_defaults(func=run_merge)
 
+    label = sub.add_parser(
+        "label",
+        help="real footage -> a dataset, people boxed by the fetched teachers",
+        description=(
+            "Pseudo-label a team's own footage (a video, an image folder or a recording) "
+            "with the real-image detectors fetched by `escort-robot models fetch`: two "
+            "teachers fused (a box both found is a person, one only is doubtful), "
+            "identities kept along time by an IoU tracker, doubtful people and frames "
+            "marked. The dataset has people labels only (docs/venue-adaptation.md)."
+        ),
+    )
+    label.add_argument("--input", required=True, type=Path, help="video, image folder or .mcap")
+    label.add_argument("--out", required=True, type=Path, metavar="DIR", help="new or empty folder")
+    label.add_argument(
+        "--teacher",
+        default=None,
+        help="teacher network(s), comma-separated (default: every fetched one)",
+    )
+    label.add_argument("--split", default="train", choices=("train", "dev", "test"))
+    label.add_argument(
+        "--test-fraction",
+        type=float,
+        default=0.0,
+        help="the last sequences (this share of them) go to the test split (default 0)",
+    )
+    label.add_argument("--every", type=int, default=1, help="every Nth frame (default 1)")
+    label.add_argument("--max-frames", type=int, default=None)
+    label.add_argument("--sequence-frames", type=int, default=240, help="frames a sequence")
+    label.add_argument("--min-score", type=float, default=0.4, help="teacher score (0.4)")
+    label.add_argument(
+        "--sure-score",
+        type=float,
+        default=0.7,
+        help="one teacher: from this score a box is not doubtful (0.7)",
+    )
+    label.add_argument("--threads", type=int, default=None)
+    label.add_argument("--no-progress", action="store_true", help="no progress bar")
+    label.set_defaults(func=run_label)
+
 
 def run_render(args: argparse.Namespace) -> int:
     from escort_robot.sim.dataset_format import (
@@ -174,4 +215,84 @@ def run_merge(args: argparse.Namespace) -> int:
     manifest = read_manifest(args.out)
     counts = ", ".join(f"{s} {len(v)}" for s, v in manifest.splits.items())
     print(f"wrote {manifest_path} ({counts} sequences from {len(args.sources)} datasets)")
+    return 0
+
+
+def load_teachers(names: list[str] | None, min_score: float, threads: int | None) -> dict:
+    """Teacher name -> detector; every fetched one when ``names`` is None."""
+    from escort_robot.perception.real_detector import OnnxPersonDetector, RealDetectorSpec
+    from escort_robot.perception.supply import CATALOGUE, SupplyError, is_fetched
+
+    if names is None:
+        names = [n for n in sorted(CATALOGUE) if is_fetched(n)]
+        if not names:
+            raise UsageError(
+                "--teacher: no teacher is fetched; run `escort-robot models fetch` "
+                "(needs: pip install 'escort-robot[convert]')"
+            )
+    teachers = {}
+    for name in names:
+        try:
+            teachers[name] = OnnxPersonDetector.fetched(
+                RealDetectorSpec(name=name, min_score=min_score), threads=threads
+            )
+        except (SupplyError, ValueError) as exc:
+            raise UsageError(f"--teacher {name}: {exc}") from None
+    return teachers
+
+
+def run_label(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from escort_robot.recording.footage import FootageError, open_footage
+    from escort_robot.sim.dataset_format import require_empty_folder
+    from escort_robot.training.pseudo_label import LabelConfig, label_footage
+
+    try:
+        config = LabelConfig(
+            sure_score=args.sure_score,
+            sequence_frames=args.sequence_frames,
+            split=args.split,
+            test_fraction=args.test_fraction,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if not 0.0 <= args.min_score <= 1.0:
+        raise UsageError(f"--min-score {args.min_score}: must be in [0, 1]")
+    try:
+        require_empty_folder(args.out)
+    except FileExistsError as exc:
+        raise UsageError(f"--out {exc}") from None
+    names = None
+    if args.teacher:
+        names = [n.strip() for n in args.teacher.split(",") if n.strip()]
+    teachers = load_teachers(names, args.min_score, args.threads)
+    try:
+        footage = open_footage(args.input, every=args.every, max_frames=args.max_frames)
+    except FootageError as exc:
+        raise UsageError(f"--input: {exc}") from None
+
+    def bar(frames):
+        return tqdm(frames, total=footage.count, unit="frame", desc="label")
+
+    try:
+        report = label_footage(
+            ((f.index, f.stamp_s, f.image_bgr) for f in footage),
+            teachers,
+            args.out,
+            footage.fps,
+            config,
+            progress=None if args.no_progress else bar,
+        )
+    except FootageError as exc:
+        raise UsageError(f"--input: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    counts = ", ".join(f"{k} {len(v)}" for k, v in report.splits.items() if v)
+    print(
+        f"wrote {args.out}/manifest.json: {report.frames} frames in {report.sequences} "
+        f"sequence(s) ({counts}); {report.people} people boxes, {report.doubtful_people} "
+        f"doubtful; {report.doubtful_frames} doubtful frame(s); teachers "
+        f"{', '.join(report.teachers)}"
+    )
     return 0

@@ -89,6 +89,9 @@ class PersonRecord(BaseModel):
     distance_m: NonNeg
     is_escortee: bool
     full_box: Box | None = None
+    # Pseudo-labelled footage (`dataset label`): a box only one teacher found, or whose
+    # track is too short to trust. Neither found nor missed in training or evaluation.
+    doubtful: bool = False
 
     def to_label(self) -> PersonLabel:
         return PersonLabel(
@@ -120,6 +123,9 @@ class FrameRecord(BaseModel):
     escortee: PersonRecord | None
     people: list[PersonRecord]
     robot: RobotRecord | None = None
+    # Pseudo-labelled footage: the frame holds a doubtful person (see PersonRecord) or the
+    # teachers disagree on it; a consumer may skip such frames altogether.
+    doubtful: bool = False
 
     def to_labels(self) -> FrameLabels:
         return FrameLabels(
@@ -151,6 +157,11 @@ class SequenceAnnotations(BaseModel):
     escortee_identity: Annotated[int, Field(ge=0)]
     venue_kind: str
     script: list[SegmentRecord] = []
+    # "full": every label (people, escortee, action, gap); "people": people's boxes and
+    # identities only (pseudo-labelled real footage): action, gap and escortee are
+    # placeholders that training of the ReID / action heads and their metrics skip.
+    labels: Literal["full", "people"] = "full"
+    labelled_by: str | None = None  # the teachers, for pseudo-labels
     frames: list[FrameRecord]
 
 
@@ -200,6 +211,7 @@ class SequenceEntry(BaseModel):
     frames: Annotated[int, Field(ge=0)]
     escortee_identity: Annotated[int, Field(ge=0)]
     venue_kind: str
+    labels: Literal["full", "people"] = "full"  # as the sequence's annotations say
 
 
 class Manifest(BaseModel):
