@@ -78,6 +78,13 @@ def register(sub: Any) -> None:
     p.add_argument("--max-sequences", type=int, help="evaluate only the first N sequences")
     p.add_argument("--max-frames", type=int, help="only the first N frames of each sequence")
     p.add_argument("--progress", action="store_true", help="progress bars")
+    p.add_argument(
+        "--people",
+        action="store_true",
+        help="person detection only: recall and false boxes a frame at the operating score, "
+        "AP50 (automatic on pseudo-labelled footage, whose labels are people only)",
+    )
+    p.add_argument("--every", type=int, default=1, help="--people: every Nth frame")
     p.set_defaults(func=run_eval)
 
 
@@ -96,6 +103,8 @@ def run_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"--gru-steps {args.gru_steps}: must be >= 0")
     if not (args.data / "manifest.json").is_file():
         raise UsageError(f"--data {args.data}: no manifest.json (not a dataset folder)")
+    if args.people or _people_only(args.data, args.split):
+        return run_people_eval(args)
     try:
         config = _pipeline_config(args)
         perception = EscortPerception.load(args.model, config)
@@ -124,6 +133,69 @@ def run_eval(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=2)
     args.json_out.write_text(text + "\n")
     print(json.dumps({"table": _headline(result["table"])}, indent=2))
+    log.info("wrote %s", args.json_out)
+    return 0
+
+
+def _people_only(root: Path, split: str) -> bool:
+    """Every sequence of the split has people labels only (pseudo-labelled footage)."""
+    from escort_robot.sim.dataset_format import DatasetFormatError, read_manifest
+
+    try:
+        manifest = read_manifest(root)
+    except DatasetFormatError as exc:
+        raise UsageError(str(exc)) from exc
+    names = set(manifest.sequences_in(split))
+    entries = [e for e in manifest.sequences if e.name in names]
+    return bool(entries) and all(e.labels == "people" for e in entries)
+
+
+def run_people_eval(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from escort_robot.evaluation.people import AP_MIN_SCORE, evaluate_people
+    from escort_robot.perception.checkpoint import CheckpointError
+    from escort_robot.perception.pipeline import EscortPerception
+    from escort_robot.sim.dataset_format import DatasetFormatError
+
+    if args.every < 1:
+        raise UsageError(f"--every {args.every}: must be >= 1")
+    try:
+        perception = EscortPerception.load(args.model, _pipeline_config(args))
+
+        def detect(image: Any) -> Any:
+            found = perception.detect(image, min_score=AP_MIN_SCORE)
+            return found.boxes_px, found.scores
+
+        result = evaluate_people(
+            detect,
+            perception.person_score,
+            args.data,
+            args.split,
+            max_frames=args.max_frames,
+            every=args.every,
+            progress=(lambda it: tqdm(it, unit="frame", desc="eval")) if args.progress else None,
+        )
+    except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
+        raise UsageError(str(exc)) from exc
+    result["model"] = str(args.model)
+    result["real_detector"] = perception.uses_real_detector
+    result["data"] = str(args.data)
+    args.json_out.parent.mkdir(parents=True, exist_ok=True)
+    args.json_out.write_text(json.dumps({"table": {"people": result}}, indent=2) + "\n")
+    headline = {
+        k: result[k]
+        for k in (
+            "frames",
+            "sure_people",
+            "recall",
+            "false_boxes_per_frame",
+            "ap50",
+            "operating_score",
+            "ms_per_frame_p50",
+        )
+    }
+    print(json.dumps({"people": headline}, indent=2))
     log.info("wrote %s", args.json_out)
     return 0
 

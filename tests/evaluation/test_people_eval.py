@@ -1,0 +1,63 @@
+"""`eval` on pseudo-labelled footage: recall and false boxes as the robot runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from escort_robot.cli import main
+from escort_robot.evaluation.people import match_frame
+from escort_robot.training.pseudo_label import LabelConfig, label_footage
+
+
+def test_hits_false_boxes_and_ignored_people() -> None:
+    sure = torch.tensor([[0.0, 0.0, 10.0, 20.0], [50.0, 0.0, 60.0, 20.0]])
+    doubtful = torch.tensor([[100.0, 0.0, 110.0, 20.0]])
+    boxes = torch.tensor(
+        [
+            [0.0, 0.0, 10.0, 21.0],  # on the first person
+            [0.0, 1.0, 10.0, 20.0],  # a second box on them: false
+            [101.0, 0.0, 110.0, 20.0],  # on the doubtful one: neither
+            [200.0, 0.0, 210.0, 20.0],  # on nobody: false
+        ]
+    )
+    assert match_frame(boxes, torch.tensor([0.9, 0.8, 0.7, 0.6]), sure, doubtful) == (1, 2)
+    assert match_frame(torch.zeros(0, 4), torch.zeros(0), sure, doubtful) == (0, 0)
+
+
+def _dataset(root: Path) -> Path:
+    rng = np.random.default_rng(0)
+    frames = [(k, k / 10, rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)) for k in range(4)]
+
+    def teacher(image):  # one sure person on the left
+        return torch.tensor([[0.1, 0.1, 0.3, 0.9]]), torch.tensor([0.95])
+
+    label_footage(frames, {"t": teacher}, root, 10.0, LabelConfig(split="test"))
+    return root
+
+
+def test_eval_on_labelled_footage_reports_recall_and_false_boxes(tmp_path, fake_store) -> None:
+    data = _dataset(tmp_path / "ds")
+    args = [
+        "eval",
+        "--data",
+        str(data),
+        "--model",
+        "escort_robot/models/default",
+        "--min-person-score",
+        "0.99",
+    ]  # the dense head's own boxes stay out
+    # the robot's detector finds the labelled person (y1 x1 y2 x2): recall 1, no false box
+    fake_store([[0.1, 0.1, 0.9, 0.3]], [0.995])
+    assert main([*args, "--json", str(tmp_path / "a.json")]) == 0
+    people = json.loads((tmp_path / "a.json").read_text())["table"]["people"]
+    assert people["frames"] == 4 and people["sure_people"] == 4
+    assert people["recall"] == 1.0 and people["false_boxes_per_frame"] == 0.0
+    # it boxes the right half instead: recall 0, one false box a frame
+    fake_store([[0.1, 0.6, 0.9, 0.8]], [0.995])
+    assert main([*args, "--json", str(tmp_path / "b.json")]) == 0
+    people = json.loads((tmp_path / "b.json").read_text())["table"]["people"]
+    assert people["recall"] == 0.0 and people["false_boxes_per_frame"] == 1.0
