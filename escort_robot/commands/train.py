@@ -145,7 +145,13 @@ def _alpha_beta(text: str) -> tuple[float, float]:
 
 def _common(p: argparse.ArgumentParser, steps: int, batch: int, lr: float, eval_every: int) -> None:
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--data", type=Path, help="a dataset folder (manifest.json, splits)")
+    src.add_argument(
+        "--data",
+        type=Path,
+        action="append",
+        help="a dataset folder (manifest.json, splits); detector: repeat it to train on "
+        "several (pseudo-labelled venue footage beside synthetic data)",
+    )
     src.add_argument("--synthetic", action="store_true", help="render frames on the fly")
     p.add_argument("--synthetic-seed", type=int, default=0, help="seed of the synthetic world")
     p.add_argument(

@@ -81,14 +81,14 @@ def collate_frames(batch: list[tuple[torch.Tensor, Target]]) -> tuple[torch.Tens
 class EscortFrames(Dataset[tuple[torch.Tensor, Target]]):
     """Single frames of one split of a dataset on disk."""
 
-    def __init__(self, root: str | Path, split: str) -> None:
+    def __init__(self, root: str | Path, split: str, skip_doubtful: bool = False) -> None:
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         self.split = split
         self._index: list[tuple[str, FrameRecord]] = []
         for name in self.manifest.sequences_in(split):
             ann = read_sequence(self.root, name)
-            self._index += [(name, f) for f in ann.frames]
+            self._index += [(name, f) for f in ann.frames if not (skip_doubtful and f.doubtful)]
 
     def __len__(self) -> int:
         return len(self._index)

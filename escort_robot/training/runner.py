@@ -71,18 +71,26 @@ def train_from_args(args: argparse.Namespace) -> Any:
 
 
 def _argv(args: argparse.Namespace) -> dict[str, Any]:
-    return {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "func"}
+    def plain(v: Any) -> Any:
+        if isinstance(v, list):
+            return [plain(x) for x in v]
+        return str(v) if isinstance(v, Path) else v
+
+    return {k: plain(v) for k, v in vars(args).items() if k != "func"}
 
 
 def _data_desc(args: argparse.Namespace) -> str:
-    return str(args.data) if args.data else f"synthetic(seed={args.synthetic_seed})"
+    if args.data:
+        return ",".join(str(d) for d in args.data)
+    return f"synthetic(seed={args.synthetic_seed})"
 
 
 def _source(
     args: argparse.Namespace, split: str, size_hw: tuple[int, int], task: str, rank: int = 0
 ) -> FrameSource:
     return open_source(
-        data_dir=args.data,
+        data_dir=args.data[0] if args.data and len(args.data) == 1 else None,
+        data_dirs=args.data if args.data and len(args.data) > 1 else None,
         synthetic=bool(args.synthetic),
         split=split,
         size_hw=size_hw,

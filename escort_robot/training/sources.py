@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import math
 from collections.abc import Callable, Mapping
@@ -55,12 +56,20 @@ def open_source(
     task: str = "detector",
     rank: int = 0,
     refresh_steps: int = 0,
+    data_dirs: list[Path] | None = None,
 ) -> FrameSource:
     """The frames of ``split``. A split the dataset lacks is a FileNotFoundError.
+
+    ``data_dirs`` (detector only): several datasets, their frames of the split in turn
+    (those without the split are left out; none with it is a FileNotFoundError).
 
     ``refresh_steps`` > 0 (synthetic training frames only): fresh sequences every that
     many steps, for detector training on any amount of data.
     """
+    if data_dirs:
+        if task != "detector":
+            raise ValueError(f"several --data: only the detector trains on several ({task})")
+        return _concatenated([Path(d) for d in data_dirs], split)
     if data_dir is not None:
         return _dataset_split(Path(data_dir), split)
     if not synthetic:
@@ -85,6 +94,46 @@ def open_source(
     return FrameSource(frames, split, desc, frames.keys, speeds)
 
 
+class ConcatFrames:
+    """Several FrameDatasets as one (item i of the second follows the first's last)."""
+
+    def __init__(self, parts: list[FrameDataset]) -> None:
+        self.parts = parts
+        self.starts = [0]
+        for part in parts:
+            self.starts.append(self.starts[-1] + len(part))
+
+    def __len__(self) -> int:
+        return self.starts[-1]
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, Mapping[str, Any]]:
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        k = bisect.bisect_right(self.starts, index) - 1
+        return self.parts[k][index - self.starts[k]]
+
+
+def _concatenated(roots: list[Path], split: str) -> FrameSource:
+    sources = []
+    for root in roots:
+        try:
+            sources.append(_dataset_split(root, split))
+        except FileNotFoundError:
+            continue  # e.g. pseudo-labelled footage with a train split only
+    if not sources:
+        names = ", ".join(str(r) for r in roots)
+        raise FileNotFoundError(f"--data {names}: none has a {split!r} split")
+    keys: list[tuple[int, int]] = []
+    speeds: list[float] = []
+    offset = 0
+    for source in sources:
+        keys.extend((offset + s, f) for s, f in source.keys)
+        offset += 1 + max((s for s, _ in source.keys), default=0)
+        speeds.extend(source.ego_speed or [float("nan")] * len(source.keys))
+    desc = "+".join(source.description for source in sources)
+    return FrameSource(ConcatFrames([s.frames for s in sources]), split, desc, keys, speeds)
+
+
 def _dataset_split(root: Path, split: str) -> FrameSource:
     from escort_robot.sim.dataset_format import DatasetFormatError, FrameRecord
     from escort_robot.sim.torch_datasets import EscortFrames
@@ -92,7 +141,9 @@ def _dataset_split(root: Path, split: str) -> FrameSource:
     if not (root / "manifest.json").is_file():
         raise FileNotFoundError(f"--data {root}: no manifest.json (not a dataset folder)")
     try:
-        frames = EscortFrames(root, split)  # reads the manifest and every annotation once
+        # Reads the manifest and every annotation once. Frames whose pseudo-labels are
+        # doubtful (docs/dataset-format.md) are left out: neither people nor background.
+        frames = EscortFrames(root, split, skip_doubtful=True)
     except DatasetFormatError as exc:
         raise ValueError(str(exc)) from exc
     names = frames.manifest.sequences_in(split)
