@@ -7,7 +7,7 @@ a reason out. No I/O and no clock: every duration is measured on
 The only side effect is one ``logging`` call per transition.
 
 Every transition the code takes must be a row of
-:data:`escort_robot.behaviours.transitions.TRANSITIONS` (the README table); anything
+:data:`escort_robot.behaviours.transitions.TRANSITIONS` (the table in docs/behaviours.md); anything
 else raises :class:`UndeclaredTransitionError`.
 
 Timing semantics (all deadlines are met by the first tick with ``stamp_s >=`` the
@@ -120,7 +120,7 @@ def _check_config(cfg: EscortConfig) -> None:
 
 
 class EscortStateMachine:
-    """Idle → acquiring → escorting ⇄ slowing → halt-and-prompt → ... (see README)."""
+    """Idle → acquiring → escorting ⇄ slowing → halt-and-prompt → ... (see docs/behaviours.md)."""
 
     def __init__(self, cfg: EscortConfig) -> None:
         _check_config(cfg)

@@ -1,9 +1,9 @@
 """The escort state machine's transition table, as data.
 
 :data:`TRANSITIONS` is the single source of truth: the state machine refuses to take
-a transition that is not listed here, and the README's table is rendered from it
-(``tests/behaviours/test_transition_table.py`` fails when the two disagree).
-Regenerate the README block with::
+a transition that is not listed here, and the table in ``docs/behaviours.md`` is rendered
+from it (``tests/behaviours/test_transition_table.py`` fails when the two disagree).
+Regenerate that block with::
 
     .venv/bin/python -c "from escort_robot.behaviours import render_markdown as r; print(r())"
 """
@@ -18,7 +18,7 @@ from escort_robot.types import Mode
 
 
 class Trigger(enum.StrEnum):
-    """Why a transition fires; the names appear in the README table."""
+    """Why a transition fires; the names appear in the docs/behaviours.md table."""
 
     START = "start"
     ACQUIRED = "acquired"
@@ -154,7 +154,7 @@ TABLE_HEADER: tuple[str, str, str, str] = ("From", "To", "Trigger", "When")
 
 
 def rule_cells(rule: Rule) -> tuple[str, str, str, str]:
-    """The four README cells of one rule, as plain strings."""
+    """The four table cells of one rule, as plain strings."""
     return (rule.from_mode.value, rule.to_mode.value, rule.trigger.value, rule.description)
 
 

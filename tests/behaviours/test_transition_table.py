@@ -1,4 +1,4 @@
-"""The README's transition table is the code's table (behaviours.transitions.TRANSITIONS)."""
+"""The transition table in docs/behaviours.md is the code's (behaviours.transitions.TRANSITIONS)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from escort_robot.behaviours import TRANSITIONS, Rule, Trigger, render_markdown
 from escort_robot.behaviours.transitions import TABLE_HEADER, rule_cells
 from escort_robot.types import Mode
 
-README = Path(__file__).parents[2] / "README.md"
+TABLE_DOC = Path(__file__).parents[2] / "docs" / "behaviours.md"
 BEGIN, END = "<!-- transitions:begin -->", "<!-- transitions:end -->"
 
 
@@ -24,17 +24,17 @@ def _table_rows(markdown: str) -> list[tuple[str, ...]]:
     return rows
 
 
-def _readme_block() -> str:
-    text = README.read_text(encoding="utf-8")
-    assert text.count(BEGIN) == 1 and text.count(END) == 1, f"{README} needs one pair of markers"
+def _doc_block() -> str:
+    text = TABLE_DOC.read_text(encoding="utf-8")
+    assert text.count(BEGIN) == 1 and text.count(END) == 1, f"{TABLE_DOC} needs one pair of markers"
     start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
-    assert start < end, f"{BEGIN} must come before {END} in {README}"
+    assert start < end, f"{BEGIN} must come before {END} in {TABLE_DOC}"
     return text[start:end]
 
 
-def test_readme_table_matches_the_code() -> None:
-    rows = _table_rows(_readme_block())
-    assert rows, f"no transition table between the markers in {README}"
+def test_documented_table_matches_the_code() -> None:
+    rows = _table_rows(_doc_block())
+    assert rows, f"no transition table between the markers in {TABLE_DOC}"
     assert rows[0] == TABLE_HEADER
     assert all(set(cell) <= set("-:") for cell in rows[1]), "second row must be the separator"
     documented = rows[2:]
@@ -42,11 +42,13 @@ def test_readme_table_matches_the_code() -> None:
     missing = [r for r in coded if r not in documented]
     extra = [r for r in documented if r not in coded]
     assert not missing and not extra, (
-        f"README.md and behaviours/transitions.py disagree.\n"
-        f"  in the code, not the README: {missing}\n  in the README, not the code: {extra}\n"
+        f"docs/behaviours.md and behaviours/transitions.py disagree.\n"
+        f"  in the code, not the doc: {missing}\n  in the doc, not the code: {extra}\n"
         "Regenerate the block with behaviours.transitions.render_markdown()."
     )
-    assert documented == coded, "same rows, different order: regenerate the README block"
+    assert documented == coded, (
+        "same rows, different order: regenerate the docs/behaviours.md block"
+    )
 
 
 def test_render_round_trips_and_names_every_mode() -> None:
@@ -65,3 +67,8 @@ def test_render_refuses_a_cell_that_would_break_the_table() -> None:
 def test_rules_are_unique() -> None:
     keys = [(r.from_mode, r.to_mode, r.trigger) for r in TRANSITIONS]
     assert len(keys) == len(set(keys))
+
+
+def test_readme_links_the_table() -> None:
+    readme = (Path(__file__).parents[2] / "README.md").read_text(encoding="utf-8")
+    assert "(docs/behaviours.md)" in readme, "README.md must link the transition table"

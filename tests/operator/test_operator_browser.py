@@ -6,13 +6,15 @@ the operator view in a third. Chromium is driven over the DevTools protocol (the
 ``browser_page`` fixture in conftest.py; skipped when no Chromium is installed). The test
 types the token, presses Start and Cancel on the page itself and checks that both the
 server's control stack and the page's DOM see idle -> acquiring/escorting -> idle; a
-screenshot is saved (and copied to /work/briefs/samples/ when that folder exists).
+screenshot is saved (and copied into the folder named by the environment variable
+ESCORT_ROBOT_SCREENSHOT_DIR when it is set, to refresh docs/operator.png by hand).
 """
 
 from __future__ import annotations
 
 import base64
 import json
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -30,7 +32,8 @@ pytestmark = pytest.mark.browser
 TOKEN = "browser-test-token-0123456789"
 RENDER_WH = (640, 360)
 CAMERA_FPS = 15.0  # rendering at 30 fps would take most of a shared core for nothing
-SAMPLES_DIR = Path("/work/briefs/samples")
+# Where a maintainer wants the screenshot kept; unset in CI.
+SCREENSHOT_DIR_ENV = "ESCORT_ROBOT_SCREENSHOT_DIR"
 
 
 # --------------------------------------------------------------- live controller
@@ -130,8 +133,10 @@ def test_operator_page_runs_a_start_cancel_cycle(tmp_path: Path, browser_page: A
         png = base64.b64decode(page.call("Page.captureScreenshot", format="png")["data"])
         shot.write_bytes(png)
         assert png[:8] == b"\x89PNG\r\n\x1a\n"
-        if SAMPLES_DIR.is_dir():
-            shutil.copyfile(shot, SAMPLES_DIR / "operator.png")
+        keep_dir = os.environ.get(SCREENSHOT_DIR_ENV)
+        if keep_dir:
+            Path(keep_dir).mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(shot, Path(keep_dir) / "operator.png")
 
         # Cancel: back to idle on the server and on the page.
         page.js("document.getElementById('btn-cancel').click()")
