@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from escort_robot.angles import wrap_angle_rad
 from escort_robot.clock import Clock
 from escort_robot.types import ZERO_TWIST, Odometry, Twist
 
@@ -70,10 +71,6 @@ class BaseEvent:
     detail: str = ""
 
 
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _arc(v_mps: float, w_radps: float, dt_s: float) -> tuple[float, float, float]:
     """Exact unicycle displacement in the start body frame: (dx, dy, dyaw)."""
     dyaw = w_radps * dt_s
@@ -89,7 +86,7 @@ def _compose(
 ) -> tuple[float, float, float]:
     x, y, yaw = pose
     c, s = math.cos(yaw), math.sin(yaw)
-    return x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], _wrap(yaw + d[2])
+    return x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], wrap_angle_rad(yaw + d[2])
 
 
 class MockBase(MotorDriver):

@@ -57,6 +57,7 @@ except ImportError:  # pragma: no cover - Windows
         """Never raised: stands in where termios does not exist."""
 
 
+from escort_robot.angles import wrap_angle_rad
 from escort_robot.clock import Clock
 from escort_robot.config import RobotConfig
 from escort_robot.types import Odometry, Twist
@@ -413,7 +414,7 @@ class RoboClawDriver(MotorDriver):
         w = 0.5 * (prev.angular_radps + now.angular_radps)
         x, y, yaw = self._pose
         mid = yaw + 0.5 * w * dt_s
-        yaw = math.atan2(math.sin(yaw + w * dt_s), math.cos(yaw + w * dt_s))
+        yaw = wrap_angle_rad(yaw + w * dt_s)
         self._pose = (x + v * dt_s * math.cos(mid), y + v * dt_s * math.sin(mid), yaw)
 
 

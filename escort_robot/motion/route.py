@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from itertools import pairwise
 from typing import Protocol
 
+from escort_robot.angles import wrap_angle_rad
 from escort_robot.types import Odometry
 
 # Below this |linear| the robot counts as standing (m/s).
@@ -28,10 +29,6 @@ class HeadingSource(Protocol):
 def route_length_m(waypoints: Sequence[tuple[float, float]]) -> float:
     """Length of the polyline through ``waypoints`` (0 for fewer than two)."""
     return sum(math.hypot(x1 - x0, y1 - y0) for (x0, y0), (x1, y1) in pairwise(waypoints))
-
-
-def _wrap(angle_rad: float) -> float:
-    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
 
 def _clean_waypoints(waypoints: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
@@ -311,7 +308,7 @@ class ExternalHeading:
         if abs(linear_mps) <= _STANDING_MPS and not self.allow_turn_in_place:
             return 0.0, False
         if kind == "heading":
-            angular = self.heading_gain_per_s * _wrap(value - pose.yaw_rad)
+            angular = self.heading_gain_per_s * wrap_angle_rad(value - pose.yaw_rad)
         else:
             angular = value
         return max(-self.max_angular_radps, min(self.max_angular_radps, angular)), False

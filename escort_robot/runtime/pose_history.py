@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import bisect
-import math
 from collections import deque
 
+from escort_robot.angles import wrap_angle_rad
 from escort_robot.types import Odometry
 
 
@@ -39,7 +39,7 @@ class PoseHistory:
             return self._poses[-1]
         a, b = self._poses[i - 1], self._poses[i]
         w = (stamp_s - a.stamp_s) / (b.stamp_s - a.stamp_s)
-        dyaw = math.atan2(math.sin(b.yaw_rad - a.yaw_rad), math.cos(b.yaw_rad - a.yaw_rad))
+        dyaw = wrap_angle_rad(b.yaw_rad - a.yaw_rad)
         return Odometry(
             stamp_s=stamp_s,
             x_m=a.x_m + w * (b.x_m - a.x_m),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from escort_robot.angles import wrap_angle_rad
 from escort_robot.sim.identity import Appearance
 from escort_robot.sim.venue import Venue
 
@@ -142,7 +143,7 @@ class Walker:
         return False
 
     def turn_toward(self, heading: float, dt_s: float) -> None:
-        err = (heading - self.heading + math.pi) % (2 * math.pi) - math.pi
+        err = wrap_angle_rad(heading - self.heading)
         step = MAX_TURN_RATE_RADPS * dt_s
         self.heading += max(-step, min(step, err))
 
@@ -151,7 +152,7 @@ class Walker:
             identity=self.identity,
             x_m=self.x,
             y_m=self.y,
-            heading_rad=(self.heading + math.pi) % (2 * math.pi) - math.pi,
+            heading_rad=wrap_angle_rad(self.heading),
             speed_mps=self.speed,
             gait_phase_rad=self.phase,
             is_escortee=is_escortee,

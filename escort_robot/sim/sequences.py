@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from escort_robot.angles import wrap_angle_rad
 from escort_robot.sim.camera import PinholeCamera
 from escort_robot.sim.labels import STATIONARY_SPEED_MPS, FrameLabels
 from escort_robot.sim.render import Renderer
@@ -182,7 +183,7 @@ class StandInRobot:
         self.speed_mps = max(0.0, self.speed_mps + max(-limit, min(limit, dv)))
         self.s_m += self.speed_mps * dt_s
         new_yaw = self.pose[2]
-        self.yaw_rate_radps = ((new_yaw - yaw + math.pi) % (2 * math.pi) - math.pi) / dt_s
+        self.yaw_rate_radps = wrap_angle_rad(new_yaw - yaw) / dt_s
 
 
 @dataclass(frozen=True, slots=True)
