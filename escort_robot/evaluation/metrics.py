@@ -1,5 +1,6 @@
-"""Metrics the training code does not already have (AP50, ReID precision and the
-confusion matrix live in ``escort_robot.training.metrics`` and are used from there).
+"""Metrics the training code does not already have (AP50, ReID precision, the
+confusion matrix and VOC all-point AP itself live in ``escort_robot.training.metrics``
+and are used from there).
 
 - :func:`class_average_precision`: the paper's per-frame mAP of the action output --
   each class ranked by its probability over all scored frames, VOC all-point AP, mean
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from escort_robot.perception.box_ops import pairwise_iou
+from escort_robot.training.metrics import all_point_ap
 from escort_robot.types import ACTION_NAMES
 
 MATCH_IOU = 0.5  # a reported box is a ground-truth person from this IoU
@@ -36,21 +38,15 @@ def truth_index(
     return best if float(iou[0, best]) >= min_iou else -1
 
 
-def _all_point_ap(scores: np.ndarray, positive: np.ndarray) -> float:
-    """Area under the interpolated precision-recall curve of a ranking (VOC 2010+)."""
+def _ranking_ap(scores: np.ndarray, positive: np.ndarray) -> float:
+    """VOC all-point AP of ranking ``scores`` [F] against ``positive`` [F] (NaN: none)."""
     order = np.argsort(-scores, kind="stable")
     hits = positive[order].astype(np.float64)
     n_pos = hits.sum()
     if n_pos == 0:
         return float("nan")
     tp = np.cumsum(hits)
-    precision = tp / np.arange(1, len(hits) + 1)
-    recall = tp / n_pos
-    r = np.concatenate(([0.0], recall, [1.0]))
-    p = np.concatenate(([0.0], precision, [0.0]))
-    p = np.maximum.accumulate(p[::-1])[::-1]
-    steps = np.nonzero(r[1:] != r[:-1])[0]
-    return float(np.sum((r[steps + 1] - r[steps]) * p[steps + 1]))
+    return all_point_ap(tp / n_pos, tp / np.arange(1, len(hits) + 1))
 
 
 @dataclass(frozen=True)
@@ -72,7 +68,7 @@ def class_average_precision(
     y = np.asarray(labels, dtype=np.int64).reshape(-1)
     if p.shape[0] != y.shape[0]:
         raise ValueError(f"{p.shape[0]} probability rows for {y.shape[0]} labels")
-    per_class = {name: _all_point_ap(p[:, c], y == c) for c, name in enumerate(class_names)}
+    per_class = {name: _ranking_ap(p[:, c], y == c) for c, name in enumerate(class_names)}
     present = [v for v in per_class.values() if not np.isnan(v)]
     return MapResult(per_class=per_class, mean=float(np.mean(present)) if present else 0.0)
 

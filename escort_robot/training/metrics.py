@@ -89,7 +89,7 @@ def average_precision(
     recall = tp / max(n_pos, 1)
     precision = tp / np.maximum(tp + fp, 1e-12)
     return ApResult(
-        ap=_all_point_ap(recall, precision) if n_pos else 0.0,
+        ap=all_point_ap(recall, precision) if n_pos else 0.0,
         num_positives=n_pos,
         num_detections=int(counted.sum()),
         recall=recall,
@@ -103,8 +103,11 @@ def _ignore_mask(gt: ImageTruth) -> torch.Tensor:
     return gt.ignore.to(torch.bool)
 
 
-def _all_point_ap(recall: np.ndarray, precision: np.ndarray) -> float:
-    """Area under the precision envelope p(r) = max_{r' >= r} precision(r')."""
+def all_point_ap(recall: np.ndarray, precision: np.ndarray) -> float:
+    """VOC (2010+) all-point AP: the area under the precision envelope
+    p(r) = max_{r' >= r} precision(r') of a ranking's [K] recall and precision after
+    each ranked item. The one implementation: detection AP50 here, the per-frame action
+    mAP in :mod:`escort_robot.evaluation.metrics`."""
     r = np.concatenate(([0.0], recall, [1.0]))
     p = np.concatenate(([0.0], precision, [0.0]))
     p = np.maximum.accumulate(p[::-1])[::-1]
