@@ -19,6 +19,7 @@ demo: setup
 lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(PY) tools/importlint.py  # the import contracts of pyproject.toml (docs/architecture.md)
 
 typecheck: setup
 	$(PY) tools/typecheck.py

@@ -187,6 +187,24 @@ class Decision:
 
 
 @dataclass(frozen=True, slots=True)
+class MotionSample:
+    """One tick of the speed profiler's output (escort_robot.motion).
+
+    ``emergency``: the emergency limits governed this tick (requested, a RuckigError
+    brake, or the hand-over back to normal). ``resynced``: the current speed was
+    reset from odometry before planning (the commanded speed may jump). ``error``:
+    what went wrong this tick (non-finite target or odometry, a ruckig failure).
+    """
+
+    twist: Twist
+    linear_accel_mps2: float
+    angular_accel_radps2: float
+    emergency: bool
+    resynced: bool = False
+    error: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class Command:
     """What the control loop sent to the base in one tick."""
 

@@ -111,11 +111,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from escort_robot.sim.dataset_format import (
-        read_manifest,
-        render_dataset,
-        require_empty_folder,
-    )
+    from escort_robot.sim.dataset_format import read_manifest, require_empty_folder
+    from escort_robot.sim.dataset_writer import render_dataset
 
     size = parse_size(args.size)
     if args.sequences < 1:

@@ -55,7 +55,8 @@ def register(sub: Any) -> None:
 
 def run_export(args: argparse.Namespace) -> int:
     from escort_robot.perception.checkpoint import CheckpointError
-    from escort_robot.perception.export import assemble_model_dir, export_model_dir
+    from escort_robot.perception.export import assemble_model_dir
+    from escort_robot.perception.onnx_backend import export_model_dir
     from escort_robot.sim.dataset_format import DatasetFormatError
 
     runs = (args.detector, args.reid, args.action)

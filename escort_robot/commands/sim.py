@@ -66,27 +66,16 @@ def register(sub: Any) -> None:
 
 
 def network_perception(model: Path | None, venue: str | None = None) -> Any:
-    """The EscortE pipeline for --perception network, configured by the venue's
-    ``perception`` section as on the robot (raises UsageError when unusable)."""
-    from escort_robot.perception.checkpoint import CheckpointError
-    from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
-    from escort_robot.shipped import resolve_model
-    from escort_robot.sim.network_perception import NetworkFramePerception
+    """The EscortE pipeline for --perception network (raises UsageError when unusable)."""
+    from escort_robot.sim.network_perception import (
+        NetworkPerceptionError,
+        load_network_perception,
+    )
 
-    folder = resolve_model(model)
-    if folder is None:
-        raise UsageError("--perception network needs --model DIR (no model is shipped)")
     try:
-        # One thread: the simulator renders the next frame on the other core meanwhile
-        # (closed_loop.run_scenario). Measured on the demo's first 15 s, 2 cores: 48.5 ms
-        # a frame, against 67 ms with perception on both cores and 104 ms in turn.
-        settings = PipelineConfig.from_config(load_config(venue).perception, threads=1)
-    except ConfigError as exc:
-        raise UsageError(f"bad configuration:\n  {exc}") from None
-    try:
-        return NetworkFramePerception(EscortPerception.load(folder, settings))
-    except (CheckpointError, ValueError, OSError) as exc:
-        raise UsageError(f"--model {folder}: cannot load the model: {exc}") from None
+        return load_network_perception(model, venue)
+    except NetworkPerceptionError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -21,16 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
+from escort_robot.training.feature_names import ACTION_FEATURES, EXTRA_FEATURES, FEATURES
 
 log = logging.getLogger(__name__)
 
 TASKS = ("detector", "reid", "action")
-FEATURES = ("tokens", "colour", "geometry")
-# Action head only: the robot's own forward speed (odometry) at each frame. Box geometry
-# alone cannot tell "stopped" from "lagging" while the robot moves; with ego speed it can.
-ACTION_FEATURES = ("ego",)
-# Action-head experiments only: inputs the run-time pipeline does not compute.
-EXTRA_FEATURES = ("halves", "scene")
 
 
 def register(sub: Any) -> None:
@@ -226,8 +221,12 @@ def run(args: argparse.Namespace) -> Any:
     """Train what ``args`` asks for; returns the trained module (for tests and launchers)."""
     from escort_robot.training.runner import train_from_args
 
+    size_hw = parse_size(args.size)
+    features: tuple[str, ...] = ()
+    if args.task != "detector":
+        features = parse_features(args.features, extras_allowed=args.task == "action")
     try:
-        return train_from_args(args)
+        return train_from_args(args, size_hw, features)
     except (ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from exc
 

@@ -47,7 +47,6 @@ fault), so that there is one latch in the system and one reset to clear it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from ruckig import (
     ControlInterface,
@@ -60,7 +59,7 @@ from ruckig import (
 )
 
 from escort_robot.config import AxisLimits, Limits, ProfileLimits
-from escort_robot.types import ZERO_TWIST, Odometry, Twist
+from escort_robot.types import ZERO_TWIST, MotionSample, Odometry, Twist
 
 _LINEAR, _ANGULAR = 0, 1
 _AXES = ("linear", "angular")
@@ -72,24 +71,6 @@ _ENVELOPE_RTOL = 1e-9
 _ARRIVED_MPS = 1e-9
 _BRAKE_END_SLACK_S = 1e-9  # a brake sampled this close to its end has ended
 _ARRIVED_MPS2 = 1e-7
-
-
-@dataclass(frozen=True, slots=True)
-class MotionSample:
-    """One tick of the profiler's output.
-
-    ``emergency``: the emergency limits governed this tick (requested, a RuckigError
-    brake, or the hand-over back to normal). ``resynced``: the current speed was
-    reset from odometry before planning (the commanded speed may jump). ``error``:
-    what went wrong this tick (non-finite target or odometry, a ruckig failure).
-    """
-
-    twist: Twist
-    linear_accel_mps2: float
-    angular_accel_radps2: float
-    emergency: bool
-    resynced: bool = False
-    error: str | None = None
 
 
 class JerkLimitedBrake:

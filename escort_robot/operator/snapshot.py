@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING, Any, Literal
 from escort_robot.types import ACTION_NAMES, Fault, Mode, OperatorCommand
 
 if TYPE_CHECKING:
-    from escort_robot.runtime.control_stack import ControlStack, TickRecord
+    from escort_robot.records import TickRecord
+    from escort_robot.runtime.control_stack import ControlStack
 
 EventKind = Literal["prompt", "fault", "transition", "operator", "halted", "terminated"]
 

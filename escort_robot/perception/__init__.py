@@ -34,13 +34,12 @@ from escort_robot.perception.dense_head import (
 from escort_robot.perception.export import (
     ModelParts,
     assemble_model_dir,
-    export_model_dir,
     random_parts,
     read_model_dir,
     write_model_dir,
 )
 from escort_robot.perception.losses import DetectionTarget, SetLoss, SetLossWeights, set_loss
-from escort_robot.perception.onnx_backend import export_onnx
+from escort_robot.perception.onnx_backend import export_model_dir, export_onnx
 from escort_robot.perception.pipeline import (
     AppearanceGallery,
     EscortPerception,

@@ -17,10 +17,9 @@ so a model folder is assembled by copying them (:func:`assemble_model_dir`).
 
 from __future__ import annotations
 
-import copy
 import json
 import shutil
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -330,38 +329,3 @@ def random_parts(
         action_features=action_features,
         input_size_hw=input_size_hw,
     )
-
-
-def export_model_dir(
-    model_dir: Path | str | None,
-    out_dir: Path | str,
-    int8: bool = True,
-    parts: ModelParts | None = None,
-    nms_iou: float | None = None,
-    person_score: float | None = None,
-) -> dict[str, Any]:
-    """A model folder with ONNX files: the parts are saved (copied) into ``out_dir``
-    beside frame.onnx / action.onnx, so ``out_dir`` loads with any backend. ``nms_iou``
-    and ``person_score`` (when given) set the dense head's decoding in the copy
-    (DenseHeadSpec); no weight changes."""
-    if parts is None:
-        if model_dir is None:
-            raise ValueError("export_model_dir: give a model folder or parts")
-        parts = read_model_dir(model_dir)
-    if nms_iou is not None or person_score is not None:
-        if parts.dense_head is None:
-            raise ValueError("nms_iou / person_score: the model has no dense person head")
-        head = copy.copy(parts.dense_head)  # the same weights; the caller's spec untouched
-        head.spec = replace(
-            head.spec,
-            nms_iou=head.spec.nms_iou if nms_iou is None else nms_iou,
-            person_score=head.spec.person_score if person_score is None else person_score,
-        )
-        parts = replace(parts, dense_head=head)
-    root = Path(out_dir)
-    from escort_robot.perception.onnx_backend import export_onnx
-
-    report = export_onnx(parts, root, int8=int8)
-    write_model_dir(root, parts)
-    report["model_dir"] = str(root)
-    return report

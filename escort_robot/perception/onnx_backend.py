@@ -1,6 +1,6 @@
 """The ONNX side of the per-frame network: the graphs, their export, ONNX Runtime sessions.
 
-Two graphs (written by :mod:`escort_robot.perception.export`):
+Two graphs (written by :func:`export_onnx`, into a model folder by :func:`export_model_dir`):
 
 - ``frame.onnx``: RGB pixels in [0, 1] [1, 3, H, W] at the model's fixed input size ->
   normalisation, the YOLOS backbone with its position embeddings precomputed for that
@@ -18,7 +18,9 @@ objects the torch path produces, so the pipeline does not care which backend ran
 
 from __future__ import annotations
 
+import copy
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,7 @@ from torch import nn
 
 from escort_robot.perception.action_head import ActionHead, ActionHeadOutput, ActionHeadSpec
 from escort_robot.perception.dense_head import DensePersonHead
-from escort_robot.perception.export import ONNX_FILES, ModelParts
+from escort_robot.perception.export import ONNX_FILES, ModelParts, read_model_dir, write_model_dir
 from escort_robot.perception.yolos import YolosBackbone, YolosOutput, normalise_pixels
 
 FRAME_INPUT = "pixels_rgb01"
@@ -291,6 +293,40 @@ def export_onnx(parts: ModelParts, out_dir: Path | str, int8: bool = False) -> d
             parts, frame_graph, action_graph, pixels, vectors, valid, "_int8"
         )
     report["files"] = {k: str(v) for k, v in parts.onnx.items()}
+    return report
+
+
+def export_model_dir(
+    model_dir: Path | str | None,
+    out_dir: Path | str,
+    int8: bool = True,
+    parts: ModelParts | None = None,
+    nms_iou: float | None = None,
+    person_score: float | None = None,
+) -> dict[str, Any]:
+    """A model folder with ONNX files: the parts are saved (copied) into ``out_dir``
+    beside frame.onnx / action.onnx, so ``out_dir`` loads with any backend. ``nms_iou``
+    and ``person_score`` (when given) set the dense head's decoding in the copy
+    (DenseHeadSpec); no weight changes. It lives here, above the model-folder format of
+    :mod:`escort_robot.perception.export`, which it writes through."""
+    if parts is None:
+        if model_dir is None:
+            raise ValueError("export_model_dir: give a model folder or parts")
+        parts = read_model_dir(model_dir)
+    if nms_iou is not None or person_score is not None:
+        if parts.dense_head is None:
+            raise ValueError("nms_iou / person_score: the model has no dense person head")
+        head = copy.copy(parts.dense_head)  # the same weights; the caller's spec untouched
+        head.spec = replace(
+            head.spec,
+            nms_iou=head.spec.nms_iou if nms_iou is None else nms_iou,
+            person_score=head.spec.person_score if person_score is None else person_score,
+        )
+        parts = replace(parts, dense_head=head)
+    root = Path(out_dir)
+    report = export_onnx(parts, root, int8=int8)
+    write_model_dir(root, parts)
+    report["model_dir"] = str(root)
     return report
 
 

@@ -27,7 +27,7 @@ from escort_robot.recording.schema import (
     TickInfo,
     from_json,
 )
-from escort_robot.runtime.control_stack import TickRecord
+from escort_robot.records import TickRecord
 from escort_robot.types import (
     Command,
     Decision,

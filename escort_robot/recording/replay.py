@@ -40,7 +40,8 @@ from escort_robot.hardware import (
 from escort_robot.hardware import errors as hw_errors
 from escort_robot.recording.reader import Recording, RecordingReadError, read_recording
 from escort_robot.recording.schema import TickInfo, to_json
-from escort_robot.runtime.control_stack import ControlStack, TickRecord
+from escort_robot.records import TickRecord
+from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.types import (
     MOVING_MODES,
     Decision,

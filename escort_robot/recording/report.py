@@ -22,7 +22,7 @@ from escort_robot.types import ACTION_NAMES, Mode, Transition
 
 if TYPE_CHECKING:
     from escort_robot.recording.reader import Recording
-    from escort_robot.runtime.control_stack import TickRecord
+    from escort_robot.records import TickRecord
 
 MODE_COLOURS: dict[Mode, str] = {
     Mode.IDLE: "#bdbdbd",

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from escort_robot.motion.profile import MotionSample
 from escort_robot.recording.codec import (
     NUMBER_NOTE,
     check_message,
@@ -26,6 +25,7 @@ from escort_robot.types import (
     Decision,
     Estimate,
     Fault,
+    MotionSample,
     Observation,
     Odometry,
     OperatorCommand,

@@ -50,7 +50,8 @@ from escort_robot.recording.schema import (
 from escort_robot.types import Fault
 
 if TYPE_CHECKING:
-    from escort_robot.runtime.control_stack import ControlStack, TickRecord
+    from escort_robot.records import TickRecord
+    from escort_robot.runtime.control_stack import ControlStack
 
 log = logging.getLogger("escort_robot.recording")
 

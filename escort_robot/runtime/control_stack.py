@@ -18,7 +18,8 @@ from escort_robot.behaviours import EscortStateMachine
 from escort_robot.clock import Clock
 from escort_robot.config import Config
 from escort_robot.hardware import HardwareError, MotorDriver, Prompter
-from escort_robot.motion import HeadingSource, MotionSample, SpeedProfiler
+from escort_robot.motion import HeadingSource, SpeedProfiler
+from escort_robot.records import TickRecord
 from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.pose_history import PoseHistory
 from escort_robot.safety import SafetyLayer
@@ -30,8 +31,6 @@ from escort_robot.types import (
     BehaviourInput,
     BoxPx,
     Command,
-    Decision,
-    Estimate,
     Fault,
     Mode,
     Observation,
@@ -45,27 +44,6 @@ log = logging.getLogger("escort_robot.control")
 
 # Speed below which a terminated escort counts as stopped and the driver is disabled.
 _STOPPED_MPS = 0.01
-
-
-@dataclass(frozen=True)
-class TickRecord:
-    """Everything one tick saw and did (what a recording needs to replay it)."""
-
-    stamp_s: float
-    odometry: Odometry | None
-    observation: Observation | None  # the observation consumed this tick, if any
-    accepted: bool | None  # tracker verdict on that observation
-    estimate: Estimate | None
-    decision: Decision
-    motion: MotionSample
-    command: Command
-    faults: tuple[Fault, ...] = ()
-    operator: OperatorCommand | None = None
-    # What replay needs to reproduce the tick exactly.
-    reference_captured: bool | None = None
-    at_goal: bool | None = None
-    target: Twist | None = None  # behaviours' speed + heading's angular, before ruckig
-    last_ack_s: float | None = None
 
 
 @dataclass

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from escort_robot.clock import Clock
-from escort_robot.runtime.control_stack import ControlStack, TickRecord
+from escort_robot.records import TickRecord
+from escort_robot.runtime.control_stack import ControlStack
 
 
 @dataclass

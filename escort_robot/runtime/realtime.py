@@ -44,9 +44,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from escort_robot.cores import available_cores
 from escort_robot.hardware import Camera, Frame, HardwareError
+from escort_robot.records import TickRecord
 from escort_robot.runtime.camera_watch import CameraWatch, FrameSink, open_camera_checked
-from escort_robot.runtime.control_stack import ControlStack, TickRecord
+from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
 from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.perception_port import (
@@ -55,7 +57,7 @@ from escort_robot.runtime.perception_port import (
     StagedPerception,
 )
 from escort_robot.runtime.perception_worker import PerceptionWorker
-from escort_robot.runtime.rt import available_cores, set_realtime_priority
+from escort_robot.runtime.rt import set_realtime_priority
 from escort_robot.runtime.run_types import FrameLatency, RunResult, RuntimeOptions, StartError
 from escort_robot.types import Fault, OperatorCommand
 

@@ -1,9 +1,8 @@
-"""Real-time scheduling for the control thread, where the OS allows it, and the cores
-this process may use."""
+"""Real-time scheduling for the control thread, where the OS allows it (the cores this
+process may use: :mod:`escort_robot.cores`)."""
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 
@@ -26,11 +25,3 @@ def set_realtime_priority(priority: int) -> str:
         log.warning("cannot use SCHED_FIFO priority %d (%s): running unprioritised", priority, exc)
         return f"default scheduler (SCHED_FIFO refused: {exc})"
     return f"SCHED_FIFO priority {min(priority, 99)}"
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on (its affinity mask where the OS has one)."""
-    count = os.cpu_count() or 1
-    with contextlib.suppress(AttributeError):  # sched_getaffinity is Linux-only
-        count = min(count, len(os.sched_getaffinity(0)))
-    return max(1, count)

@@ -25,7 +25,8 @@ from escort_robot.config_load import load_config
 from escort_robot.hardware import MockBase, MockBaseConfig, RecordingPrompter
 from escort_robot.motion import PurePursuit
 from escort_robot.recording.writer import Recorder
-from escort_robot.runtime.control_stack import ControlStack, TickRecord
+from escort_robot.records import TickRecord
+from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
 from escort_robot.sim.camera import PinholeCamera
 from escort_robot.sim.crowd import CrowdSpec

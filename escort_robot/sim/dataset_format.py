@@ -1,7 +1,7 @@
 """The on-disk escort dataset format: writer, validating reader, manifest.
 
 A real EscortE-style dataset is converted into this format; the simulator writes it
-directly (``render_dataset``). Layout::
+directly (:func:`escort_robot.sim.dataset_writer.render_dataset`). Layout::
 
     DIR/
       manifest.json
@@ -369,34 +369,3 @@ def split_counts(n_sequences: int) -> dict[str, int]:
     if n_sequences >= 3:
         dev = max(1, dev)
     return {"train": n_sequences - dev - test, "dev": dev, "test": test}
-
-
-def render_dataset(
-    out_dir: str | Path,
-    sequences: int,
-    seed: int,
-    size_wh: tuple[int, int] = (640, 360),
-    frames_per_sequence: int = 240,
-    fps: float = 30.0,
-    progress: bool = True,
-    jpeg_quality: int = 90,
-    camera: PinholeCamera | None = None,
-    splits: tuple[str, ...] | None = None,
-    max_per_split: int | None = None,
-) -> Path:
-    """Render a synthetic dataset in this format (see dataset_writer.render_dataset)."""
-    from escort_robot.sim.dataset_writer import render_dataset as _render
-
-    return _render(
-        out_dir,
-        sequences,
-        seed,
-        size_wh,
-        frames_per_sequence,
-        fps,
-        progress,
-        jpeg_quality,
-        camera,
-        splits,
-        max_per_split,
-    )

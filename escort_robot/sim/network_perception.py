@@ -166,3 +166,36 @@ class NetworkFramePerception:
             action_probs=obs.action_probs,
             latency_s=obs.latency_s,
         )
+
+
+class NetworkPerceptionError(ValueError):
+    """The network cannot be set up for the simulator: one line saying why."""
+
+
+def load_network_perception(model: Path | None, venue: str | None = None) -> NetworkFramePerception:
+    """The EscortE pipeline for ``--perception network``, configured by the venue's
+    ``perception`` section as on the robot (the shipped model when ``model`` is None).
+
+    Raises :class:`NetworkPerceptionError` when no model is found, the configuration is
+    invalid or the model does not load. It lives here, not in the command, so that the
+    sweep's worker processes build the same perception without importing the CLI.
+    """
+    from escort_robot.config_load import ConfigError, load_config
+    from escort_robot.perception.checkpoint import CheckpointError
+    from escort_robot.perception.pipeline import PipelineConfig
+    from escort_robot.shipped import resolve_model
+
+    folder = resolve_model(model)
+    if folder is None:
+        raise NetworkPerceptionError("--perception network needs --model DIR (no model is shipped)")
+    try:
+        # One thread: the simulator renders the next frame on the other core meanwhile
+        # (closed_loop.run_scenario). Measured on the demo's first 15 s, 2 cores: 48.5 ms
+        # a frame, against 67 ms with perception on both cores and 104 ms in turn.
+        settings = PipelineConfig.from_config(load_config(venue).perception, threads=1)
+    except ConfigError as exc:
+        raise NetworkPerceptionError(f"bad configuration:\n  {exc}") from None
+    try:
+        return NetworkFramePerception(EscortPerception.load(folder, settings))
+    except (CheckpointError, ValueError, OSError) as exc:
+        raise NetworkPerceptionError(f"--model {folder}: cannot load the model: {exc}") from None

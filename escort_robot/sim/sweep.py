@@ -82,9 +82,9 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
 
     perception = None
     if spec.perception == "network":
-        from escort_robot.commands.sim import network_perception
+        from escort_robot.sim.network_perception import load_network_perception
 
-        perception = network_perception(spec.model, spec.venue or spec.scenario.venue)
+        perception = load_network_perception(spec.model, spec.venue or spec.scenario.venue)
     run = run_scenario(spec.scenario, venue=spec.venue, perception=perception, seed=spec.seed)
     return write_outputs(run, spec.out) if spec.out is not None else sim_summary(run)
 

@@ -31,13 +31,13 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from escort_robot.cores import available_cores
 from escort_robot.perception.checkpoint import (
     CheckpointError,
     load_checkpoint,
     save_checkpoint,
 )
 from escort_robot.perception.engine import cpu_has_native_bf16
-from escort_robot.runtime.rt import available_cores
 
 log = logging.getLogger(__name__)
 

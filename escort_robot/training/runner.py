@@ -37,6 +37,7 @@ from escort_robot.training.detector import (
     load_dense_head,
     train_detector,
 )
+from escort_robot.training.feature_names import EXTRA_FEATURES
 from escort_robot.training.features import PersonTable, extract_people
 from escort_robot.training.reid import ReidConfig, evaluate_reid, feature_baseline, train_reid
 from escort_robot.training.sources import FrameSource, open_source
@@ -44,10 +45,11 @@ from escort_robot.training.sources import FrameSource, open_source
 log = logging.getLogger(__name__)
 
 
-def train_from_args(args: argparse.Namespace) -> Any:
-    from escort_robot.commands.train import parse_features, parse_size
-
-    size_hw = parse_size(args.size)
+def train_from_args(
+    args: argparse.Namespace, size_hw: tuple[int, int], features: tuple[str, ...]
+) -> Any:
+    """Train ``args.task`` at ``size_hw`` (height, width) on the person-vector parts
+    ``features`` (ignored by the detector); the command line parses and checks both."""
     limit_heap_growth()
     ctx = init_distributed(args.device)
     try:
@@ -60,7 +62,6 @@ def train_from_args(args: argparse.Namespace) -> Any:
         meta = {"threads": threads, "argv": _argv(args), "data": _data_desc(args)}
         if args.task == "detector":
             return _detector(args, size_hw, ctx, meta)
-        features = parse_features(args.features, extras_allowed=args.task == "action")
         if args.task == "reid":
             return _reid(args, size_hw, ctx, features, meta)
         return _action(args, size_hw, ctx, features, meta)
@@ -333,8 +334,6 @@ def _action(
     features: tuple[str, ...],
     meta: dict[str, Any],
 ) -> Any:
-    from escort_robot.commands.train import EXTRA_FEATURES
-
     extras = tuple(f for f in features if f in EXTRA_FEATURES)
     features = tuple(f for f in features if f not in EXTRA_FEATURES)
     boxes = getattr(args, "boxes", "truth")

@@ -21,10 +21,11 @@ from escort_robot.evaluation.harness import (
     iterate_split,
 )
 from escort_robot.perception.box_features import PersonFeatureSpec
-from escort_robot.perception.export import export_model_dir, random_parts, write_model_dir
+from escort_robot.perception.export import random_parts, write_model_dir
+from escort_robot.perception.onnx_backend import export_model_dir
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos_spec import YolosSpec
-from escort_robot.sim.dataset_format import render_dataset
+from escort_robot.sim.dataset_writer import render_dataset
 from escort_robot.types import BoxPx
 
 torch.set_num_threads(1)

@@ -9,12 +9,11 @@ import torch
 
 from escort_robot.perception.dense_head import DenseHeadSpec, DensePersonHead
 from escort_robot.perception.export import (
-    export_model_dir,
     random_parts,
     read_model_dir,
     write_model_dir,
 )
-from escort_robot.perception.onnx_backend import PARITY_ATOL, OnnxFrameNet
+from escort_robot.perception.onnx_backend import PARITY_ATOL, OnnxFrameNet, export_model_dir
 from escort_robot.perception.yolos import YolosBackbone, normalise_pixels
 from escort_robot.perception.yolos_spec import YolosSpec
 from escort_robot.training.detector import (

@@ -14,12 +14,17 @@ from escort_robot.cli import UsageError
 from escort_robot.commands import export as export_command
 from escort_robot.perception.box_features import PersonFeatureSpec
 from escort_robot.perception.export import (
-    export_model_dir,
     random_parts,
     read_model_dir,
     write_model_dir,
 )
-from escort_robot.perception.onnx_backend import PARITY_ATOL, FrameGraph, OnnxFrameNet, export_onnx
+from escort_robot.perception.onnx_backend import (
+    PARITY_ATOL,
+    FrameGraph,
+    OnnxFrameNet,
+    export_model_dir,
+    export_onnx,
+)
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos import normalise_pixels
 from escort_robot.perception.yolos_spec import YolosSpec

@@ -16,7 +16,7 @@ from escort_robot.config_load import load_config
 from escort_robot.motion.profile import MotionSample
 from escort_robot.recording import CHANNELS, Recorder, from_json, read_recording, to_json
 from escort_robot.recording.schema import check_message
-from escort_robot.runtime.control_stack import TickRecord
+from escort_robot.records import TickRecord
 from escort_robot.types import (
     Action,
     BoxPx,

@@ -12,7 +12,7 @@ import pytest
 
 from escort_robot.motion.profile import MotionSample
 from escort_robot.recording import Recorder, read_recording
-from escort_robot.runtime.control_stack import TickRecord
+from escort_robot.records import TickRecord
 from escort_robot.types import Command, Decision, Mode, Twist
 
 

@@ -16,7 +16,7 @@ from mcap.reader import NonSeekingReader
 from escort_robot.config import RecordingConfig
 from escort_robot.recording import Recorder, read_recording, to_json
 from escort_robot.recording.schema import CHANNELS
-from escort_robot.runtime.control_stack import TickRecord
+from escort_robot.records import TickRecord
 
 # The child records a 50 Hz stream of ticks in the background mode the robot uses
 # and prints how many ticks the recorder reports as flushed, each time that grows.
@@ -25,7 +25,7 @@ import sys, time
 from escort_robot.config import RecordingConfig
 from escort_robot.motion.profile import MotionSample
 from escort_robot.recording import Recorder
-from escort_robot.runtime.control_stack import TickRecord
+from escort_robot.records import TickRecord
 from escort_robot.types import Command, Decision, Mode, Odometry, Twist
 
 rec = Recorder(sys.argv[1], RecordingConfig(flush_interval_s=0.2))

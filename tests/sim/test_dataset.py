@@ -17,10 +17,9 @@ from escort_robot.sim.dataset_format import (
     DatasetFormatError,
     read_manifest,
     read_sequence,
-    render_dataset,
     split_counts,
 )
-from escort_robot.sim.dataset_writer import plan_dataset
+from escort_robot.sim.dataset_writer import plan_dataset, render_dataset
 from escort_robot.sim.identity import split_of
 from escort_robot.sim.torch_datasets import (
     EscortFrames,

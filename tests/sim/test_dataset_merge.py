@@ -16,9 +16,9 @@ from escort_robot.sim.dataset_format import (
     DatasetFormatError,
     read_manifest,
     read_sequence,
-    render_dataset,
 )
 from escort_robot.sim.dataset_merge import merge_datasets
+from escort_robot.sim.dataset_writer import render_dataset
 from escort_robot.sim.torch_datasets import EscortFrames
 
 torch.set_num_threads(1)

@@ -59,7 +59,7 @@ TINY = DetectorConfig(
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from escort_robot.sim.dataset_format import render_dataset
+    from escort_robot.sim.dataset_writer import render_dataset
 
     root = tmp_path_factory.mktemp("escort_tiny") / "data"
     render_dataset(
@@ -360,7 +360,7 @@ def test_person_vector_cache_follows_the_frames_not_the_folder(tmp_path: Path) -
     cached ones of what was there before); a copy of a folder reuses the cache."""
     import shutil
 
-    from escort_robot.sim.dataset_format import render_dataset
+    from escort_robot.sim.dataset_writer import render_dataset
     from escort_robot.training.runner import people_table
 
     cache = tmp_path / "cache"
