@@ -151,12 +151,7 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
 
 def _headline(table: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """The numbers a reader compares first; the whole table is in the JSON file."""
-    keys = (
-        "detection_ap50",
-        "reid_precision",
-        "action_mean_precision",
-        "action_map",
-        "joint_precision",
-        "inference_time_s",
-    )
+    from escort_robot.evaluation.evaluate import HEADLINE
+
+    keys = (*HEADLINE, "inference_time_s")
     return {m: {k: row[k] for k in keys if k in row} for m, row in table.items()}

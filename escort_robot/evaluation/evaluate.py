@@ -152,6 +152,7 @@ def evaluate(
     return result
 
 
+# The figures a reader compares first (eval's printed headline, the backend comparison).
 HEADLINE = (
     "detection_ap50",
     "reid_precision",

@@ -189,7 +189,9 @@ def _eval_args(**overrides: object) -> argparse.Namespace:
     return args
 
 
-def test_eval_command_writes_the_table(dataset: Path, tmp_path: Path) -> None:
+def test_eval_command_writes_the_table(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     model = tmp_path / "model"
     write_model_dir(model, random_parts(TINY, features=PersonFeatureSpec(), window=WINDOW))
     out = tmp_path / "out" / "eval.json"
@@ -208,6 +210,10 @@ def test_eval_command_writes_the_table(dataset: Path, tmp_path: Path) -> None:
     assert result["frames"] == 12
     assert {"escorte", "escorte_gated", "histogram_reid", "box_rule_action"} <= set(result["table"])
     assert "gru_action" not in result["table"]
+    out_text = capsys.readouterr().out
+    headline = json.loads(out_text[out_text.index("{") :])["table"]
+    assert headline["escorte"]["reid_precision"] == result["table"]["escorte"]["reid_precision"]
+    assert "inference_time_s" in headline["escorte"]
 
 
 def test_eval_command_measures_a_venue_s_perception_settings(dataset: Path, tmp_path: Path) -> None:
