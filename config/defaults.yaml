@@ -65,8 +65,23 @@ perception:
   threads: 1                   # torch / ORT / OpenCV threads; 1 is fastest end to end on 2
                                # cores beside the capture and control threads; null: all
   max_people: 20               # people per frame given person vectors (best scores first)
+  # Which person is the escortee (the gated rule): offsets in body heights (the predicted
+  # box's height), distances in L2 units of the ReID embedding.
+  motion_weight: 0.5           # matching cost of one body height of offset from the prediction
+  motion_gate: 1.5             # body heights off the predicted box: not the escortee
+  height_gate: 1.8             # ratio: a box 1.8x shorter or taller than predicted is not them
+  confident_fraction: 0.6      # gallery update only for a match under 0.6 x the threshold,
+  confident_margin: 0.3        # ... everyone else at least 0.3 farther,
+  confident_motion: 0.5        # ... within 0.5 body heights of the prediction,
+  gallery_anchor_factor: 1.5   # ... and within 1.5 thresholds of the reference
+  gallery_every_frames: 10     # at most one gallery addition per 10 frames
   track_reid_factor: 3.0       # while tracking: a match under 3x the escortee's recent median
-                               # ReID distance (floor: half the threshold); 0: off
+                               # ReID distance (floor: track_floor x the threshold); 0: off
+  track_floor: 0.5             # fraction of the ReID threshold
+  track_history_frames: 30     # the recent matches the median is taken over
+  track_min_history: 10        # matches before the track threshold applies
+  track_memory_frames: 30      # frames unmatched after which it is forgotten
+  action_min_valid_frames: null  # frames of the window the escortee must be seen in; null: half
 
 venue:
   name: generic

@@ -202,8 +202,17 @@ class PerceptionConfig(_Section):
         "model's calibrated threshold (a model without one uses the paper's 1.5)",
     )
     window_frames: int = Field(60, ge=2, le=600, description="action window w")
-    gallery_size: int = Field(8, ge=1, le=64)
-    use_motion_gate: bool = True
+    gallery_size: int = Field(
+        8,
+        ge=1,
+        le=64,
+        description="recent confident embeddings of the escortee kept beside the reference",
+    )
+    use_motion_gate: bool = Field(
+        True,
+        description="match against the tracker's predicted box (the gated rule); false: the "
+        "paper's rule, appearance alone",
+    )
     min_person_score: float | None = Field(
         None,
         gt=0.0,
@@ -220,17 +229,100 @@ class PerceptionConfig(_Section):
         "auto", description="torch backend autocast; auto: bf16 where the CPU has it natively"
     )
     threads: int | None = Field(
-        None, ge=1, le=64, description="torch / ONNX Runtime / OpenCV threads; null: all"
+        1,
+        ge=1,
+        le=64,
+        description="torch / ONNX Runtime / OpenCV threads; 1 is fastest end to end on 2 cores "
+        "beside the capture and control threads; null: all",
     )
     max_people: int = Field(
         20, ge=1, le=64, description="people per frame given person vectors, best scores first"
+    )
+    # Which detected person is the escortee: the gated rule (perception/pipeline.py). An
+    # offset is measured in body heights (the predicted box's height), a distance in
+    # L2 units of the ReID embedding.
+    motion_weight: float = Field(
+        0.5,
+        ge=0.0,
+        le=10.0,
+        description="matching cost (L2 units) of one body height of offset between a "
+        "person's box centre and the tracker's predicted box",
+    )
+    motion_gate: float = Field(
+        1.5,
+        ge=0.0,
+        le=10.0,
+        description="offset (body heights) from the predicted box beyond which a person is "
+        "not the escortee",
+    )
+    height_gate: float = Field(
+        1.8,
+        gt=1.0,
+        le=10.0,
+        description="ratio: a box this many times shorter or taller than the predicted one "
+        "is not the escortee (their torso boxed alone when too close, someone at another range)",
+    )
+    confident_fraction: float = Field(
+        0.6,
+        ge=0.0,
+        le=1.0,
+        description="gallery update only for a match whose distance is under this fraction "
+        "of the ReID threshold,",
+    )
+    confident_margin: float = Field(
+        0.3, ge=0.0, le=10.0, description="... with everyone else at least this much farther (L2)"
+    )
+    confident_motion: float = Field(
+        0.5,
+        ge=0.0,
+        le=10.0,
+        description="... within this many body heights of the predicted box,",
+    )
+    gallery_anchor_factor: float = Field(
+        1.5,
+        gt=0.0,
+        le=10.0,
+        description="... and within this many ReID thresholds of the reference embedding",
+    )
+    gallery_every_frames: int = Field(
+        10, ge=1, le=1000, description="at most one gallery addition per this many frames"
     )
     track_reid_factor: float = Field(
         3.0,
         ge=0.0,
         le=20.0,
         description="while tracking, a match must be under this many times the median ReID "
-        "distance of the escortee's recent matches (never under half the threshold); 0: off",
+        "distance of the escortee's recent matches (never under track_floor times the "
+        "threshold); 0: off",
+    )
+    track_floor: float = Field(
+        0.5,
+        ge=0.0,
+        le=1.0,
+        description="the track threshold is never under this fraction of the ReID threshold",
+    )
+    track_history_frames: int = Field(
+        30, ge=1, le=1000, description="the escortee's recent matches the median is taken over"
+    )
+    track_min_history: int = Field(
+        10,
+        ge=1,
+        le=1000,
+        description="matches needed before the track threshold applies (at most "
+        "track_history_frames)",
+    )
+    track_memory_frames: int = Field(
+        30,
+        ge=1,
+        le=10000,
+        description="frames without a match after which the track threshold is forgotten",
+    )
+    action_min_valid_frames: int | None = Field(
+        None,
+        ge=1,
+        le=600,
+        description="frames of the action window the escortee must have been seen in before "
+        "the action head runs; null: half the window",
     )
 
 

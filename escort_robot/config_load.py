@@ -261,6 +261,20 @@ def cross_field_issues(cfg: Config, prov: Mapping[str, str], fallback: str) -> l
     if not e.unseen_grace_s < e.lost_timeout_s:
         bad("escort.unseen_grace_s", e.unseen_grace_s, "must be shorter than lost_timeout_s")
 
+    p = cfg.perception
+    if p.track_min_history > p.track_history_frames:
+        bad(
+            "perception.track_min_history",
+            p.track_min_history,
+            f"must be at most perception.track_history_frames ({p.track_history_frames})",
+        )
+    if p.action_min_valid_frames is not None and p.action_min_valid_frames > p.window_frames:
+        bad(
+            "perception.action_min_valid_frames",
+            p.action_min_valid_frames,
+            f"must be at most perception.window_frames ({p.window_frames})",
+        )
+
     for name, limits in (("venue.limits", cfg.venue.limits), ("robot.limits", cfg.robot.limits)):
         _limit_rules(name, limits, bad)
     eff = cfg.effective_limits()

@@ -175,9 +175,9 @@ def compare_backends(
 
     rows: dict[str, dict[str, Any]] = {}
     for backend in backends:
-        perception = EscortPerception.load(
-            model_dir, PipelineConfig(backend=backend, threads=threads)
-        )
+        # fp32 for the torch row: the deltas are against the unquantised network.
+        settings = PipelineConfig(backend=backend, precision="fp32", threads=threads)
+        perception = EscortPerception.load(model_dir, settings)
         row = evaluate(perception, data_root, config)["table"].get("escorte", {})
         rows[backend] = {k: row.get(k) for k in (*HEADLINE, "t_r_s", "t_a_s")}
     base = rows[backends[0]]

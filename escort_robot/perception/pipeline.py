@@ -56,6 +56,7 @@ import cv2
 import numpy as np
 import torch
 
+from escort_robot.config import PerceptionConfig
 from escort_robot.perception.action_head import ActionStream
 from escort_robot.perception.box_features import (
     PersonFeatureSpec,
@@ -74,42 +75,53 @@ from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.yolos import YolosOutput, normalise_pixels
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
+# The configuration's defaults are the pipeline's: written once, in escort_robot.config.
+_SECTION = PerceptionConfig()
+_SECTION_KEYS = tuple(PerceptionConfig.model_fields)
+
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    reid_threshold: float | None = None  # L2; None: the model's calibrated one (paper: 1.5)
+    """The perception section as the pipeline reads it. Every default is the typed
+    configuration's (:class:`escort_robot.config.PerceptionConfig`, which documents each
+    value with its unit and range; ``config/defaults.yaml`` repeats them and a test keeps
+    the two equal): written once, there."""
+
+    reid_threshold: float | None = _SECTION.reid_threshold  # L2; None: the model's (paper 1.5)
     # Heat (or token probability) from which a box is a person; None: the model's own
     # (its dense head's person_score, DEFAULT_PERSON_SCORE for detection tokens).
-    min_person_score: float | None = None
-    max_people: int = 20
-    use_motion_gate: bool = True  # use the tracker's predicted box when it is given
-    gallery_size: int = 8  # recent confident embeddings kept beside the reference
-    motion_weight: float = 0.5  # cost (L2 units) of one body height of centre offset
-    motion_gate: float = 1.5  # offset (body heights) beyond which a person is not the subject
+    min_person_score: float | None = _SECTION.min_person_score
+    max_people: int = _SECTION.max_people
+    use_motion_gate: bool = _SECTION.use_motion_gate  # use the tracker's predicted box if given
+    gallery_size: int = _SECTION.gallery_size  # recent confident embeddings beside the reference
+    motion_weight: float = _SECTION.motion_weight  # cost (L2) of one body height of offset
+    motion_gate: float = _SECTION.motion_gate  # offset (body heights): not the subject beyond
     # A box this many times shorter or taller than the predicted one is not the subject:
     # a part of the escortee's body (a torso boxed alone when they are too close to be
     # boxed whole), or someone at another range.
-    height_gate: float = 1.8
-    confident_fraction: float = 0.6  # gallery update: a_i under this fraction of threshold
-    confident_margin: float = 0.3  # ... and everyone else at least this much farther
-    confident_motion: float = 0.5  # ... and within this many body heights of the prediction
-    gallery_anchor_factor: float = 1.5  # ... and within this many thresholds of the reference
-    gallery_every_frames: int = 10  # at most one gallery addition per this many frames
+    height_gate: float = _SECTION.height_gate
+    confident_fraction: float = _SECTION.confident_fraction  # gallery: a_i under this x threshold
+    confident_margin: float = _SECTION.confident_margin  # ... everyone else this much farther
+    confident_motion: float = _SECTION.confident_motion  # ... within this many body heights
+    gallery_anchor_factor: float = _SECTION.gallery_anchor_factor  # ... of the reference
+    gallery_every_frames: int = _SECTION.gallery_every_frames  # one addition per this many
     # A candidate must also be under track_factor times the median a_i of the subject's
     # last track_history_frames matches (never under track_floor times the threshold):
     # someone crossing right in front of the escortee fits the prediction but not how
     # closely the escortee has been matching. Forgotten after track_memory_frames frames
     # without a match; 0: off.
-    track_factor: float = 3.0
-    track_floor: float = 0.5
-    track_history_frames: int = 30
-    track_min_history: int = 10
-    track_memory_frames: int = 30
-    action_min_valid_frames: int | None = None  # None: half the window (ActionStream)
-    window_frames: int | None = None  # expected action window w; None: the model's
-    backend: str = "torch"  # auto | torch | onnx | onnx-int8 (perception.engine)
-    precision: str = "fp32"  # torch backend: auto | fp32 | bf16 (autocast)
-    threads: int | None = None  # torch / ORT / OpenCV threads; None: leave as is
+    track_factor: float = _SECTION.track_reid_factor
+    track_floor: float = _SECTION.track_floor
+    track_history_frames: int = _SECTION.track_history_frames
+    track_min_history: int = _SECTION.track_min_history
+    track_memory_frames: int = _SECTION.track_memory_frames
+    action_min_valid_frames: int | None = _SECTION.action_min_valid_frames  # None: half of w
+    # The expected action window w, checked against the model's; None: the model's,
+    # unchecked (the configuration's perception.window_frames is what a robot checks).
+    window_frames: int | None = None
+    backend: str = _SECTION.backend  # auto | torch | onnx | onnx-int8 (perception.engine)
+    precision: str = _SECTION.precision  # torch backend: auto | fp32 | bf16 (autocast)
+    threads: int | None = _SECTION.threads  # torch / ORT / OpenCV threads; None: leave as is
 
     def __post_init__(self) -> None:
         if self.reid_threshold is not None and not (
@@ -145,18 +157,9 @@ class PipelineConfig:
     @classmethod
     def from_config(cls, perception: Any, **overrides: Any) -> PipelineConfig:
         """From the typed configuration's ``perception`` section (config.PerceptionConfig)."""
-        values = {
-            "reid_threshold": perception.reid_threshold,
-            "gallery_size": perception.gallery_size,
-            "use_motion_gate": perception.use_motion_gate,
-            "window_frames": perception.window_frames,
-            "min_person_score": perception.min_person_score,
-            "backend": perception.backend,
-            "precision": perception.precision,
-            "threads": perception.threads,
-            "max_people": perception.max_people,
-            "track_factor": perception.track_reid_factor,
-        }
+        # Same names but one: the section's track_reid_factor is track_factor here.
+        renamed = {"track_reid_factor": "track_factor"}
+        values = {renamed.get(name, name): getattr(perception, name) for name in _SECTION_KEYS}
         return cls(**{**values, **overrides})
 
 

@@ -101,7 +101,10 @@ def test_pipeline_on_onnx_matches_torch_and_int8_stays_close(
     image = np.random.default_rng(0).integers(0, 256, size=(192, 256, 3), dtype=np.uint8)
     results = {}
     for backend in ("torch", "onnx", "onnx-int8"):
-        config = PipelineConfig(backend=backend, min_person_score=0.0, max_people=3, threads=1)
+        # fp32: parity with the fp32 graphs on any CPU ("auto" is bf16 where it is native).
+        config = PipelineConfig(
+            backend=backend, precision="fp32", min_person_score=0.0, max_people=3, threads=1
+        )
         perception = EscortPerception.load(folder, config)
         assert perception.enrol(image)
         observations = [perception.process(image, i / 30, i) for i in range(8)]
