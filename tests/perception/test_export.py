@@ -14,12 +14,17 @@ from escort_robot.cli import UsageError
 from escort_robot.commands import export as export_command
 from escort_robot.perception.box_features import PersonFeatureSpec
 from escort_robot.perception.export import (
-    export_model_dir,
     random_parts,
     read_model_dir,
     write_model_dir,
 )
-from escort_robot.perception.onnx_backend import PARITY_ATOL, FrameGraph, OnnxFrameNet, export_onnx
+from escort_robot.perception.onnx_backend import (
+    PARITY_ATOL,
+    FrameGraph,
+    OnnxFrameNet,
+    export_model_dir,
+    export_onnx,
+)
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos import normalise_pixels
 from escort_robot.perception.yolos_spec import YolosSpec
@@ -96,7 +101,10 @@ def test_pipeline_on_onnx_matches_torch_and_int8_stays_close(
     image = np.random.default_rng(0).integers(0, 256, size=(192, 256, 3), dtype=np.uint8)
     results = {}
     for backend in ("torch", "onnx", "onnx-int8"):
-        config = PipelineConfig(backend=backend, min_person_score=0.0, max_people=3, threads=1)
+        # fp32: parity with the fp32 graphs on any CPU ("auto" is bf16 where it is native).
+        config = PipelineConfig(
+            backend=backend, precision="fp32", min_person_score=0.0, max_people=3, threads=1
+        )
         perception = EscortPerception.load(folder, config)
         assert perception.enrol(image)
         observations = [perception.process(image, i / 30, i) for i in range(8)]
