@@ -64,6 +64,7 @@ class CenterNetPersonDetector:
         min_score: float = 0.4,
         threads: int | None = None,
         nms_iou: float = 0.5,
+        letterbox: bool = True,
     ) -> None:
         if not 0.0 <= min_score <= 1.0 or not 0.0 < nms_iou <= 1.0:
             raise ValueError(
@@ -72,6 +73,7 @@ class CenterNetPersonDetector:
         self.path = path
         self.min_score = min_score
         self.nms_iou = nms_iou
+        self.letterbox = letterbox  # False: stretch to 512x512 as the Human library does
         self.session = _session(path, threads)
         inputs = {i.name: i for i in self.session.get_inputs()}
         outputs = {o.name for o in self.session.get_outputs()}
@@ -87,8 +89,11 @@ class CenterNetPersonDetector:
 
         h, w = image_bgr.shape[:2]
         side = CENTERNET_SIZE_PX
-        scale = side / max(h, w)
-        nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
+        if self.letterbox:
+            sx = sy = side / max(h, w)
+        else:
+            sx, sy = side / w, side / h
+        nw, nh = max(1, round(w * sx)), max(1, round(h * sy))
         dx, dy = (side - nw) // 2, (side - nh) // 2
         canvas = np.zeros((1, side, side, 3), dtype=np.float32)
         resized = cv2.resize(image_bgr, (nw, nh), interpolation=cv2.INTER_LINEAR)
@@ -101,7 +106,9 @@ class CenterNetPersonDetector:
             return torch.zeros((0, 4)), torch.zeros((0,))
         # Letterbox undone: input pixels -> frame pixels (NMS there: IoU in fractions of
         # a non-square frame would not be the IoU of the people) -> fractions.
-        frame_px = (det[:, :4] - np.array([dx, dy, dx, dy], np.float32)) / scale
+        frame_px = (det[:, :4] - np.array([dx, dy, dx, dy], np.float32)) / np.array(
+            [sx, sy, sx, sy], np.float32
+        )
         scores = det[:, 4]
         kept = _nms(frame_px, scores, self.min_score, self.nms_iou)
         xyxy = np.clip(frame_px / np.array([w, h, w, h], np.float32), 0.0, 1.0)
