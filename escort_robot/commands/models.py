@@ -19,7 +19,7 @@ from escort_robot.cli import UsageError
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("models", help="fetch / verify the pretrained real-image detector")
+    p = sub.add_parser("models", help="fetch / verify the pretrained real-image detectors")
     msub = p.add_subparsers(dest="models_command", metavar="ACTION")
     msub.required = True
     lp = msub.add_parser("list", help="the catalogue and what is fetched")

@@ -90,7 +90,10 @@ CATALOGUE: dict[str, Upstream] = {
                 "1b635a15009071f506f9f2b3519b31c072c534888989f30d269ffd44734ef7ef",
             ),
         ),
-        licence="MIT (package.json and LICENSE: 'Copyright (c) 2021 Vladimir Mandic')",
+        licence=(
+            "MIT at package level (LICENSE: 'Copyright (c) 2021 Vladimir Mandic'); "
+            "no licence stated at the network's source"
+        ),
         licence_note=(
             "The package's MIT covers the package; its README sends model credits to the "
             "Human library's wiki, and Human's README says its models come 'under license "

@@ -271,6 +271,14 @@ def test_reader_undoes_the_letterbox_and_keeps_persons_best_first(tmp_path: Path
     assert boxes.dtype == torch.float32 and boxes.shape == (2, 4)
 
 
+def test_reader_stretch_mode_maps_each_axis_by_its_own_scale(tmp_path: Path) -> None:
+    """letterbox=False stretches the frame to 512x512 (the Human library's way): x at
+    0.5, y at 1.0 for a 1024x512 frame."""
+    path = fake_centernet_graph(tmp_path / "m.onnx", [[*PERSON, 0.9, 0.0]])
+    boxes, _ = CenterNetPersonDetector(path, letterbox=False)(FRAME)
+    np.testing.assert_allclose(boxes[0].numpy(), [0.25, 0.375, 0.5, 0.625], atol=1e-6)
+
+
 def test_reader_on_an_empty_answer_and_boxes_past_the_frame(tmp_path: Path) -> None:
     empty = fake_centernet_graph(tmp_path / "e.onnx", [[0, 0, 1, 1, 0.1, 0.0]])
     boxes, scores = CenterNetPersonDetector(empty)(FRAME)
