@@ -217,8 +217,8 @@ def run_merge(args: argparse.Namespace) -> int:
 
 def load_teachers(names: list[str] | None, min_score: float, threads: int | None) -> dict:
     """Teacher name -> detector; every fetched one when ``names`` is None."""
-    from escort_robot.perception.real_detector import OnnxPersonDetector, RealDetectorSpec
     from escort_robot.perception.supply import CATALOGUE, SupplyError, is_fetched
+    from escort_robot.perception.teachers import detector_for
 
     if names is None:
         names = [n for n in sorted(CATALOGUE) if is_fetched(n)]
@@ -230,9 +230,7 @@ def load_teachers(names: list[str] | None, min_score: float, threads: int | None
     teachers = {}
     for name in names:
         try:
-            teachers[name] = OnnxPersonDetector.fetched(
-                RealDetectorSpec(name=name, min_score=min_score), threads=threads
-            )
+            teachers[name] = detector_for(name, min_score=min_score, threads=threads)
         except (SupplyError, ValueError) as exc:
             raise UsageError(f"--teacher {name}: {exc}") from None
     return teachers
