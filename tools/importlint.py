@@ -20,6 +20,9 @@ from typecheck import ROOT, build_tree
 def main() -> int:
     tree = build_tree()
     lint = Path(sys.executable).with_name("lint-imports")
+    if not lint.exists():
+        print(f"{lint}: not installed; pip install -e '.[dev]' (import-linter)", file=sys.stderr)
+        return 2
     cmd = [str(lint), str(ROOT / "pyproject.toml"), "--no-cache"]
     path = os.pathsep.join(p for p in (str(tree), os.environ.get("PYTHONPATH", "")) if p)
     env = dict(os.environ, PYTHONPATH=path)
