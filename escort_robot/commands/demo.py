@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         video=not args.no_video,
         record=args.out / "recording.mcap",
         live=True,
+        record_overwrite=True,  # the demo's folder is its own output, rewritten each run
     )
     took = time.perf_counter() - started
     print(
@@ -61,4 +62,8 @@ def run(args: argparse.Namespace) -> int:
             "on them"
         )
     ok = summary["outcome"] in ("arrived", "terminated") and not summary.get("faults")
+    if ok and summary.get("recording_stopped"):
+        from escort_robot.recording.target import EXIT_RECORDING_STOPPED
+
+        return EXIT_RECORDING_STOPPED
     return 0 if ok else 1

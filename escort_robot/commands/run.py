@@ -34,13 +34,15 @@ EXIT_FAULT = 1  # a fault during the run; the robot was braked to zero
 EXIT_USAGE = 2  # bad input: arguments, configuration, spec, recording path, frame size
 EXIT_MODEL = 3  # the perception model failed to load
 EXIT_DEVICE = 4  # the camera or the base could not be opened
+EXIT_RECORDING = 5  # as 0, but --record stopped early (disk full, a write error)
 
 EPILOG = """exit codes:
   0  stopped as asked (SIGINT/SIGTERM, --max-frames, end of a file or folder), no fault
   1  a fault during the run (camera, perception, base): the robot was braked to zero
   2  bad input: arguments, configuration, device spec, recording path, frame size
   3  the perception model failed to load
-  4  the camera or the base could not be opened"""
+  4  the camera or the base could not be opened
+  5  the run ended without a fault, but its --record stopped early (disk full)"""
 
 _CAMERA_SCHEMES = ("v4l2", "file", "rtsp", "rtsps", "http", "https", "gstreamer")
 
@@ -139,8 +141,15 @@ def run(args: argparse.Namespace) -> int:
         try:
             args.record.parent.mkdir(parents=True, exist_ok=True)
             recorder = Recorder(args.record, cfg.recording, run_info=_run_info(args))
-        except (RecordingError, OSError) as exc:
-            raise UsageError(str(exc)) from None
+        except OSError as exc:
+            raise UsageError(
+                f"--record {args.record}: cannot create its folder: {exc.strerror or exc}"
+            ) from None
+        except RecordingError as exc:  # exists, a FIFO or device, unwritable folder
+            raise UsageError(f"--record {exc}") from None
+        if recorder.stopped:  # not even the header could be written (a full disk)
+            recorder.close()
+            raise UsageError(f"--record {args.record}: cannot write: {recorder.error}")
 
     prompter = open_prompter(args.prompter)
     stack = ControlStack(cfg, driver, clock, heading, prompter)
@@ -184,7 +193,13 @@ def run(args: argparse.Namespace) -> int:
         if server is not None:
             server.stop()
         prompter.close()
-    return EXIT_FAULT if result.faulted else EXIT_OK
+    code = EXIT_FAULT if result.faulted else EXIT_OK
+    if recorder is not None:  # the recording's line closes the run's summary
+        if recorder.stopped:
+            log.error("--record %s", recorder.outcome())
+            return code or EXIT_RECORDING
+        log.info("%s", recorder.outcome())
+    return code
 
 
 def _operator_view() -> Any:

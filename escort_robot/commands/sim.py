@@ -123,6 +123,10 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.check and not summary["expectations_met"]:
         return 1
+    if summary.get("recording_stopped"):
+        from escort_robot.recording.target import EXIT_RECORDING_STOPPED
+
+        return EXIT_RECORDING_STOPPED
     return 0
 
 
@@ -272,8 +276,12 @@ def execute(
     video: bool = False,
     record: Path | None = None,
     live: bool = False,
+    record_overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Run ``scenario`` and write its outputs; shared by `sim` and `demo`."""
+    """Run ``scenario`` and write its outputs; shared by `sim` and `demo`.
+
+    ``record_overwrite``: the demo rewrites its own output folder, recording included;
+    ``sim --record`` never replaces a file."""
     from escort_robot.sim.closed_loop import run_scenario
     from escort_robot.sim.sim_report import sim_summary, write_outputs
 
@@ -303,12 +311,16 @@ def execute(
 
         kwargs["on_frame"] = on_frame
     if record is not None:
-        from escort_robot.recording.writer import Recorder, RecordingError
+        from escort_robot.recording import Recorder, RecordingError
 
         try:
-            recorder = Recorder(record, run_info={"command": "sim", "scenario": scenario.name})
+            recorder = Recorder(
+                record,
+                run_info={"command": "sim", "scenario": scenario.name},
+                overwrite=record_overwrite,
+            )
         except RecordingError as exc:
-            raise UsageError(str(exc)) from None
+            raise UsageError(f"--record {exc}") from None
         kwargs["recorder"] = recorder
     if live:
         kwargs["listeners"] = [_live_printer]
@@ -323,6 +335,9 @@ def execute(
             recorder.close()
     summary = write_outputs(result, out) if out else sim_summary(result)
     print_summary(summary, path, transitions=not live)
+    if recorder is not None:
+        print(f"--record {recorder.outcome()}" if recorder.stopped else recorder.outcome())
+        summary["recording_stopped"] = recorder.stopped
     return summary
 
 

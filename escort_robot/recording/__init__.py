@@ -1,6 +1,7 @@
 """Recordings: every tick of a run in MCAP, replayed against a new configuration.
 
 - :mod:`.schema`: channel names and schemas; :mod:`.codec`: dataclass <-> JSON.
+- :mod:`.target`: the file a recording goes to (never over an existing one).
 - :mod:`.writer`: :class:`Recorder`, flushed at least every ``flush_interval_s``.
 - :mod:`.reader`: :func:`read_recording`, also of a file cut short by a crash.
 - :mod:`.replay`: :func:`replay`, decisions of a new configuration vs the recorded.
@@ -13,10 +14,12 @@ from .reader import Frame, Recording, RecordingReadError, read_recording
 from .replay import Difference, ReplayReport, replay
 from .report import Timeline, plot_timeline, summarize, write_report
 from .schema import CHANNELS, from_json, to_json
-from .writer import Recorder, RecordingError
+from .target import EXIT_RECORDING_STOPPED, RecordingError, open_target
+from .writer import Recorder
 
 __all__ = [
     "CHANNELS",
+    "EXIT_RECORDING_STOPPED",
     "Difference",
     "Frame",
     "Recorder",
@@ -26,6 +29,7 @@ __all__ = [
     "ReplayReport",
     "Timeline",
     "from_json",
+    "open_target",
     "plot_timeline",
     "read_recording",
     "replay",

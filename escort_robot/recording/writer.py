@@ -47,20 +47,19 @@ from escort_robot.recording.schema import (
     TickInfo,
     dumps,
 )
+from escort_robot.recording.target import RecordingError, open_target
 from escort_robot.types import Fault
 
 if TYPE_CHECKING:
     from escort_robot.runtime.control_stack import ControlStack, TickRecord
+
+__all__ = ["Recorder", "RecorderStats", "RecordingError", "stamp_ns"]
 
 log = logging.getLogger("escort_robot.recording")
 
 _U32 = 0xFFFFFFFF
 # The mcap Writer never ends a chunk by itself: the recorder does, on tick boundaries.
 _NEVER = sys.maxsize
-
-
-class RecordingError(Exception):
-    """The recording file cannot be created (bad folder, permissions)."""
 
 
 def stamp_ns(stamp_s: float) -> int:
@@ -79,6 +78,7 @@ def _compression() -> CompressionType:
 @dataclass
 class RecorderStats:
     ticks: int = 0
+    ticks_offered: int = 0  # record_tick calls, also those after the recording stopped
     frames: int = 0
     frames_skipped: int = 0  # decimated by recording.frame_every_n
     messages: int = 0
@@ -113,6 +113,7 @@ class Recorder:
         fsync: bool = True,
         max_pending: int = 4096,
         run_info: dict[str, str] | None = None,
+        overwrite: bool = False,
     ) -> None:
         self.path = Path(path)
         self.settings = settings or RecordingConfig()
@@ -131,12 +132,8 @@ class Recorder:
         self._warned_encode: set[str] = set()
         self._stack: ControlStack | None = None
         if stream is None:
-            try:
-                stream = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-            except OSError as exc:
-                raise RecordingError(
-                    f"cannot create recording {self.path}: {exc.strerror or exc}"
-                ) from None
+            # Refuses an existing file (unless ``overwrite``), a FIFO, a device: see target.
+            stream = open_target(self.path, overwrite=overwrite)
         self._file: BinaryIO = stream
         self._writer = Writer(stream, chunk_size=_NEVER, compression=_compression())
         self._channel_ids: dict[str, int] = {}
@@ -171,6 +168,7 @@ class Recorder:
         self.record_tick(record, reference_captured=ref)
 
     def record_tick(self, record: TickRecord, reference_captured: bool | None = None) -> None:
+        self.stats.ticks_offered += 1
         self._submit(("tick", (record, reference_captured)))
 
     def record_frame(self, image_bgr: np.ndarray, stamp_s: float) -> bool:
@@ -223,15 +221,28 @@ class Recorder:
                     continue
             self._thread.join()
         with self._lock:
-            if not self._stopped:
-                self._guard(self._writer.finish)
-                self._guard(self._sync)
+            if not self._stopped and self._guard(self._writer.finish) and self._guard(self._sync):
+                self.stats.ticks_flushed = self._tick_index
             try:
                 self._file.close()
             except OSError as exc:
                 self._stop(exc)
         if self._stack is not None and self.on_tick in self._stack.listeners:
             self._stack.listeners.remove(self.on_tick)
+
+    def outcome(self) -> str:
+        """One line for a run's final summary: what was recorded, or why it stopped."""
+        st = self.stats
+        if not self._stopped:
+            dropped = f", {st.dropped} records dropped (disk too slow)" if st.dropped else ""
+            return (
+                f"recording {self.path}: {st.ticks} ticks, {st.frames} frames, "
+                f"{st.bytes_written} bytes{dropped}"
+            )
+        return (
+            f"recording {self.path} STOPPED early: {self.error}; {st.ticks_flushed} of "
+            f"{st.ticks_offered} ticks are on disk and readable"
+        )
 
     def __enter__(self) -> Self:
         return self

@@ -88,21 +88,22 @@ def test_full_disk_stops_recording_not_the_loop(
     assert [t.stamp_s for t in back.ticks] == [k * 0.02 for k in range(len(back.ticks))]
 
 
-def test_a_device_that_is_always_full(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    if not Path("/dev/full").exists():
-        pytest.skip("no /dev/full on this system")
+def test_a_disk_that_is_always_full(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # (/dev/full itself is refused as a target: a device is not a recording.)
     caplog.set_level(logging.ERROR, logger="escort_robot.recording")
-    rec = Recorder("/dev/full", background=False)  # the header's write already fails
+    path = tmp_path / "full.mcap"
+    rec = Recorder(path, stream=QuotaFile(path, quota_bytes=0), background=False)
+    assert rec.stopped  # the header's write already failed
     for k in range(10):
         rec.record_tick(_tick(k))
     rec.record_event("note", "still running", 0.2)
     rec.close()
     assert rec.stopped
-    assert _stopped_lines(caplog) == ["recording stopped: /dev/full: No space left on device"]
+    assert _stopped_lines(caplog) == [f"recording stopped: {path}: No space left on device"]
 
 
 def test_a_folder_that_does_not_exist_is_an_error_at_start(tmp_path: Path) -> None:
     from escort_robot.recording import RecordingError
 
-    with pytest.raises(RecordingError, match=r"cannot create recording .*no_such_dir"):
+    with pytest.raises(RecordingError, match=r"no_such_dir/x\.mcap: cannot create: No such file"):
         Recorder(tmp_path / "no_such_dir" / "x.mcap")
