@@ -4,8 +4,8 @@ Endpoints (docs/operator.md has the full reference):
 
 - ``GET /`` the console page (plain HTML + JS under ``static/``, no build step);
 - ``GET /api/state`` mode, reason, gap, speed, action probabilities, alert, event log,
-  counters (open: read-only);
-- ``GET /api/frame.jpg`` the newest annotated camera frame (open: read-only);
+  counters (read-only: open on loopback, the token off loopback);
+- ``GET /api/frame.jpg`` the newest annotated camera frame (as ``/api/state``);
 - ``POST /api/start | /api/cancel | /api/acknowledge | /api/reset`` queue an
   :class:`~escort_robot.types.OperatorCommand` for the next control tick. Each needs
   the configured token (``Authorization: Bearer <token>`` or ``X-Escort-Token``),
@@ -15,11 +15,13 @@ Endpoints (docs/operator.md has the full reference):
 
 Why it is safe enough to leave running on a robot: it binds to ``operator.host``
 (loopback unless configured, and the config loader refuses any other address without a
-token); a token is only ever read from a header, never a cookie or the URL, so another
-web site cannot make a browser send it (no CORS headers are served, so a cross-origin
-page cannot read the answers either); while bound to loopback, requests naming any
-other host are refused, which defeats DNS rebinding; control bodies over a few kB are
-refused before anything else is looked at.
+token); bound off loopback, every endpoint but the page and its static files needs the
+token, so the camera's view of escortees and bystanders is not open to the LAN; a
+token is only ever read from a header, never a cookie or the URL, so another web site
+cannot make a browser send it (no CORS headers are served, so a cross-origin page cannot
+read the answers either); requests naming a host this server is not (see
+:func:`host_allowed`) are refused, which defeats DNS rebinding; bodies over a few kB
+are refused before anything else is looked at, chunked ones too; OPTIONS is not served.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from flask import Flask, Response, jsonify, request
+from flask import Flask, Response, jsonify, request, send_from_directory
 from werkzeug.exceptions import HTTPException
 from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
 
@@ -66,6 +68,35 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def own_host_names() -> frozenset[str]:
+    """This machine's names, as a browser on the LAN may call it (``robot``, ``robot.local``,
+    the FQDN), lower case."""
+    names = {socket.gethostname(), socket.getfqdn()}
+    names |= {f"{n.split('.')[0]}.local" for n in list(names) if n}
+    return frozenset(n.lower().rstrip(".") for n in names if n)
+
+
+def host_allowed(host_header: str, bound_host: str, extra_names: frozenset[str]) -> bool:
+    """May a request naming ``host_header`` be served by a server bound to ``bound_host``?
+
+    DNS rebinding needs a *name* of the attacker's that resolves to the robot, so:
+    bound to loopback, only loopback names and addresses; bound elsewhere, also any IP
+    address literal (a browser sends the address it connected to), the bound name, and
+    this machine's own names (``extra_names``).
+    """
+    name = _host_name(host_header).strip("[]").lower().rstrip(".")
+    if is_loopback(name):
+        return True
+    if is_loopback(bound_host):
+        return False
+    try:
+        ipaddress.ip_address(name)
+        return True
+    except ValueError:
+        pass
+    return name in extra_names or name == bound_host.lower().rstrip(".")
 
 
 def tokens_equal(presented: str, expected: str) -> bool:
@@ -146,12 +177,16 @@ class OperatorServer:
         frame_source: Callable[[], bytes | None] | None = None,
         on_start: Callable[[], None] | None = None,
         max_body_bytes: int = MAX_BODY_BYTES,
+        host_names: frozenset[str] | None = None,
     ) -> None:
         self.stack = stack
         self.cfg = cfg
         self.frame_source = frame_source
         self.on_start = on_start
         self.max_body_bytes = max_body_bytes
+        # Names the page may be reached by off loopback (default: this machine's own).
+        self.host_names = own_host_names() if host_names is None else host_names
+        self.loopback_only = is_loopback(cfg.host)
         self.events = EventLog()
         self.app = self._build_app()
         self._server: BaseWSGIServer | None = None
@@ -226,15 +261,28 @@ class OperatorServer:
     # ------------------------------------------------------------------ app
 
     def _build_app(self) -> Flask:
-        app = Flask("escort_robot.operator", static_folder=str(STATIC_DIR))
+        # The static route is added by hand, as every route here, without Flask's
+        # automatic OPTIONS: nothing is meant for a cross-origin preflight (405).
+        app = Flask("escort_robot.operator", static_folder=None)
         app.config["MAX_CONTENT_LENGTH"] = self.max_body_bytes
         app.json.sort_keys = False  # type: ignore[attr-defined]
         app.before_request(self._check_host)
+        app.before_request(self._check_body)
+        app.before_request(self._check_read_token)
         app.after_request(_security_headers)
         app.register_error_handler(HTTPException, _http_error)
-        app.add_url_rule("/", "index", lambda: app.send_static_file("index.html"))
-        app.add_url_rule("/api/state", "state", self._state)
-        app.add_url_rule("/api/frame.jpg", "frame", self._frame)
+        no_options = {"provide_automatic_options": False}
+        app.add_url_rule(
+            "/", "index", lambda: send_from_directory(STATIC_DIR, "index.html"), **no_options
+        )
+        app.add_url_rule(
+            "/static/<path:filename>",
+            "static",
+            lambda filename: send_from_directory(STATIC_DIR, filename),
+            **no_options,
+        )
+        app.add_url_rule("/api/state", "state", self._state, **no_options)
+        app.add_url_rule("/api/frame.jpg", "frame", self._frame, **no_options)
         for name, command in CONTROL_ENDPOINTS.items():
             app.add_url_rule(
                 f"/api/{name}",
@@ -244,15 +292,36 @@ class OperatorServer:
                 provide_automatic_options=False,
             )
         # Lets the page check a token before any button is pressed; changes nothing.
-        app.add_url_rule("/api/auth", "auth", self._auth, methods=["POST"])
+        app.add_url_rule(
+            "/api/auth", "auth", self._auth, methods=["POST"], provide_automatic_options=False
+        )
         return app
 
     def _check_host(self) -> Any:
-        # DNS rebinding: a page from evil.example re-resolved to 127.0.0.1 would reach a
-        # loopback-bound server, but its requests still say Host: evil.example.
-        if is_loopback(self.cfg.host) and not is_loopback(_host_name(request.host)):
-            return _error(400, f"host {request.host!r} is not served here (loopback only)")
+        # DNS rebinding: a page from evil.example re-resolved to the robot's address
+        # reaches this server, but its requests still say Host: evil.example.
+        if not host_allowed(request.host, self.cfg.host, self.host_names):
+            where = "loopback only" if self.loopback_only else "use the robot's address or name"
+            return _error(400, f"host {request.host!r} is not served here ({where})")
         return None
+
+    def _check_body(self) -> Any:
+        """413 for a body over the limit, with or without Content-Length."""
+        if _body_bytes_over(self.max_body_bytes):
+            log.warning(
+                "refused %s %s from %s: body too large",
+                request.method,
+                request.path,
+                request.remote_addr,
+            )
+            return _error(413, f"request body over {self.max_body_bytes} bytes", Connection="close")
+        return None
+
+    def _check_read_token(self) -> Any:
+        """Off loopback, the state and the camera need the token as the controls do."""
+        if self.loopback_only or request.endpoint in _OPEN_ENDPOINTS:
+            return None
+        return self._refused(f"{request.method} {request.path}")
 
     def _state(self) -> Any:
         doc = state_json(self.stack, self.events, controls_enabled=bool(self.cfg.token))
@@ -301,12 +370,8 @@ class OperatorServer:
         return _error(status, message, **headers)
 
     def _refusal(self) -> tuple[int, str] | None:
-        """Why this control request must not reach the stack (None: it may)."""
-        length = request.content_length
-        if length is not None and length > self.max_body_bytes:
-            return 413, f"request body over {self.max_body_bytes} bytes"
-        # A chunked body has no length up front: reading it enforces MAX_CONTENT_LENGTH.
-        request.get_data(cache=False)
+        """Why this request must not reach the stack (None: it may); the body was
+        bounded already (:meth:`_check_body`)."""
         if not self.cfg.token:
             return 403, "control is disabled: no operator.token configured"
         presented = _presented_token()
@@ -315,6 +380,35 @@ class OperatorServer:
         if not tokens_equal(presented, self.cfg.token):
             return 403, "wrong operator token"
         return None
+
+
+# Reachable without the token from anywhere: the page and its script and style (they
+# hold nothing of the robot's; the page asks for the token before it shows anything).
+_OPEN_ENDPOINTS = frozenset({"index", "static"})
+
+
+def _body_bytes_over(limit: int) -> bool:
+    """True when the request's body is over ``limit`` bytes.
+
+    With a Content-Length that is the header; a chunked body has none, so up to
+    ``limit + 1`` bytes are read (and kept for the view: ``request.get_data()``). A
+    chunked body the server did not de-chunk cannot be bounded and counts as over.
+    """
+    length = request.content_length
+    if length is not None:
+        return length > limit
+    if "chunked" not in request.headers.get("Transfer-Encoding", "").lower():
+        return False
+    if not request.environ.get("wsgi.input_terminated"):
+        return True
+    stream = request.environ["wsgi.input"]
+    data = b""
+    while len(data) <= limit:
+        part = stream.read(limit + 1 - len(data))
+        if not part:
+            break
+        data += part
+    return len(data) > limit
 
 
 def _http_error(exc: HTTPException) -> Any:
@@ -327,7 +421,7 @@ def _security_headers(response: Response) -> Response:
     h["X-Frame-Options"] = "DENY"
     h["Referrer-Policy"] = "no-referrer"
     h["Content-Security-Policy"] = (
-        "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; "
+        "default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; "
         "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
     )
     if request.path.startswith("/api/"):

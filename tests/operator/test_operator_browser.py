@@ -36,11 +36,11 @@ SAMPLES_DIR = Path("/work/briefs/samples")
 # --------------------------------------------------------------- live controller
 
 
-def live_sim(token: str) -> LiveSim:
+def live_sim(token: str, host: str = "127.0.0.1") -> LiveSim:
     scenario, _ = load_scenario("follow_to_goal")
     return LiveSim(
         scenario,
-        overrides={"operator": {"port": 0, "token": token}},
+        overrides={"operator": {"port": 0, "token": token, "host": host}},
         render_wh=RENDER_WH,
         camera_fps=CAMERA_FPS,
     )
@@ -146,3 +146,34 @@ def test_operator_page_runs_a_start_cancel_cycle(tmp_path: Path, browser_page: A
     assert (Mode.ACQUIRING, Mode.ESCORTING) in went
     assert went[-1][1] is Mode.IDLE
     assert all(to is not Mode.FAULT for _, to in went)
+
+
+def test_off_loopback_the_page_shows_nothing_until_the_token(browser_page: Any) -> None:
+    page = browser_page
+    with live_sim(TOKEN, host="0.0.0.0") as sim:
+        page.call("Page.navigate", url=sim.server.url)
+
+        def wait(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
+            return _wait(pred, timeout_s, what, sim.errors)
+
+        def text(id_: str) -> str:
+            value: str = page.js(f"document.getElementById({json.dumps(id_)})?.textContent ?? ''")
+            return value
+
+        wait(lambda: page.js("document.readyState") == "complete", 10, "the page to load")
+        wait(lambda: "token to view" in text("link-text"), 10, "the page to ask for the token")
+        time.sleep(0.5)  # a few polls: still nothing of the robot on the page
+        assert page.js("document.getElementById('frame').naturalWidth") == 0
+        assert page.js("document.getElementById('mode').dataset.mode") == "unknown"
+        page.js(
+            f"document.getElementById('token-input').value = {json.dumps(TOKEN)};"
+            "document.getElementById('token-form').requestSubmit()"
+        )
+        wait(
+            lambda: page.js("document.getElementById('frame').naturalWidth") == RENDER_WH[0],
+            10,
+            "the camera frame once unlocked",
+        )
+        wait(lambda: page.js("document.getElementById('mode').dataset.mode") == "idle", 5, "idle")
+        assert page.js("document.getElementById('btn-start').disabled") is False
+    assert not sim.errors, sim.errors

@@ -1,7 +1,9 @@
 // Operator console: polls /api/state (~5 Hz), refreshes the camera frame as fast as it
 // loads (capped ~10 Hz), and sends the four control commands with the operator token.
 // Plain JS, no build step. The token lives in sessionStorage only (gone when the tab
-// closes) and is only ever sent in the Authorization header.
+// closes) and is only ever sent in the Authorization header. Served off loopback, the
+// state and the frame need the token too: the page then asks for it before it shows
+// anything, and fetches frames with the header (an <img src> cannot send one).
 "use strict";
 
 const STATE_PERIOD_MS = 200;
@@ -162,9 +164,32 @@ function renderEvents(s) {
     `${c.prompts} prompts · ${c.faults_logged} faults · ${c.observations_rejected}/${c.observations} observations rejected`;
 }
 
+function authHeaders() {
+  return token ? { Authorization: `Bearer ${token}` } : {};
+}
+
+function renderNeedsToken() {
+  // Off loopback without (the right) token: nothing of the robot is shown.
+  const link = $("link");
+  link.dataset.state = "stale";
+  $("link-text").textContent = "Enter the operator token to view the robot";
+  const form = $("token-form");
+  form.dataset.state = "locked";
+  $("token-label").textContent = "Token needed to view";
+  $("token-input").hidden = false;
+  $("token-button").textContent = "Unlock";
+  $("token-button").disabled = false;
+}
+
 async function pollState() {
   try {
-    const r = await fetch("/api/state", { cache: "no-store" });
+    const r = await fetch("/api/state", { cache: "no-store", headers: authHeaders() });
+    if (r.status === 401 || r.status === 403) {
+      if (token) lock(); // a token the server no longer takes
+      last = null;
+      renderNeedsToken();
+      return;
+    }
     if (!r.ok) throw new Error(`state: HTTP ${r.status}`);
     last = await r.json();
     renderLink(true, last);
@@ -183,16 +208,24 @@ async function pollState() {
 
 function startFrames() {
   const img = $("frame");
-  let n = 0;
-  const next = (delay) => setTimeout(() => { img.src = `/api/frame.jpg?n=${++n}`; }, delay);
-  img.addEventListener("load", () => {
-    document.body.dataset.frame = "live";
-    next(FRAME_PERIOD_MS);
-  });
-  img.addEventListener("error", () => {
-    document.body.dataset.frame = "missing";
-    next(5 * FRAME_PERIOD_MS);
-  });
+  let url = null; // the object URL on show, revoked when the next one replaces it
+  const next = (delay) => setTimeout(loadFrame, delay);
+  async function loadFrame() {
+    try {
+      const r = await fetch("/api/frame.jpg", { cache: "no-store", headers: authHeaders() });
+      if (!r.ok) throw new Error(`frame: HTTP ${r.status}`);
+      const blob = await r.blob();
+      const previous = url;
+      url = URL.createObjectURL(blob);
+      img.src = url;
+      if (previous) URL.revokeObjectURL(previous);
+      document.body.dataset.frame = "live";
+      next(FRAME_PERIOD_MS);
+    } catch (err) {
+      document.body.dataset.frame = "missing";
+      next(5 * FRAME_PERIOD_MS);
+    }
+  }
   next(0);
 }
 
