@@ -1,7 +1,10 @@
-"""`escort-robot replay FILE` and `escort-robot report FILE --out DIR`.
+"""`escort-robot replay FILE`, `escort-robot report FILE --out DIR` and
+`escort-robot recording recover FILE [--out F]`.
 
 replay exits 0 when every decision matches the recording, 1 when some differ, and 2
-for bad input (missing or unreadable file, invalid configuration).
+for bad input (missing or unreadable file, invalid configuration). replay and report
+print a line for each loss in a cut or damaged file. recover writes a complete MCAP
+file (summary, indexes, footer) from whatever of FILE is readable: exit 0, or 2.
 """
 
 from __future__ import annotations
@@ -46,6 +49,18 @@ def register(sub: Any) -> None:
     rep.add_argument("file", type=Path, help="an MCAP recording")
     rep.add_argument("--out", type=Path, required=True, help="folder for timeline.png, summary")
     rep.set_defaults(func=run_report)
+
+    group = sub.add_parser("recording", help="tools for recording files (recover)")
+    tools = group.add_subparsers(dest="recording_command", metavar="TOOL", required=True)
+    rec = tools.add_parser(
+        "recover",
+        help="rewrite a cut or damaged recording as a complete MCAP file every tool opens",
+    )
+    rec.add_argument("file", type=Path, help="the recording (cut by a crash, or damaged)")
+    rec.add_argument(
+        "--out", type=Path, help="the new file (default FILE.recovered.mcap; never overwritten)"
+    )
+    rec.set_defaults(func=run_recover)
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -116,6 +131,8 @@ def run_replay(args: argparse.Namespace) -> int:
         report = replay(rec, cfg)
     except RecordingReadError as exc:
         raise UsageError(str(exc)) from None
+    for line in rec.loss_lines():
+        print(f"note: {line}")
     for line in report.summary_lines(args.max_differences):
         print(line)
     if args.json_out is not None:
@@ -144,6 +161,20 @@ def run_report(args: argparse.Namespace) -> int:
         f"{len(summary['transitions'])} transitions, {len(summary['prompts'])} prompts, "
         f"{len(summary['faults'])} faults"
     )
-    if rec.truncated:
-        print(f"note: recording cut short ({rec.truncated})")
+    for line in rec.loss_lines():
+        print(f"note: {line}")
+    return 0
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    from escort_robot.recording.recover import RecoverError, recover
+
+    try:
+        report = recover(args.file, args.out)
+    except RecoverError as exc:
+        raise UsageError(f"recording recover: {exc}") from None
+    except OSError as exc:  # the target's disk filled up, say
+        raise UsageError(f"recording recover: cannot write: {exc.strerror or exc}") from None
+    for line in report.lines():
+        print(line)
     return 0

@@ -1,25 +1,26 @@
-"""Read a recording back into typed records, also one cut short by a crash.
+"""Read a recording back into typed records, also one cut short or damaged.
 
-The file is read front to back with mcap's stream reader, which needs neither the
-summary nor the footer; chunks are CRC-checked, and the first record that cannot be
-read (a chunk cut by SIGKILL or a full disk) ends the data: everything before it is
-returned and :attr:`Recording.truncated` says why the rest was not.
+The file is walked front to back by :mod:`.scan`, which needs neither the summary nor
+the footer and CRC-checks every chunk. Damage in the middle (bytes that do not read)
+is skipped to the next good chunk and listed in :attr:`Recording.damage`, with the
+ticks it cost in :attr:`Recording.ticks_missing`; an unreadable tail (a chunk cut by
+SIGKILL or a full disk) ends the data, and :attr:`Recording.truncated` says why.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import InvalidMagic
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Header, Message, Metadata
 
 from escort_robot.config import Config
 from escort_robot.recording.frames import Frame
+from escort_robot.recording.scan import Damage, NotMcapError, Walk
 from escort_robot.recording.schema import (
     TOPIC_TO_CHANNEL,
     Event,
@@ -27,6 +28,7 @@ from escort_robot.recording.schema import (
     TickInfo,
     from_json,
 )
+from escort_robot.recording.writer import LIBRARY_PREFIX, default_channel_ids
 from escort_robot.runtime.control_stack import TickRecord
 from escort_robot.types import (
     Command,
@@ -69,6 +71,31 @@ class Recording:
     message_counts: dict[str, int] = field(default_factory=dict)
     truncated: str | None = None  # why reading stopped early; None: the file is complete
     config_error: str | None = None  # the recorded config did not validate
+    damage: list[Damage] = field(default_factory=list)  # skipped mid-file, then resumed
+    unknown_channel_messages: int = 0  # messages whose channel record was lost
+
+    @property
+    def skipped_bytes(self) -> int:
+        return sum(d.skipped_bytes for d in self.damage)
+
+    @property
+    def ticks_missing(self) -> int:
+        """Ticks absent between the first and the last read (their numbers skip)."""
+        ticks = [i.tick for i in self.tick_infos]
+        return sum(max(b - a - 1, 0) for a, b in itertools.pairwise(ticks))
+
+    def loss_lines(self) -> list[str]:
+        """One line per loss, for a command to print (empty: nothing lost)."""
+        lines = [f"damaged: {d.describe()}" for d in self.damage]
+        if self.ticks_missing:
+            lines.append(f"damaged: {self.ticks_missing} ticks missing between those read")
+        if self.truncated:
+            lines.append(f"cut short: {self.truncated}")
+        if self.unknown_channel_messages:
+            lines.append(
+                f"damaged: {self.unknown_channel_messages} messages of unknown channels skipped"
+            )
+        return lines
 
     @property
     def duration_s(self) -> float:
@@ -88,42 +115,52 @@ class _Scan:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.truncated: str | None = None
+        self.damage: list[Damage] = []
         self.metadata: dict[str, dict[str, str]] = {}
+        self.unknown_channel_messages = 0
 
     def messages(self) -> Iterator[tuple[str, Message]]:
         try:
-            f = open(self.path, "rb")  # noqa: SIM115 - closed below
-        except OSError as exc:
-            raise RecordingReadError(f"{self.path}: {exc.strerror or exc}") from None
-        with f:
             if self.path.stat().st_size == 0:
                 raise RecordingReadError(f"{self.path}: empty file")
-            channels: dict[int, Channel] = {}
-            records = StreamReader(f, validate_crcs=True).records
-            first = True
+        except OSError as exc:
+            raise RecordingReadError(f"{self.path}: {exc.strerror or exc}") from None
+        walk = Walk(self.path)
+        channels: dict[int, Channel] = {}
+        ours = False  # written by a Recorder (the header's library)
+        records = walk.records()
+        try:
             while True:
                 try:
                     record = next(records)
                 except StopIteration:
-                    return
-                except InvalidMagic:
+                    break
+                except NotMcapError:
                     raise RecordingReadError(f"{self.path}: not an MCAP file") from None
-                except Exception as exc:  # a cut or corrupt tail: keep what came before
-                    if first:
-                        raise RecordingReadError(
-                            f"{self.path}: not a readable MCAP file ({_why(exc)})"
-                        ) from None
-                    self.truncated = f"unreadable after {f.tell()} bytes: {_why(exc)}"
-                    return
-                first = False
-                if isinstance(record, Channel):
+                except OSError as exc:
+                    raise RecordingReadError(f"{self.path}: {exc.strerror or exc}") from None
+                if isinstance(record, Header):
+                    ours = record.library.startswith(LIBRARY_PREFIX)
+                elif isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Metadata):
                     self.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Message):
                     ch = channels.get(record.channel_id)
-                    topic = ch.topic if ch is not None else f"<channel {record.channel_id}>"
-                    yield TOPIC_TO_CHANNEL.get(topic, topic), record
+                    if ch is not None:
+                        yield TOPIC_TO_CHANNEL.get(ch.topic, ch.topic), record
+                    elif ours and record.channel_id in default_channel_ids():
+                        # The chunk declaring the channels was damaged: a recorder
+                        # always numbers them the same way.
+                        yield default_channel_ids()[record.channel_id], record
+                    else:
+                        self.unknown_channel_messages += 1
+        finally:
+            self.damage = walk.skipped
+            cut = walk.cut
+            self.truncated = None if cut is None else cut.describe()
+        if cut is not None and cut.offset == len(b"\x89MCAP0\r\n") and not walk.skipped:
+            raise RecordingReadError(f"{self.path}: not a readable MCAP file ({cut.reason})")
 
 
 def _why(exc: Exception) -> str:
@@ -148,6 +185,8 @@ def read_recording(path: str | Path, *, frames: bool = True) -> Recording:
                 f"{path}: bad {name} message at log time {msg.log_time} ns: {_why(exc)}"
             ) from None
     rec.truncated = scan.truncated
+    rec.damage = scan.damage
+    rec.unknown_channel_messages = scan.unknown_channel_messages
     rec.metadata = scan.metadata
     rec.message_counts = counts
     if not counts and rec.truncated is None and not rec.metadata:

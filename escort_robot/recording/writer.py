@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import datetime
 import functools
+import io
 import json
 import logging
 import os
@@ -53,11 +54,19 @@ from escort_robot.types import Fault
 if TYPE_CHECKING:
     from escort_robot.runtime.control_stack import ControlStack, TickRecord
 
-__all__ = ["Recorder", "RecorderStats", "RecordingError", "stamp_ns"]
+__all__ = [
+    "Recorder",
+    "RecorderStats",
+    "RecordingError",
+    "default_channel_ids",
+    "register_channels",
+    "stamp_ns",
+]
 
 log = logging.getLogger("escort_robot.recording")
 
 _U32 = 0xFFFFFFFF
+LIBRARY_PREFIX = "escort-robot/"  # the MCAP header's library: "escort-robot/0.1.0"
 # The mcap Writer never ends a chunk by itself: the recorder does, on tick boundaries.
 _NEVER = sys.maxsize
 
@@ -73,6 +82,28 @@ def _compression() -> CompressionType:
     except ImportError:
         return CompressionType.NONE
     return CompressionType.ZSTD
+
+
+def register_channels(writer: Writer) -> dict[str, int]:
+    """Every channel of :data:`CHANNELS`, in that order: name -> channel id."""
+    ids: dict[str, int] = {}
+    for name, spec in CHANNELS.items():
+        schema_id = writer.register_schema(
+            spec.schema_name, "jsonschema", json.dumps(spec.schema).encode()
+        )
+        ids[name] = writer.register_channel(
+            spec.topic, "json", schema_id, metadata={"description": spec.description}
+        )
+    return ids
+
+
+@functools.cache
+def default_channel_ids() -> dict[int, str]:
+    """Channel id -> channel name as every recorder assigns them (the same calls in the
+    same order): a reader's fallback when the chunk declaring the channels is damaged."""
+    writer = Writer(io.BytesIO())
+    writer.start()
+    return {cid: name for name, cid in register_channels(writer).items()}
 
 
 @dataclass
@@ -260,14 +291,8 @@ class Recorder:
     def _start(self, run_info: dict[str, str]) -> None:
         from escort_robot import __version__
 
-        self._writer.start(profile="", library=f"escort-robot/{__version__}")
-        for name, spec in CHANNELS.items():
-            schema_id = self._writer.register_schema(
-                spec.schema_name, "jsonschema", json.dumps(spec.schema).encode()
-            )
-            self._channel_ids[name] = self._writer.register_channel(
-                spec.topic, "json", schema_id, metadata={"description": spec.description}
-            )
+        self._writer.start(profile="", library=f"{LIBRARY_PREFIX}{__version__}")
+        self._channel_ids.update(register_channels(self._writer))
         meta = {
             "format_version": FORMAT_VERSION,
             "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),

@@ -11,10 +11,11 @@ import sys
 import time
 from pathlib import Path
 
-from mcap.reader import NonSeekingReader
+from mcap.reader import NonSeekingReader, make_reader
 
 from escort_robot.config import RecordingConfig
 from escort_robot.recording import Recorder, read_recording, to_json
+from escort_robot.recording.recover import recover
 from escort_robot.recording.schema import CHANNELS
 from escort_robot.runtime.control_stack import TickRecord
 
@@ -96,6 +97,19 @@ def test_sigkill_leaves_every_flushed_tick_readable(tmp_path: Path) -> None:
     assert stamps == [k * 0.02 for k in range(len(stamps))], "ticks lost or reordered"
     assert [i.tick for i in rec.tick_infos] == list(range(len(stamps)))
     assert all(t.decision.reason == f"cruising {k}" for k, t in enumerate(rec.ticks))
+
+    # mcap's indexed reader refuses the cut file (no footer); `recording recover`
+    # writes one that it, and the stream reader in log-time order, read whole.
+    recovered = recover(path)
+    assert recovered.target == tmp_path / "killed.recovered.mcap"
+    topic = CHANNELS["tick"].topic
+    with open(recovered.target, "rb") as f:
+        indexed = [m.log_time for _, ch, m in make_reader(f).iter_messages() if ch.topic == topic]
+    with open(recovered.target, "rb") as f:
+        in_order = NonSeekingReader(f).iter_messages(log_time_order=True)
+        streamed = [m.log_time for _, ch, m in in_order if ch.topic == topic]
+    assert len(indexed) == len(streamed) == len(stamps) >= last_flushed
+    assert indexed == streamed == sorted(indexed)
 
 
 def _ticks(n: int) -> list[TickRecord]:
