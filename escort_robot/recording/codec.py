@@ -1,24 +1,30 @@
 """Dataclasses <-> JSON, and JSON schemas for them, driven by the type hints.
 
 Every message is UTF-8 JSON (MCAP message encoding ``json``) with a JSON schema
-(schema encoding ``jsonschema``), so Foxglove plots any field without a plugin.
-The converters are driven by the dataclasses' type hints, so a new field in
-:mod:`escort_robot.types` is recorded, schema'd and read back without edits here.
+(schema encoding ``jsonschema``, draft 2020-12) that the messages validate against
+under a standard validator. The converters are driven by the dataclasses' type hints,
+so a new field in :mod:`escort_robot.types` is recorded, schema'd and read back
+without edits here.
 
 Encoding rules (the same in every channel, both directions):
 
 - dataclass -> object with one key per field; ``None`` -> ``null``.
 - enum -> its *name* (``"ESCORTING"``, ``"FOLLOWING"``, ``"START"``).
 - tuple -> array; ``dict[str, str]`` -> object.
-- float -> JSON number when finite; JSON has no inf/nan, so a non-finite float is
-  the *string* ``"inf"``, ``"-inf"`` or ``"nan"`` (never ``null``: null means None).
+- float -> JSON number when finite. JSON has no inf/nan, so a non-finite float is
+  ``null`` in its place, and the message's top-level ``non_finite`` object says which
+  it was, by path: ``{"gap_m": "nan", "measurement_age_s": "inf", "action_probs.1":
+  "nan"}`` (dots between keys, array indices as numbers). A ``null`` without an entry
+  there is a None. ``non_finite`` is left out when every float is finite.
   Finite floats are written with ``repr`` precision and read back bit-identical.
+- Recordings of format 1 wrote the strings ``"nan"``/``"inf"``/``"-inf"`` in place;
+  the reader still accepts them.
 
-The schemas use only what Foxglove's JSON-schema reader accepts: one ``type``
-string per property (no ``anyOf``, no type arrays, no ``$ref``), objects always with
-``properties``, arrays with one ``items`` schema. A nullable field keeps its
-non-null type and says so in its description; any ``number`` field may carry
-the non-finite strings (said once, in each channel schema's description).
+The schemas: every float is ``{"type": ["number", "null"]}``; an ``X | None`` field
+has ``[X's type, "null"]`` (an enum lists ``null`` among its values). Type unions of one
+type and ``"null"`` are what Foxglove's and Lichtblick's current JSON-schema readers
+reduce to the one type (plots show a gap at the nulls); no ``anyOf``/``$ref``, objects
+always with ``properties``, arrays with one ``items`` schema.
 """
 
 from __future__ import annotations
@@ -30,12 +36,29 @@ import math
 import types
 import typing
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel
 
 NON_FINITE: dict[str, float] = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-NUMBER_NOTE = 'non-finite values are the strings "inf", "-inf", "nan"'
+NON_FINITE_KEY = "non_finite"
+NUMBER_NOTE = (
+    f"a non-finite float is null, its kind in '{NON_FINITE_KEY}' under its path "
+    "(a null without an entry there is None)"
+)
+NON_FINITE_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {},
+    "additionalProperties": {"type": "string", "enum": sorted(NON_FINITE)},
+    "description": "path of each non-finite float -> nan, inf or -inf; absent when none",
+}
+
+
+class _NonFinite(str):
+    """A non-finite float on its way out: :func:`to_json` turns it into null and an
+    entry of ``non_finite`` (a subclass, so that a str field "nan" is never mistaken)."""
+
+    __slots__ = ()
 
 
 class SchemaError(TypeError):
@@ -51,7 +74,7 @@ def encode_float(x: float) -> float | str:
     x = float(x)
     if math.isfinite(x):
         return x
-    return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    return _NonFinite("nan" if math.isnan(x) else ("inf" if x > 0 else "-inf"))
 
 
 def decode_float(v: Any) -> float:
@@ -175,7 +198,56 @@ def decoder_for(hint: Any) -> _Encoder:
 def to_json(obj: Any) -> dict[str, Any]:
     """A dataclass instance as a JSON-ready dict (see the module doc for the rules)."""
     result: dict[str, Any] = encoder_for(type(obj))(obj)
+    found: dict[str, str] = {}
+    result = _pull_non_finite(result, "", found)
+    if found:
+        result[NON_FINITE_KEY] = found
     return result
+
+
+def _pull_non_finite(value: Any, path: str, found: dict[str, str]) -> Any:
+    """``value`` with every :class:`_NonFinite` replaced by None, noted in ``found``."""
+    if isinstance(value, _NonFinite):
+        found[path] = str(value)
+        return None
+    if isinstance(value, dict):
+        return {
+            k: _pull_non_finite(v, f"{path}.{k}" if path else k, found) for k, v in value.items()
+        }
+    if isinstance(value, list):
+        return [
+            _pull_non_finite(v, f"{path}.{i}" if path else str(i), found)
+            for i, v in enumerate(value)
+        ]
+    return value
+
+
+def _push_non_finite(data: dict[str, Any]) -> dict[str, Any]:
+    """The inverse: the kinds listed in ``non_finite`` put back in place (as the
+    strings :func:`decode_float` reads)."""
+    marks = data.get(NON_FINITE_KEY)
+    if marks is None:
+        return data
+    if not isinstance(marks, dict):
+        raise ValueError(f"{NON_FINITE_KEY} must be an object, got {marks!r}")
+    out = json.loads(json.dumps({k: v for k, v in data.items() if k != NON_FINITE_KEY}))
+    for path, kind in marks.items():
+        if kind not in NON_FINITE:
+            raise ValueError(
+                f"{NON_FINITE_KEY}[{path!r}] = {kind!r}: not one of {sorted(NON_FINITE)}"
+            )
+        *parents, last = str(path).split(".")
+        node: Any = out
+        try:
+            for part in parents:
+                node = node[int(part)] if isinstance(node, list) else node[part]
+            key: Any = int(last) if isinstance(node, list) else last
+            if node[key] is not None:
+                raise ValueError(f"{NON_FINITE_KEY}[{path!r}]: the value there is not null")
+            node[key] = kind
+        except (KeyError, IndexError, TypeError) as exc:
+            raise ValueError(f"{NON_FINITE_KEY}[{path!r}]: no such place ({exc})") from None
+    return out
 
 
 T = typing.TypeVar("T")
@@ -183,6 +255,8 @@ T = typing.TypeVar("T")
 
 def from_json(cls: type[T], data: Any) -> T:
     """The inverse of :func:`to_json`; raises ValueError/KeyError on malformed data."""
+    if isinstance(data, dict):
+        data = _push_non_finite(data)
     result: T = decoder_for(cls)(data)
     return result
 
@@ -200,11 +274,23 @@ def loads(cls: type[T], data: bytes) -> T:
 # ---------------------------------------------------------------------- schemas
 
 
+def _nullable(schema: dict[str, Any]) -> dict[str, Any]:
+    """``schema`` that also admits null: ``"type": [T, "null"]`` (and null among an
+    enum's values)."""
+    out = dict(schema)
+    kind = out["type"]
+    out["type"] = [*kind, "null"] if isinstance(kind, list) else [kind, "null"]
+    if "enum" in out:
+        out["enum"] = [*out["enum"], None]
+    return out
+
+
 def _schema_for(hint: Any, description: str = "") -> dict[str, Any]:
     inner = _optional_arg(hint)
     if inner is not None:
         note = "null when absent"
-        return _schema_for(inner, f"{description}; {note}" if description else note)
+        schema = _schema_for(inner, f"{description}; {note}" if description else note)
+        return schema if inner is float else _nullable(schema)  # float: nullable already
     out: dict[str, Any]
     targs = _tuple_args(hint)
     if targs is not None:
@@ -222,7 +308,7 @@ def _schema_for(hint: Any, description: str = "") -> dict[str, Any]:
     elif typing.get_origin(hint) is dict:
         out = {"type": "object", "properties": {}, "additionalProperties": {"type": "string"}}
     elif hint is float:
-        out = {"type": "number"}
+        out = {"type": ["number", "null"]}  # null: non-finite (see non_finite) or None
     elif hint is bool:
         out = {"type": "boolean"}
     elif hint is int:
@@ -253,83 +339,41 @@ def dataclass_schema(cls: type) -> dict[str, Any]:
     return out
 
 
-_PYDANTIC_TYPES: dict[Any, str] = {float: "number", int: "integer", bool: "boolean", str: "string"}
-
-
 def pydantic_schema(model: type[BaseModel]) -> dict[str, Any]:
-    """A Foxglove-readable schema for a pydantic model (its own has $ref and anyOf)."""
-    props: dict[str, Any] = {}
-    for name, field in model.model_fields.items():
-        hint = field.annotation
-        desc = field.description or ""
-        inner = _optional_arg(hint)
-        if inner is not None:
-            hint, desc = inner, f"{desc}; null when unset" if desc else "null when unset"
-        if isinstance(hint, type) and issubclass(hint, BaseModel):
-            prop = pydantic_schema(hint)
-        elif typing.get_origin(hint) is Literal:
-            prop = {"type": "string", "enum": list(typing.get_args(hint))}
+    """The model's own JSON schema (pydantic's, draft 2020-12, serialization mode) in
+    the form the viewers read: ``$ref`` inlined, ``anyOf: [X, null]`` as ``"type": [X,
+    "null"]``, ``const`` as a one-value ``enum``; its constraints (ranges, lengths,
+    ``additionalProperties: false``) are kept, so the recorded config validates."""
+    full = model.model_json_schema(mode="serialization")
+    out = _inline(full, full.get("$defs", {}))
+    out["title"] = model.__name__
+    return out
+
+
+def _inline(schema: dict[str, Any], defs: dict[str, Any]) -> dict[str, Any]:
+    if "$ref" in schema:
+        name = schema["$ref"].rsplit("/", 1)[-1]
+        merged = {**defs[name], **{k: v for k, v in schema.items() if k != "$ref"}}
+        return _inline(merged, defs)
+    if "anyOf" in schema:
+        options = [_inline(o, defs) for o in schema["anyOf"]]
+        rest = [o for o in options if o.get("type") != "null"]
+        if len(rest) != 1 or len(rest) == len(options):
+            raise SchemaError(f"only 'X | None' unions can be recorded, not {schema['anyOf']}")
+        base = {k: v for k, v in schema.items() if k != "anyOf"}
+        return _nullable({**rest[0], **base})
+    out: dict[str, Any] = {}
+    for key, value in schema.items():
+        if key in ("$defs", "default", "title"):
+            continue
+        if key == "const":
+            out["enum"] = [value]
+        elif key == "properties":
+            out[key] = {name: _inline(sub, defs) for name, sub in value.items()}
+        elif key in ("items", "additionalProperties") and isinstance(value, dict):
+            out[key] = _inline(value, defs)
         else:
-            prop = {"type": _PYDANTIC_TYPES.get(hint, "string")}
-        if desc:
-            prop["description"] = desc
-        props[name] = prop
-    return {"type": "object", "title": model.__name__, "properties": props}
-
-
-# ------------------------------------------------------------ a small validator
-
-
-def check_message(schema: dict[str, Any], value: Any, where: str = "$") -> list[str]:
-    """Problems of ``value`` against the subset of JSON Schema the channels use.
-
-    Nullable fields are not marked in the schemas (Foxglove's reader rejects type
-    arrays), so ``null`` is accepted everywhere; the non-finite strings are accepted
-    for ``number``.
-    """
-    if value is None:
-        return []
-    kind = schema.get("type")
-    problems: list[str] = []
-    if kind == "object":
-        if not isinstance(value, dict):
-            return [f"{where}: expected an object, got {value!r}"]
-        props = schema.get("properties", {})
-        for key in schema.get("required", []):
-            if key not in value:
-                problems.append(f"{where}: missing {key!r}")
-        for key, item in value.items():
-            if key in props:
-                problems.extend(check_message(props[key], item, f"{where}.{key}"))
-            elif isinstance(schema.get("additionalProperties"), dict):
-                problems.extend(
-                    check_message(schema["additionalProperties"], item, f"{where}.{key}")
-                )
-            elif props:
-                problems.append(f"{where}: unexpected key {key!r}")
-        return problems
-    if kind == "array":
-        if not isinstance(value, list):
-            return [f"{where}: expected an array, got {value!r}"]
-        if "minItems" in schema and not schema["minItems"] <= len(value) <= schema["maxItems"]:
-            problems.append(f"{where}: expected {schema['minItems']} items, got {len(value)}")
-        for i, item in enumerate(value):
-            problems.extend(check_message(schema["items"], item, f"{where}[{i}]"))
-        return problems
-    checks: dict[str, Callable[[Any], bool]] = {
-        "number": lambda v: (
-            (isinstance(v, int | float) and not isinstance(v, bool))
-            or (isinstance(v, str) and v in NON_FINITE)
-        ),
-        "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-        "boolean": lambda v: isinstance(v, bool),
-        "string": lambda v: isinstance(v, str),
-    }
-    ok = checks.get(str(kind))
-    if ok is None:
-        return [f"{where}: the schema has an unknown type {kind!r}"]
-    if not ok(value):
-        return [f"{where}: expected {kind}, got {value!r}"]
-    if "enum" in schema and value not in schema["enum"]:
-        return [f"{where}: {value!r} is not one of {schema['enum']}"]
-    return []
+            out[key] = value
+    if out.get("type") == "object":
+        out.setdefault("properties", {})
+    return out

@@ -10,12 +10,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from jsonschema import Draft202012Validator
 from mcap.reader import make_reader
 
 from escort_robot.config_load import load_config
 from escort_robot.motion.profile import MotionSample
 from escort_robot.recording import CHANNELS, Recorder, from_json, read_recording, to_json
-from escort_robot.recording.schema import check_message
+from escort_robot.recording.schema import FORMAT_VERSION
 from escort_robot.runtime.control_stack import TickRecord
 from escort_robot.types import (
     Action,
@@ -172,7 +173,7 @@ def test_config_events_faults_prompts_transitions_round_trip(written: dict[str, 
     assert rec.reported_faults == [Fault(1.01, "camera", "frames stalled for 0.4 s")]
     assert [(p.stamp_s, p.text) for p in rec.prompts] == [(1.0, "Please follow me.")]
     assert rec.transitions == [Transition(1.0, Mode.ESCORTING, Mode.HALTED, "escortee stopped")]
-    assert rec.metadata["escort_robot"]["format_version"] == "1"
+    assert rec.metadata["escort_robot"]["format_version"] == FORMAT_VERSION
 
 
 def test_frames_are_decimated_downscaled_jpegs(written: dict[str, Any]) -> None:
@@ -186,12 +187,18 @@ def test_frames_are_decimated_downscaled_jpegs(written: dict[str, Any]) -> None:
     assert np.abs(img.astype(float) - small).mean() < 6.0  # JPEG, not garbage
 
 
+def _problems(schema: dict[str, Any], value: Any) -> list[str]:
+    """What a standard JSON Schema 2020-12 validator finds wrong with ``value``."""
+    Draft202012Validator.check_schema(schema)
+    return [e.message for e in Draft202012Validator(schema).iter_errors(value)]
+
+
 def test_messages_are_plain_json_that_match_their_schemas(written: dict[str, Any]) -> None:
     def no_constants(name: str) -> None:
         raise AssertionError(f"JSON has the non-standard constant {name}")
 
     topics = {spec.topic: spec for spec in CHANNELS.values()}
-    seen: set[str] = set()
+    seen: dict[str, int] = {}
     with open(written["path"], "rb") as f:
         reader = make_reader(f)  # a complete file: mcap's indexed reader works too
         for schema, channel, message in reader.iter_messages():
@@ -200,23 +207,50 @@ def test_messages_are_plain_json_that_match_their_schemas(written: dict[str, Any
             assert schema is not None and schema.encoding == "jsonschema"
             assert json.loads(schema.data) == spec.schema
             value = json.loads(message.data, parse_constant=no_constants)
-            assert check_message(spec.schema, value) == [], channel.topic
-            seen.add(channel.topic)
-    assert seen == set(topics), f"channels never written: {set(topics) - seen}"
+            assert _problems(spec.schema, value) == [], channel.topic
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+    assert set(seen) == set(topics), f"channels never written: {set(topics) - set(seen)}"
+
+
+def test_a_before_acquisition_estimate_validates(written: dict[str, Any]) -> None:
+    # The probe's case: "'nan' is not of type 'number'" for the tracker's estimate
+    # before it ever measured the escortee (nan gap rate, infinite measurement age).
+    from escort_robot.tracking.tracker import SubjectTracker
+
+    cfg = written["cfg"]
+    tracker = SubjectTracker(cfg.tracking, cfg.robot.camera, max_perception_age_s=0.5)
+    est = tracker.estimate(0.0, Odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert not est.seen and est.measurement_age_s == INF
+    value = json.loads(json.dumps(to_json(est)))
+    assert _problems(CHANNELS["estimate"].schema, value) == []
+    assert value["non_finite"]["measurement_age_s"] == "inf"
+    assert value["measurement_age_s"] is None
+    back = from_json(Estimate, value)
+    assert back.measurement_age_s == INF
+    assert [to_json(back)] == [to_json(est)]
+
+
+def test_the_config_message_validates_with_its_constraints(written: dict[str, Any]) -> None:
+    from escort_robot.config_load import config_as_dict
+
+    schema = CHANNELS["config"].schema
+    data = json.loads(json.dumps(config_as_dict(written["cfg"])))
+    assert _problems(schema, data) == []
+    bad = json.loads(json.dumps(data))
+    bad["escort"]["cruise_speed_mps"] = -1.0
+    bad["escort"]["not_a_key"] = 1
+    assert len(_problems(schema, bad)) == 2  # the range and the unknown key
 
 
 def _foxglove_problems(schema: dict[str, Any], where: str) -> list[str]:
-    """What Foxglove's JSON-schema reader rejects: type arrays, anyOf, null, bare objects."""
+    """What Foxglove's / Lichtblick's JSON-schema reader rejects: a type union other
+    than one type and null, anyOf/oneOf/$ref, objects without properties."""
     kind = schema.get("type")
-    if not isinstance(kind, str) or kind not in (
-        "object",
-        "array",
-        "string",
-        "number",
-        "integer",
-        "boolean",
-    ):
-        return [f"{where}: type {kind!r}"]
+    if isinstance(kind, list):
+        rest = [k for k in kind if k != "null"]
+        kind = rest[0] if len(rest) == 1 else None
+    if kind not in ("object", "array", "string", "number", "integer", "boolean"):
+        return [f"{where}: type {schema.get('type')!r}"]
     if "anyOf" in schema or "oneOf" in schema or "$ref" in schema:
         return [f"{where}: combinator"]
     if kind == "object":
@@ -238,11 +272,29 @@ def test_schemas_are_readable_by_foxglove(name: str) -> None:
 
 def test_schema_check_rejects_wrong_messages() -> None:
     schema = CHANNELS["estimate"].schema
-    good = to_json(sample_ticks()[1].estimate)
-    assert check_message(schema, good) == []
-    assert check_message(schema, {**good, "gap_m": "far"})
-    assert check_message(schema, {**good, "action": "RUNNING"})
-    assert check_message(schema, {k: v for k, v in good.items() if k != "seen"})
+    good = json.loads(json.dumps(to_json(sample_ticks()[1].estimate)))
+    assert _problems(schema, good) == []
+    assert _problems(schema, {**good, "gap_m": "far"})
+    assert _problems(schema, {**good, "gap_m": "nan"})  # format 1's strings: no longer valid
+    assert _problems(schema, {**good, "action": "RUNNING"})
+    assert _problems(schema, {k: v for k, v in good.items() if k != "seen"})
+    assert _problems(schema, {**good, "non_finite": {"gap_m": "huge"}})
+
+
+def test_format_1_recordings_still_read() -> None:
+    # Format 1 wrote non-finite floats as the strings "nan", "inf", "-inf" in place.
+    est = sample_ticks()[1].estimate
+    assert est is not None
+    old = json.loads(json.dumps(to_json(est)))
+    for path, kind in old.pop("non_finite").items():
+        *parents, last = path.split(".")
+        node = old
+        for part in parents:
+            node = node[int(part)] if isinstance(node, list) else node[part]
+        node[int(last) if isinstance(node, list) else last] = kind
+    assert old["measurement_age_s"] == "inf"
+    assert to_json(from_json(Estimate, old)) == to_json(est)
+    assert FORMAT_VERSION == "2"
 
 
 def test_malformed_values_are_rejected_not_guessed() -> None:
