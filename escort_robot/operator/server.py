@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import ipaddress
 import logging
 import socket
 import threading
@@ -41,6 +40,7 @@ from werkzeug.exceptions import HTTPException
 from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
 
 from escort_robot.config import OperatorConfig
+from escort_robot.operator.guard import body_bytes_over, host_allowed, is_loopback, own_host_names
 from escort_robot.operator.snapshot import EventLog, state_json
 from escort_robot.types import OperatorCommand
 
@@ -52,51 +52,10 @@ log = logging.getLogger("escort_robot.operator")
 STATIC_DIR = Path(__file__).with_name("static")
 CONTROL_ENDPOINTS: dict[str, OperatorCommand] = {c.value: c for c in OperatorCommand}
 MAX_BODY_BYTES = 4096
-_LOOPBACK_NAMES = frozenset({"localhost", "localhost.", "ip6-localhost"})
 
 
 class OperatorServerError(RuntimeError):
     """The operator view could not start (address in use, bad host...)."""
-
-
-def is_loopback(host: str) -> bool:
-    """True for localhost names and loopback addresses (127.0.0.0/8, ::1)."""
-    host = host.strip("[]").lower()
-    if host in _LOOPBACK_NAMES:
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def own_host_names() -> frozenset[str]:
-    """This machine's names, as a browser on the LAN may call it (``robot``, ``robot.local``,
-    the FQDN), lower case."""
-    names = {socket.gethostname(), socket.getfqdn()}
-    names |= {f"{n.split('.')[0]}.local" for n in list(names) if n}
-    return frozenset(n.lower().rstrip(".") for n in names if n)
-
-
-def host_allowed(host_header: str, bound_host: str, extra_names: frozenset[str]) -> bool:
-    """May a request naming ``host_header`` be served by a server bound to ``bound_host``?
-
-    DNS rebinding needs a *name* of the attacker's that resolves to the robot, so:
-    bound to loopback, only loopback names and addresses; bound elsewhere, also any IP
-    address literal (a browser sends the address it connected to), the bound name, and
-    this machine's own names (``extra_names``).
-    """
-    name = _host_name(host_header).strip("[]").lower().rstrip(".")
-    if is_loopback(name):
-        return True
-    if is_loopback(bound_host):
-        return False
-    try:
-        ipaddress.ip_address(name)
-        return True
-    except ValueError:
-        pass
-    return name in extra_names or name == bound_host.lower().rstrip(".")
 
 
 def tokens_equal(presented: str, expected: str) -> bool:
@@ -130,13 +89,6 @@ def _listen(host: str, port: int) -> socket.socket:
 
 def _error(status: int, message: str, **headers: str) -> tuple[Response, int, dict[str, str]]:
     return jsonify(error=message, status=status), status, headers
-
-
-def _host_name(host_header: str) -> str:
-    """``example:8765`` -> ``example``; ``[::1]:8765`` -> ``::1``."""
-    if host_header.startswith("["):
-        return host_header[1:].split("]", 1)[0]
-    return host_header.rsplit(":", 1)[0] if host_header.count(":") == 1 else host_header
 
 
 def _presented_token() -> str | None:
@@ -307,7 +259,7 @@ class OperatorServer:
 
     def _check_body(self) -> Any:
         """413 for a body over the limit, with or without Content-Length."""
-        if _body_bytes_over(self.max_body_bytes):
+        if body_bytes_over(self.max_body_bytes):
             log.warning(
                 "refused %s %s from %s: body too large",
                 request.method,
@@ -385,30 +337,6 @@ class OperatorServer:
 # Reachable without the token from anywhere: the page and its script and style (they
 # hold nothing of the robot's; the page asks for the token before it shows anything).
 _OPEN_ENDPOINTS = frozenset({"index", "static"})
-
-
-def _body_bytes_over(limit: int) -> bool:
-    """True when the request's body is over ``limit`` bytes.
-
-    With a Content-Length that is the header; a chunked body has none, so up to
-    ``limit + 1`` bytes are read (and kept for the view: ``request.get_data()``). A
-    chunked body the server did not de-chunk cannot be bounded and counts as over.
-    """
-    length = request.content_length
-    if length is not None:
-        return length > limit
-    if "chunked" not in request.headers.get("Transfer-Encoding", "").lower():
-        return False
-    if not request.environ.get("wsgi.input_terminated"):
-        return True
-    stream = request.environ["wsgi.input"]
-    data = b""
-    while len(data) <= limit:
-        part = stream.read(limit + 1 - len(data))
-        if not part:
-            break
-        data += part
-    return len(data) > limit
 
 
 def _http_error(exc: HTTPException) -> Any:

@@ -2,8 +2,11 @@
 
 - :mod:`.schema`: channel names and schemas; :mod:`.codec`: dataclass <-> JSON.
 - :mod:`.target`: the file a recording goes to (never over an existing one).
+- :mod:`.layout`: what every file shares (library name, compression, channel ids).
 - :mod:`.writer`: :class:`Recorder`, flushed at least every ``flush_interval_s``.
-- :mod:`.reader`: :func:`read_recording`, also of a file cut short by a crash.
+- :mod:`.scan`: the record walker that resynchronises past damage.
+- :mod:`.reader`: :func:`read_recording`, also of a file cut short or damaged.
+- :mod:`.recover`: :func:`recover`, a complete MCAP file from a cut or damaged one.
 - :mod:`.replay`: :func:`replay`, decisions of a new configuration vs the recorded.
 - :mod:`.report`: :class:`Timeline`, :func:`plot_timeline`, :func:`write_report`.
 

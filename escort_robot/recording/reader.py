@@ -20,6 +20,7 @@ from mcap.records import Channel, Header, Message, Metadata
 
 from escort_robot.config import Config
 from escort_robot.recording.frames import Frame
+from escort_robot.recording.layout import LIBRARY_PREFIX, default_channel_ids
 from escort_robot.recording.scan import Damage, NotMcapError, Walk
 from escort_robot.recording.schema import (
     TOPIC_TO_CHANNEL,
@@ -28,7 +29,6 @@ from escort_robot.recording.schema import (
     TickInfo,
     from_json,
 )
-from escort_robot.recording.writer import LIBRARY_PREFIX, default_channel_ids
 from escort_robot.runtime.control_stack import TickRecord
 from escort_robot.types import (
     Command,

@@ -19,10 +19,10 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
+from escort_robot.recording.layout import LIBRARY_PREFIX, compression, default_channel_ids
 from escort_robot.recording.scan import Damage, NotMcapError, Walk
 from escort_robot.recording.schema import CHANNELS
 from escort_robot.recording.target import RecordingError, open_target
-from escort_robot.recording.writer import LIBRARY_PREFIX, _compression, default_channel_ids
 
 
 class RecoverError(Exception):
@@ -78,7 +78,7 @@ def recover(source: str | Path, target: str | Path | None = None) -> RecoverRepo
     report = RecoverReport(source, target)
     tick_topic = CHANNELS["tick"].topic
     with stream:
-        writer = Writer(stream, compression=_compression())
+        writer = Writer(stream, compression=compression())
         header = first if isinstance(first, Header) else Header(profile="", library="")
         ours = header.library.startswith(LIBRARY_PREFIX)
         writer.start(profile=header.profile, library=header.library or "escort-robot recover")

@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import datetime
 import functools
-import io
 import json
 import logging
 import os
@@ -35,13 +34,13 @@ from typing import TYPE_CHECKING, Any, BinaryIO, Self
 
 import cv2
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import Writer
 
 from escort_robot.config import Config, RecordingConfig
 from escort_robot.config_load import config_as_dict
 from escort_robot.recording.frames import downscale, jpeg_message
+from escort_robot.recording.layout import LIBRARY_PREFIX, compression, register_channels
 from escort_robot.recording.schema import (
-    CHANNELS,
     FORMAT_VERSION,
     Event,
     Prompt,
@@ -58,15 +57,12 @@ __all__ = [
     "Recorder",
     "RecorderStats",
     "RecordingError",
-    "default_channel_ids",
-    "register_channels",
     "stamp_ns",
 ]
 
 log = logging.getLogger("escort_robot.recording")
 
 _U32 = 0xFFFFFFFF
-LIBRARY_PREFIX = "escort-robot/"  # the MCAP header's library: "escort-robot/0.1.0"
 # The mcap Writer never ends a chunk by itself: the recorder does, on tick boundaries.
 _NEVER = sys.maxsize
 
@@ -74,36 +70,6 @@ _NEVER = sys.maxsize
 def stamp_ns(stamp_s: float) -> int:
     """MCAP log time: nanoseconds on the controller's clock (clamped at 0)."""
     return max(0, round(stamp_s * 1e9))
-
-
-def _compression() -> CompressionType:
-    try:
-        import zstandard  # noqa: F401
-    except ImportError:
-        return CompressionType.NONE
-    return CompressionType.ZSTD
-
-
-def register_channels(writer: Writer) -> dict[str, int]:
-    """Every channel of :data:`CHANNELS`, in that order: name -> channel id."""
-    ids: dict[str, int] = {}
-    for name, spec in CHANNELS.items():
-        schema_id = writer.register_schema(
-            spec.schema_name, "jsonschema", json.dumps(spec.schema).encode()
-        )
-        ids[name] = writer.register_channel(
-            spec.topic, "json", schema_id, metadata={"description": spec.description}
-        )
-    return ids
-
-
-@functools.cache
-def default_channel_ids() -> dict[int, str]:
-    """Channel id -> channel name as every recorder assigns them (the same calls in the
-    same order): a reader's fallback when the chunk declaring the channels is damaged."""
-    writer = Writer(io.BytesIO())
-    writer.start()
-    return {cid: name for name, cid in register_channels(writer).items()}
 
 
 @dataclass
@@ -166,7 +132,7 @@ class Recorder:
             # Refuses an existing file (unless ``overwrite``), a FIFO, a device: see target.
             stream = open_target(self.path, overwrite=overwrite)
         self._file: BinaryIO = stream
-        self._writer = Writer(stream, chunk_size=_NEVER, compression=_compression())
+        self._writer = Writer(stream, chunk_size=_NEVER, compression=compression())
         self._channel_ids: dict[str, int] = {}
         self._next_flush_s = self._now_s() + self.settings.flush_interval_s
         self._guard(lambda: self._start(run_info or {}))

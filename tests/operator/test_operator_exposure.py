@@ -15,7 +15,6 @@ import pytest
 
 from escort_robot.config import OperatorConfig
 from escort_robot.operator import LatestFrame, OperatorServer
-from escort_robot.operator import server as server_module
 from escort_robot.types import BoxPx, Mode, Observation, PersonDetection
 
 from .test_operator_api import TOKEN, Rig, _assert_untouched, _rig
@@ -123,7 +122,7 @@ def test_off_loopback_addresses_and_the_robots_own_names_are_served(lan: Rig, ho
 
 
 def test_host_rules() -> None:
-    from escort_robot.operator.server import host_allowed
+    from escort_robot.operator.guard import host_allowed, own_host_names
 
     names = frozenset({"robot-7"})
     assert host_allowed("127.0.0.1:80", "127.0.0.1", names)
@@ -133,7 +132,7 @@ def test_host_rules() -> None:
     assert host_allowed("robot.venue.lan", "robot.venue.lan", names)  # the bound name
     assert not host_allowed("evil.example", "0.0.0.0", names)
     assert not host_allowed("", "0.0.0.0", names)
-    assert all(n == n.lower() for n in server_module.own_host_names())
+    assert all(n == n.lower() for n in own_host_names())
 
 
 # ------------------------------------------------------------ bodies, OPTIONS
