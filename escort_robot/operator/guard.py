@@ -12,6 +12,7 @@ import ipaddress
 import socket
 
 from flask import request
+from werkzeug.exceptions import BadRequest
 
 _LOOPBACK_NAMES = frozenset({"localhost", "localhost.", "ip6-localhost"})
 
@@ -67,8 +68,8 @@ def body_bytes_over(limit: int) -> bool:
     """True when the request's body is over ``limit`` bytes.
 
     With a Content-Length that is the header; a chunked body has none, so up to
-    ``limit + 1`` bytes are read (and kept for the view: ``request.get_data()``). A
-    chunked body the server did not de-chunk cannot be bounded and counts as over.
+    ``limit + 1`` bytes are read (the views need no body). A chunked body the server did
+    not de-chunk cannot be bounded and counts as over; a malformed one is a 400.
     """
     length = request.content_length
     if length is not None:
@@ -79,9 +80,12 @@ def body_bytes_over(limit: int) -> bool:
         return True
     stream = request.environ["wsgi.input"]
     data = b""
-    while len(data) <= limit:
-        part = stream.read(limit + 1 - len(data))
-        if not part:
-            break
-        data += part
+    try:
+        while len(data) <= limit:
+            part = stream.read(limit + 1 - len(data))
+            if not part:
+                break
+            data += part
+    except (OSError, ValueError):  # werkzeug's de-chunker: "Invalid chunk header"
+        raise BadRequest("malformed chunked request body") from None
     return len(data) > limit

@@ -56,8 +56,10 @@ _FRAME = struct.Struct("<BQ")  # opcode, body length
 _CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
 _COMPRESSIONS = ("", "zstd", "lz4")
 # Larger than any record the recorder writes (chunks end at ~1 MB): a length beyond
-# this is damage, not a record to allocate for.
+# this is damage, not a record to allocate for; and no chunk may claim to decompress
+# to more (a damaged or hostile size field would otherwise allocate it).
 MAX_RECORD_BYTES = 1 << 30
+MAX_CHUNK_BYTES = 1 << 28
 
 _READERS: dict[int, Callable[[ReadDataStream], McapRecord]] = {
     Opcode.ATTACHMENT: Attachment.read,
@@ -208,7 +210,7 @@ def _chunk_records(body: bytes) -> list[McapRecord]:
     """The records of a chunk, only if it decompresses and its CRC matches."""
     chunk = _parse(Chunk.read, body, Opcode.CHUNK)
     assert isinstance(chunk, Chunk)
-    if chunk.uncompressed_size > MAX_RECORD_BYTES:
+    if chunk.uncompressed_size > MAX_CHUNK_BYTES:
         raise _Bad(f"a chunk claiming {chunk.uncompressed_size} bytes")
     if chunk.compression not in _COMPRESSIONS:
         raise _Bad(f"a chunk compressed with unknown {chunk.compression!r}")

@@ -188,3 +188,20 @@ def test_a_chunked_body_over_the_limit_is_refused_on_a_real_socket(
         assert small == (204 if endpoint == "auth" else 202)
     finally:
         server.stop()
+
+
+def test_a_malformed_chunked_body_is_a_400_not_a_crash(caplog: pytest.LogCaptureFixture) -> None:
+    rig = _rig()
+    server = OperatorServer(rig.stack, OperatorConfig(token=TOKEN, port=0)).start()
+    try:
+        head = (
+            "POST /api/cancel HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+            f"Authorization: Bearer {TOKEN}\r\nTransfer-Encoding: chunked\r\n"
+            "Connection: close\r\n\r\n"
+        )
+        status, _ = _raw_request(server.port, head, b"zz\r\nnot hex\r\n0\r\n\r\n")
+        assert status == 400
+        _assert_untouched(rig, Mode.IDLE)
+        assert "Traceback" not in caplog.text
+    finally:
+        server.stop()
