@@ -4,8 +4,8 @@ Endpoints (docs/operator.md has the full reference):
 
 - ``GET /`` the console page (plain HTML + JS under ``static/``, no build step);
 - ``GET /api/state`` mode, reason, gap, speed, action probabilities, alert, event log,
-  counters (open: read-only);
-- ``GET /api/frame.jpg`` the newest annotated camera frame (open: read-only);
+  counters (read-only: open on loopback, the token off loopback);
+- ``GET /api/frame.jpg`` the newest annotated camera frame (as ``/api/state``);
 - ``POST /api/start | /api/cancel | /api/acknowledge | /api/reset`` queue an
   :class:`~escort_robot.types.OperatorCommand` for the next control tick. Each needs
   the configured token (``Authorization: Bearer <token>`` or ``X-Escort-Token``),
@@ -15,18 +15,19 @@ Endpoints (docs/operator.md has the full reference):
 
 Why it is safe enough to leave running on a robot: it binds to ``operator.host``
 (loopback unless configured, and the config loader refuses any other address without a
-token); a token is only ever read from a header, never a cookie or the URL, so another
-web site cannot make a browser send it (no CORS headers are served, so a cross-origin
-page cannot read the answers either); while bound to loopback, requests naming any
-other host are refused, which defeats DNS rebinding; control bodies over a few kB are
-refused before anything else is looked at.
+token); bound off loopback, every endpoint but the page and its static files needs the
+token, so the camera's view of escortees and bystanders is not open to the LAN; a
+token is only ever read from a header, never a cookie or the URL, so another web site
+cannot make a browser send it (no CORS headers are served, so a cross-origin page cannot
+read the answers either); requests naming a host this server is not (see
+:func:`host_allowed`) are refused, which defeats DNS rebinding; bodies over a few kB
+are refused before anything else is looked at, chunked ones too; OPTIONS is not served.
 """
 
 from __future__ import annotations
 
 import hashlib
 import hmac
-import ipaddress
 import logging
 import socket
 import threading
@@ -34,11 +35,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from flask import Flask, Response, jsonify, request
+from flask import Flask, Response, jsonify, request, send_from_directory
 from werkzeug.exceptions import HTTPException
 from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
 
 from escort_robot.config import OperatorConfig
+from escort_robot.operator.guard import body_bytes_over, host_allowed, is_loopback, own_host_names
 from escort_robot.operator.snapshot import EventLog, state_json
 from escort_robot.types import OperatorCommand
 
@@ -50,22 +52,10 @@ log = logging.getLogger("escort_robot.operator")
 STATIC_DIR = Path(__file__).with_name("static")
 CONTROL_ENDPOINTS: dict[str, OperatorCommand] = {c.value: c for c in OperatorCommand}
 MAX_BODY_BYTES = 4096
-_LOOPBACK_NAMES = frozenset({"localhost", "localhost.", "ip6-localhost"})
 
 
 class OperatorServerError(RuntimeError):
     """The operator view could not start (address in use, bad host...)."""
-
-
-def is_loopback(host: str) -> bool:
-    """True for localhost names and loopback addresses (127.0.0.0/8, ::1)."""
-    host = host.strip("[]").lower()
-    if host in _LOOPBACK_NAMES:
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def tokens_equal(presented: str, expected: str) -> bool:
@@ -99,13 +89,6 @@ def _listen(host: str, port: int) -> socket.socket:
 
 def _error(status: int, message: str, **headers: str) -> tuple[Response, int, dict[str, str]]:
     return jsonify(error=message, status=status), status, headers
-
-
-def _host_name(host_header: str) -> str:
-    """``example:8765`` -> ``example``; ``[::1]:8765`` -> ``::1``."""
-    if host_header.startswith("["):
-        return host_header[1:].split("]", 1)[0]
-    return host_header.rsplit(":", 1)[0] if host_header.count(":") == 1 else host_header
 
 
 def _presented_token() -> str | None:
@@ -146,12 +129,16 @@ class OperatorServer:
         frame_source: Callable[[], bytes | None] | None = None,
         on_start: Callable[[], None] | None = None,
         max_body_bytes: int = MAX_BODY_BYTES,
+        host_names: frozenset[str] | None = None,
     ) -> None:
         self.stack = stack
         self.cfg = cfg
         self.frame_source = frame_source
         self.on_start = on_start
         self.max_body_bytes = max_body_bytes
+        # Names the page may be reached by off loopback (default: this machine's own).
+        self.host_names = own_host_names() if host_names is None else host_names
+        self.loopback_only = is_loopback(cfg.host)
         self.events = EventLog()
         self.app = self._build_app()
         self._server: BaseWSGIServer | None = None
@@ -226,15 +213,28 @@ class OperatorServer:
     # ------------------------------------------------------------------ app
 
     def _build_app(self) -> Flask:
-        app = Flask("escort_robot.operator", static_folder=str(STATIC_DIR))
+        # The static route is added by hand, as every route here, without Flask's
+        # automatic OPTIONS: nothing is meant for a cross-origin preflight (405).
+        app = Flask("escort_robot.operator", static_folder=None)
         app.config["MAX_CONTENT_LENGTH"] = self.max_body_bytes
         app.json.sort_keys = False  # type: ignore[attr-defined]
         app.before_request(self._check_host)
+        app.before_request(self._check_body)
+        app.before_request(self._check_read_token)
         app.after_request(_security_headers)
         app.register_error_handler(HTTPException, _http_error)
-        app.add_url_rule("/", "index", lambda: app.send_static_file("index.html"))
-        app.add_url_rule("/api/state", "state", self._state)
-        app.add_url_rule("/api/frame.jpg", "frame", self._frame)
+        no_options = {"provide_automatic_options": False}
+        app.add_url_rule(
+            "/", "index", lambda: send_from_directory(STATIC_DIR, "index.html"), **no_options
+        )
+        app.add_url_rule(
+            "/static/<path:filename>",
+            "static",
+            lambda filename: send_from_directory(STATIC_DIR, filename),
+            **no_options,
+        )
+        app.add_url_rule("/api/state", "state", self._state, **no_options)
+        app.add_url_rule("/api/frame.jpg", "frame", self._frame, **no_options)
         for name, command in CONTROL_ENDPOINTS.items():
             app.add_url_rule(
                 f"/api/{name}",
@@ -244,15 +244,36 @@ class OperatorServer:
                 provide_automatic_options=False,
             )
         # Lets the page check a token before any button is pressed; changes nothing.
-        app.add_url_rule("/api/auth", "auth", self._auth, methods=["POST"])
+        app.add_url_rule(
+            "/api/auth", "auth", self._auth, methods=["POST"], provide_automatic_options=False
+        )
         return app
 
     def _check_host(self) -> Any:
-        # DNS rebinding: a page from evil.example re-resolved to 127.0.0.1 would reach a
-        # loopback-bound server, but its requests still say Host: evil.example.
-        if is_loopback(self.cfg.host) and not is_loopback(_host_name(request.host)):
-            return _error(400, f"host {request.host!r} is not served here (loopback only)")
+        # DNS rebinding: a page from evil.example re-resolved to the robot's address
+        # reaches this server, but its requests still say Host: evil.example.
+        if not host_allowed(request.host, self.cfg.host, self.host_names):
+            where = "loopback only" if self.loopback_only else "use the robot's address or name"
+            return _error(400, f"host {request.host!r} is not served here ({where})")
         return None
+
+    def _check_body(self) -> Any:
+        """413 for a body over the limit, with or without Content-Length."""
+        if body_bytes_over(self.max_body_bytes):
+            log.warning(
+                "refused %s %s from %s: body too large",
+                request.method,
+                request.path,
+                request.remote_addr,
+            )
+            return _error(413, f"request body over {self.max_body_bytes} bytes", Connection="close")
+        return None
+
+    def _check_read_token(self) -> Any:
+        """Off loopback, the state and the camera need the token as the controls do."""
+        if self.loopback_only or request.endpoint in _OPEN_ENDPOINTS:
+            return None
+        return self._refused(f"{request.method} {request.path}")
 
     def _state(self) -> Any:
         doc = state_json(self.stack, self.events, controls_enabled=bool(self.cfg.token))
@@ -301,12 +322,8 @@ class OperatorServer:
         return _error(status, message, **headers)
 
     def _refusal(self) -> tuple[int, str] | None:
-        """Why this control request must not reach the stack (None: it may)."""
-        length = request.content_length
-        if length is not None and length > self.max_body_bytes:
-            return 413, f"request body over {self.max_body_bytes} bytes"
-        # A chunked body has no length up front: reading it enforces MAX_CONTENT_LENGTH.
-        request.get_data(cache=False)
+        """Why this request must not reach the stack (None: it may); the body was
+        bounded already (:meth:`_check_body`)."""
         if not self.cfg.token:
             return 403, "control is disabled: no operator.token configured"
         presented = _presented_token()
@@ -315,6 +332,11 @@ class OperatorServer:
         if not tokens_equal(presented, self.cfg.token):
             return 403, "wrong operator token"
         return None
+
+
+# Reachable without the token from anywhere: the page and its script and style (they
+# hold nothing of the robot's; the page asks for the token before it shows anything).
+_OPEN_ENDPOINTS = frozenset({"index", "static"})
 
 
 def _http_error(exc: HTTPException) -> Any:
@@ -327,7 +349,7 @@ def _security_headers(response: Response) -> Response:
     h["X-Frame-Options"] = "DENY"
     h["Referrer-Policy"] = "no-referrer"
     h["Content-Security-Policy"] = (
-        "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; "
+        "default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; "
         "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
     )
     if request.path.startswith("/api/"):

@@ -34,24 +34,32 @@ from typing import TYPE_CHECKING, Any, BinaryIO, Self
 
 import cv2
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import Writer
 
 from escort_robot.config import Config, RecordingConfig
 from escort_robot.config_load import config_as_dict
 from escort_robot.recording.frames import downscale, jpeg_message
+from escort_robot.recording.layout import LIBRARY_PREFIX, compression, register_channels
 from escort_robot.recording.schema import (
-    CHANNELS,
     FORMAT_VERSION,
     Event,
     Prompt,
     TickInfo,
     dumps,
 )
+from escort_robot.recording.target import RecordingError, open_target
 from escort_robot.types import Fault
 
 if TYPE_CHECKING:
     from escort_robot.records import TickRecord
     from escort_robot.runtime.control_stack import ControlStack
+
+__all__ = [
+    "Recorder",
+    "RecorderStats",
+    "RecordingError",
+    "stamp_ns",
+]
 
 log = logging.getLogger("escort_robot.recording")
 
@@ -60,26 +68,15 @@ _U32 = 0xFFFFFFFF
 _NEVER = sys.maxsize
 
 
-class RecordingError(Exception):
-    """The recording file cannot be created (bad folder, permissions)."""
-
-
 def stamp_ns(stamp_s: float) -> int:
     """MCAP log time: nanoseconds on the controller's clock (clamped at 0)."""
     return max(0, round(stamp_s * 1e9))
 
 
-def _compression() -> CompressionType:
-    try:
-        import zstandard  # noqa: F401
-    except ImportError:
-        return CompressionType.NONE
-    return CompressionType.ZSTD
-
-
 @dataclass
 class RecorderStats:
     ticks: int = 0
+    ticks_offered: int = 0  # record_tick calls, also those after the recording stopped
     frames: int = 0
     frames_skipped: int = 0  # decimated by recording.frame_every_n
     messages: int = 0
@@ -114,6 +111,7 @@ class Recorder:
         fsync: bool = True,
         max_pending: int = 4096,
         run_info: dict[str, str] | None = None,
+        overwrite: bool = False,
     ) -> None:
         self.path = Path(path)
         self.settings = settings or RecordingConfig()
@@ -132,14 +130,10 @@ class Recorder:
         self._warned_encode: set[str] = set()
         self._stack: ControlStack | None = None
         if stream is None:
-            try:
-                stream = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-            except OSError as exc:
-                raise RecordingError(
-                    f"cannot create recording {self.path}: {exc.strerror or exc}"
-                ) from None
+            # Refuses an existing file (unless ``overwrite``), a FIFO, a device: see target.
+            stream = open_target(self.path, overwrite=overwrite)
         self._file: BinaryIO = stream
-        self._writer = Writer(stream, chunk_size=_NEVER, compression=_compression())
+        self._writer = Writer(stream, chunk_size=_NEVER, compression=compression())
         self._channel_ids: dict[str, int] = {}
         self._next_flush_s = self._now_s() + self.settings.flush_interval_s
         self._guard(lambda: self._start(run_info or {}))
@@ -172,6 +166,7 @@ class Recorder:
         self.record_tick(record, reference_captured=ref)
 
     def record_tick(self, record: TickRecord, reference_captured: bool | None = None) -> None:
+        self.stats.ticks_offered += 1
         self._submit(("tick", (record, reference_captured)))
 
     def record_frame(self, image_bgr: np.ndarray, stamp_s: float) -> bool:
@@ -224,15 +219,28 @@ class Recorder:
                     continue
             self._thread.join()
         with self._lock:
-            if not self._stopped:
-                self._guard(self._writer.finish)
-                self._guard(self._sync)
+            if not self._stopped and self._guard(self._writer.finish) and self._guard(self._sync):
+                self.stats.ticks_flushed = self._tick_index
             try:
                 self._file.close()
             except OSError as exc:
                 self._stop(exc)
         if self._stack is not None and self.on_tick in self._stack.listeners:
             self._stack.listeners.remove(self.on_tick)
+
+    def outcome(self) -> str:
+        """One line for a run's final summary: what was recorded, or why it stopped."""
+        st = self.stats
+        if not self._stopped:
+            dropped = f", {st.dropped} records dropped (disk too slow)" if st.dropped else ""
+            return (
+                f"recording {self.path}: {st.ticks} ticks, {st.frames} frames, "
+                f"{st.bytes_written} bytes{dropped}"
+            )
+        return (
+            f"recording {self.path} STOPPED early: {self.error}; {st.ticks_flushed} of "
+            f"{st.ticks_offered} ticks are on disk and readable"
+        )
 
     def __enter__(self) -> Self:
         return self
@@ -250,14 +258,8 @@ class Recorder:
     def _start(self, run_info: dict[str, str]) -> None:
         from escort_robot import __version__
 
-        self._writer.start(profile="", library=f"escort-robot/{__version__}")
-        for name, spec in CHANNELS.items():
-            schema_id = self._writer.register_schema(
-                spec.schema_name, "jsonschema", json.dumps(spec.schema).encode()
-            )
-            self._channel_ids[name] = self._writer.register_channel(
-                spec.topic, "json", schema_id, metadata={"description": spec.description}
-            )
+        self._writer.start(profile="", library=f"{LIBRARY_PREFIX}{__version__}")
+        self._channel_ids.update(register_channels(self._writer))
         meta = {
             "format_version": FORMAT_VERSION,
             "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
