@@ -279,7 +279,11 @@ def assemble_model_dir(
     action_dir: Path | str,
     input_size_hw: tuple[int, int] | None = None,
 ) -> Path:
-    """A model folder from three training runs (each folder, or its best/ subfolder)."""
+    """A model folder from three training runs (each folder, or its best/ subfolder).
+
+    A dense-head detector fuses the real-image detector as the shipped model does (the
+    detector folder's own ``real_detector`` when it is a model folder with one, else the
+    defaults; a venue turns it off with ``perception.real_detector: off``)."""
     root = Path(out)
     sources = {
         "backbone": Path(detector_dir),
@@ -299,12 +303,33 @@ def assemble_model_dir(
         for src in (found, config_path_for(found)):
             shutil.copyfile(src, root / src.name)
         names[part] = file
-    meta = {"format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION, "parts": names}
+    meta: dict[str, Any] = {
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_FORMAT_VERSION,
+        "parts": names,
+    }
+    if "dense_head" in names:
+        meta["real_detector"] = asdict(_real_detector_of(Path(detector_dir)) or RealDetectorSpec())
     if input_size_hw is not None:
         meta["input_size_hw"] = list(input_size_hw)
     (root / MODEL_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     parts = read_model_dir(root)  # validates that the three fit together
     return _write_meta(root, parts, names)
+
+
+def _real_detector_of(folder: Path) -> RealDetectorSpec | None:
+    """The ``real_detector`` of a model folder's model.json (None: not one, or none)."""
+    path = folder / MODEL_FILE
+    if not path.is_file():
+        return None
+    meta = read_config(path)
+    data = meta.get("real_detector")
+    if data is None:
+        return None
+    try:
+        return RealDetectorSpec.from_json(data)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(path, f"real_detector: {exc}") from exc
 
 
 def random_parts(
