@@ -1,0 +1,175 @@
+"""A short escort through ros2:// base and camera against a ROS-speaking fake in another
+process (zenoh, peer mode, tcp/127.0.0.1, no scouting), beside the same escort on
+mock://; and the faults a ROS base can have: its publisher vanishing, stale stamps."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import pytest
+
+pytest.importorskip("zenoh")
+pytest.importorskip("rosbags")
+
+from escort_robot.clock import MonotonicClock
+from escort_robot.config_load import load_config
+from escort_robot.hardware import (
+    DriverTimeoutError,
+    MockBase,
+    MockBaseConfig,
+    MotorDriver,
+    RecordingPrompter,
+    open_base,
+    open_camera,
+)
+from escort_robot.motion import ExternalHeading
+from escort_robot.runtime.bench_runtime import StandInPerception
+from escort_robot.runtime.control_stack import ControlStack, TickRecord
+from escort_robot.runtime.realtime import RunResult, Runtime, RuntimeOptions
+from escort_robot.types import Mode
+
+from .conftest import free_port
+
+SMALL = {
+    "robot": {"camera": {"width_px": 160, "height_px": 120, "fx_px": 80.0}},
+    "venue": {"limits": {"normal": {"linear": {"acceleration": 0.8, "jerk": 2.0}}}},
+}
+MOVING_MPS = 0.15
+
+
+@dataclass
+class Escort:
+    result: RunResult
+    ticks: list[TickRecord]
+    top_speed_mps: float
+
+
+def wait_for(pred: Callable[[], bool], timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+def escort(
+    base: Callable[[MonotonicClock], MotorDriver],
+    camera: str,
+    inject: Callable[[], None] | None = None,
+) -> Escort:
+    """Escort the stand-in subject until moving; inject a fault (and wait for FAULT) or
+    stop; return what the controller did."""
+    cfg = load_config(overrides=SMALL)
+    clock = MonotonicClock()
+    stack = ControlStack(cfg, base(clock), clock, ExternalHeading(), RecordingPrompter())
+    ticks: list[TickRecord] = []
+    stack.listeners.append(ticks.append)
+    runtime = Runtime(
+        stack,
+        open_camera(camera, clock),
+        StandInPerception(cfg.robot.camera),
+        options=RuntimeOptions(camera_stall_s=2.0),
+    )
+    runtime.start()
+    try:
+        moving = wait_for(
+            lambda: bool(ticks) and ticks[-1].command.twist.linear_mps > MOVING_MPS, 8
+        )
+        assert moving, "the robot never got going"
+        if inject is not None:
+            inject()
+            assert wait_for(lambda: ticks[-1].decision.mode is Mode.FAULT, 5.0)
+    finally:
+        result = runtime.close()
+    top = max(t.command.twist.linear_mps for t in ticks)
+    return Escort(result, ticks, top)
+
+
+def link(port: int) -> str:
+    return f"transport=zenoh&connect=tcp/127.0.0.1:{port}&mode=peer"
+
+
+def test_an_escort_on_the_wire_goes_as_on_the_mock(start_peer: Callable) -> None:
+    port = free_port()
+    peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", "--camera")
+    on_wire = escort(
+        lambda clock: open_base(f"ros2://cmd_vel?odom=odom&{link(port)}", clock),
+        f"ros2://image_raw?{link(port)}&expect_width=160&expect_height=120&expect_fx=80",
+    )
+    on_mock = escort(
+        lambda clock: MockBase(MockBaseConfig.from_robot(load_config().robot), clock),
+        "mock://?fps=30&width=160&height=120",
+    )
+    for run in (on_wire, on_mock):
+        modes = {t.decision.mode for t in run.ticks}
+        assert Mode.ESCORTING in modes and Mode.FAULT not in modes
+        assert run.result.faults == [] and run.result.at_rest
+        assert run.result.counters["frames_perceived"] > 10
+    # The commands the controller sent went over the wire, and it braked to zero there.
+    sent = peer.commands()
+    assert max(v for v, _ in sent) > MOVING_MPS
+    assert wait_for(lambda: peer.commands()[-1] == (0.0, 0.0), 2.0)
+    # Same controller, same outcome: the two top speeds agree within the ramp's tick.
+    assert abs(on_wire.top_speed_mps - on_mock.top_speed_mps) < 0.1
+
+
+@pytest.mark.parametrize("fault", ["vanish", "frozen_stamps"])
+def test_a_base_whose_odometry_stops_or_goes_stale_faults_and_brakes(
+    fault: str, start_peer: Callable, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.WARNING)
+    port = free_port()
+    cam_port = free_port()
+    start_peer("--listen", f"tcp/127.0.0.1:{cam_port}", "--camera")
+    flag = "--vanish-after-s" if fault == "vanish" else "--freeze-stamps-after-s"
+    base_peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", flag, "3.0")
+    run = escort(
+        lambda clock: open_base(f"ros2://cmd_vel?{link(port)}&odom_timeout_ms=200", clock),
+        f"ros2://image_raw?{link(cam_port)}",
+        inject=lambda: None,  # the peer times its own fault, 3 s in
+    )
+    faults = [f for f in run.result.faults if f.source == "driver"]
+    assert faults and "stale" in faults[0].message
+    # One line for the driver's fault, however many ticks it lasted.
+    lines = [r for r in caplog.records if "fault from driver" in r.getMessage()]
+    assert len(lines) == 1
+    # Once faulted only zero was commanded.
+    first = next(i for i, t in enumerate(run.ticks) if t.decision.mode is Mode.FAULT)
+    assert all(t.command.twist.linear_mps == 0.0 for t in run.ticks[first + 1 :])
+    if fault == "frozen_stamps":  # still listening: the last it heard was zero
+        assert wait_for(lambda: base_peer.commands()[-1] == (0.0, 0.0), 2.0)
+
+
+def test_no_router_no_publisher_and_a_wrong_type_are_one_line_each(
+    start_peer: Callable,
+) -> None:
+    clock = MonotonicClock()
+    nobody = free_port()
+    base = open_base(f"ros2://cmd_vel?{link(nobody)}&connect_timeout_ms=300", clock)
+    with pytest.raises(Exception) as no_router:
+        base.connect()
+    assert "no zenoh router or peer at tcp/127.0.0.1" in str(no_router.value)
+
+    port = free_port()
+    start_peer("--listen", f"tcp/127.0.0.1:{port}", "--camera")  # no base on this peer
+    base = open_base(f"ros2://cmd_vel?{link(port)}&connect_timeout_ms=500", clock)
+    with pytest.raises(DriverTimeoutError) as silent:
+        base.connect()
+    assert "no odometry on /odom within 0.5 s" in str(silent.value)
+
+    port = free_port()
+    start_peer(
+        "--listen", f"tcp/127.0.0.1:{port}", "--base", "--odom-type", "geometry_msgs/msg/Twist"
+    )
+    base = open_base(f"ros2://cmd_vel?{link(port)}&connect_timeout_ms=500", clock)
+    with pytest.raises(DriverTimeoutError) as wrong:
+        base.connect()
+    assert "/odom is published as geometry_msgs/msg/Twist, expected nav_msgs/msg/Odometry" in str(
+        wrong.value
+    )
+    for exc in (no_router.value, silent.value, wrong.value):
+        assert "\n" not in str(exc)

@@ -1,0 +1,120 @@
+"""The names, hashes, tokens and attachments the ROS 2 drivers put on the wire, DDS on
+loopback, and the camera's CameraInfo check."""
+
+from __future__ import annotations
+
+import struct
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from escort_robot.clock import MonotonicClock
+from escort_robot.hardware import CameraError, open_base, open_camera
+from escort_robot.hardware.ros2 import messages as m
+from escort_robot.hardware.ros2.names import (
+    SENSOR_QOS,
+    Entity,
+    decode_attachment,
+    encode_attachment,
+    liveliness_key,
+    parse_liveliness_key,
+    zenoh_topic_key,
+)
+from escort_robot.types import Twist
+
+from .conftest import free_port
+
+TWIST_KEY = (
+    "0/cmd_vel/geometry_msgs::msg::dds_::Twist_/"
+    "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
+)
+
+
+def test_the_twist_key_is_rmw_zenohs() -> None:
+    assert zenoh_topic_key(0, "/cmd_vel", m.TWIST, m.type_hash(m.TWIST)) == TWIST_KEY
+
+
+def test_a_publisher_token_reads_back_with_its_topic_type_and_qos() -> None:
+    e = Entity(0, "aac3178e", 0, 7, "MP", "/robot1", "escort_base", "/robot1/cmd_vel",
+               m.TWIST, m.type_hash(m.TWIST), SENSOR_QOS)  # fmt: skip
+    key = liveliness_key(e)
+    assert key.startswith("@ros2_lv/0/aac3178e/0/7/MP/%/%robot1/escort_base/%robot1%cmd_vel/")
+    assert key.endswith("/2::,5:,:,:,,")  # best effort, depth 5, the rest default
+    assert parse_liveliness_key(key) == e
+
+
+def test_attachments_of_both_jazzy_layouts_decode() -> None:
+    gid = bytes(range(16))
+    assert decode_attachment(encode_attachment(42, 1_700_000_000_123, gid)) == (
+        42,
+        1_700_000_000_123,
+        gid,
+    )
+
+    def s(text: str) -> bytes:
+        return bytes([len(text)]) + text.encode()
+
+    keyed = (
+        s("sequence_number") + struct.pack("<q", 7) + s("source_timestamp")
+        + struct.pack("<q", 99) + s("source_gid") + gid
+    )  # fmt: skip
+    assert decode_attachment(keyed) == (7, 99, gid)
+    with pytest.raises(ValueError, match="sequence_number"):
+        decode_attachment(s("nonsense") + bytes(30))
+
+
+def test_dds_twist_bytes_equal_rosbags_and_cross_loopback(
+    dds_env: dict[str, str], start_peer: Callable
+) -> None:
+    pytest.importorskip("cyclonedds")
+    from escort_robot.hardware.ros2.dds_transport import idl_class
+
+    msg = m.twist(0.4, -0.2)
+    cdr = m.encode(msg, m.TWIST)
+    cls = idl_class(m.TWIST)
+    assert cls.__idl_typename__ == "geometry_msgs::msg::dds_::Twist_"  # type: ignore[attr-defined]
+    assert cls.deserialize(cdr).serialize() == cdr  # type: ignore[attr-defined]
+
+    peer = start_peer("--transport", "dds", "--base", env=dds_env)
+    clock = MonotonicClock()
+    base = open_base("ros2://cmd_vel?transport=dds&connect_timeout_s=5", clock)
+    base.connect()
+    try:
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and (0.25, 0.0) not in peer.commands():
+            base.send(Twist(0.25, 0.0))
+            time.sleep(0.02)
+        assert (0.25, 0.0) in peer.commands()
+        assert base.odometry().linear_mps == pytest.approx(0.25)
+    finally:
+        base.disconnect()
+
+
+def test_the_camera_refuses_intrinsics_that_disagree_with_the_robot_file(
+    start_peer: Callable,
+) -> None:
+    port = free_port()
+    start_peer("--listen", f"tcp/127.0.0.1:{port}", "--camera", "--compressed", "--fx", "95")
+    clock = MonotonicClock()
+    spec = f"ros2://image_raw/compressed?connect=tcp/127.0.0.1:{port}&expect_fx=80"
+    cam = open_camera(spec, clock)
+    with pytest.raises(CameraError) as err:
+        cam.connect()
+    assert "CameraInfo on /camera_info says fx=95, the robot file's camera 80" in str(err.value)
+    # The same camera with the right intrinsics: JPEG frames, newest first, drops counted.
+    cam = open_camera(spec.replace("expect_fx=80", "expect_fx=95"), clock)
+    cam.connect()
+    try:
+        first = cam.read()
+        assert first.image.shape == (120, 160, 3) and first.image.dtype == np.uint8
+        time.sleep(0.3)  # ~9 frames go by unread
+        later = cam.read()
+        assert later.index - first.index >= 5
+        assert cam.stats.dropped == later.index - first.index - 1
+        assert first.stamp_s <= later.stamp_s <= clock.now_s()
+    finally:
+        cam.disconnect()
