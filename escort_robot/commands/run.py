@@ -83,6 +83,12 @@ def register(sub: Any) -> None:
         metavar="N",
         help="run the control thread under SCHED_FIFO at N (1-99; needs CAP_SYS_NICE)",
     )
+    parser.add_argument(
+        "--ros2",
+        metavar="SPEC",
+        help="publish diagnostics, escortee, mode and prompts to a ROS 2 graph, e.g. "
+        "'ros2://?transport=zenoh&domain=0' (docs/ros2.md; needs the ros2 extra)",
+    )
     parser.add_argument("--prompter", choices=("auto", "log", "console", "espeak"), default="auto")
     parser.add_argument(
         "--perception-stages",
@@ -144,6 +150,14 @@ def run(args: argparse.Namespace) -> int:
 
     prompter = open_prompter(args.prompter)
     stack = ControlStack(cfg, driver, clock, heading, prompter)
+    graph = None
+    if args.ros2 is not None:
+        graph = _ros2_graph(args.ros2, cfg, camera, driver, clock)
+        if graph is None:
+            if recorder is not None:
+                recorder.close()
+            return EXIT_DEVICE
+        stack.listeners.append(graph.on_tick)
     start: Literal["auto", "operator", "never"] = (
         "never" if args.no_start else "operator" if args.operator else "auto"
     )
@@ -183,8 +197,36 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if server is not None:
             server.stop()
+        if graph is not None:
+            graph.close()
         prompter.close()
     return EXIT_FAULT if result.faulted else EXIT_OK
+
+
+def _ros2_graph(text: str, cfg: Config, camera: Any, driver: Any, clock: Any) -> Any:
+    """The ROS 2 graph publisher (--ros2), or None after logging why the link failed."""
+    from escort_robot.hardware import HardwareError, SpecError, parse_spec
+    from escort_robot.hardware.ros2.transport import LINK_OPTIONS, LinkOptions
+
+    try:
+        spec = parse_spec(text)
+        if spec.scheme != "ros2":
+            raise SpecError(f"--ros2 {text}: expected a ros2:// spec")
+        spec.check_known(LINK_OPTIONS)
+        options = LinkOptions.from_spec(spec, node="escort_robot")
+    except SpecError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        from escort_robot.hardware.ros2.transport import open_transport
+        from escort_robot.runtime.ros2_graph import RosGraphPublisher
+
+        transport = open_transport(options)
+        return RosGraphPublisher(
+            transport, robot_name=cfg.robot.name, camera=camera, base=driver, now_s=clock.now_s
+        )
+    except (HardwareError, ImportError) as exc:
+        log.error("refusing to start: --ros2: %s", exc)
+        return None
 
 
 def _operator_view() -> Any:
@@ -252,10 +294,26 @@ def _heading(route: str | None) -> Any:
 
 
 def _with_robot_format(text: str, mount: CameraMount) -> Spec:
-    """A v4l2 spec without a size or rate asks for the robot's (the intrinsics' size)."""
+    """A v4l2 spec without a size or rate asks for the robot's (the intrinsics' size);
+    a ros2 camera checks its CameraInfo against the robot's size and intrinsics."""
     from escort_robot.hardware import Spec, parse_spec
 
     spec = parse_spec(text)
+    if spec.scheme == "ros2":
+        from escort_robot.tracking.geometry import RearCamera
+
+        cam = RearCamera.from_mount(mount)
+        options = dict(spec.options)
+        for key, value in (
+            ("width", mount.width_px),
+            ("height", mount.height_px),
+            ("fx", cam.fx_px),
+            ("fy", cam.fy_px),
+            ("cx", cam.cx_px),
+            ("cy", cam.cy_px),
+        ):
+            options.setdefault(f"expect_{key}", f"{value:g}")
+        return Spec(scheme=spec.scheme, path=spec.path, options=options, raw=spec.raw)
     if spec.scheme != "v4l2":
         return spec
     options = dict(spec.options)
