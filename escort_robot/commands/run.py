@@ -70,6 +70,12 @@ def register(sub: Any) -> None:
         help="model (needs --model) or scripted: sees nobody, the robot stays stopped",
     )
     parser.add_argument("--record", type=Path, metavar="FILE", help="record the run to MCAP")
+    parser.add_argument(
+        "--record-ros2",
+        action="store_true",
+        help="also write ROS 2 channels (cmd_vel, odom, CompressedImage) that ros2 bag and "
+        "Foxglove read (needs the ros2 extra)",
+    )
     parser.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
     parser.add_argument("--route", metavar="'X,Y X,Y ...'", help="waypoints (m, odometry frame)")
     parser.add_argument("--no-start", action="store_true", help="never enrol or start an escort")
@@ -114,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     from escort_robot.runtime.control_stack import ControlStack
     from escort_robot.runtime.realtime import Runtime, RuntimeOptions, StartError, stop_on_signals
 
+    if args.record_ros2 and args.record is None:
+        raise UsageError("--record-ros2 needs --record FILE")
     if args.max_frames is not None and args.max_frames < 1:
         raise UsageError("--max-frames must be at least 1")
     if not 0 <= args.rt_priority <= 99:
@@ -144,7 +152,12 @@ def run(args: argparse.Namespace) -> int:
     if args.record is not None:
         try:
             args.record.parent.mkdir(parents=True, exist_ok=True)
-            recorder = Recorder(args.record, cfg.recording, run_info=_run_info(args))
+            recorder = Recorder(
+                args.record,
+                cfg.recording,
+                run_info=_run_info(args),
+                extra_channels=_ros2_channels() if args.record_ros2 else None,
+            )
         except (RecordingError, OSError) as exc:
             raise UsageError(str(exc)) from None
 
@@ -201,6 +214,14 @@ def run(args: argparse.Namespace) -> int:
             graph.close()
         prompter.close()
     return EXIT_FAULT if result.faulted else EXIT_OK
+
+
+def _ros2_channels() -> Any:
+    try:
+        from escort_robot.recording.ros2_channels import Ros2Channels
+    except ImportError as exc:
+        raise UsageError(f"--record-ros2 needs the ros2 extra: {exc}") from None
+    return Ros2Channels()
 
 
 def _ros2_graph(text: str, cfg: Config, camera: Any, driver: Any, clock: Any) -> Any:

@@ -162,6 +162,8 @@ def _take(
         if frames:
             rec.frames.append(Frame.from_message(json.loads(msg.data)))
         return
+    if name.startswith("/"):
+        return  # another encoding's channel (the ROS 2 CDR ones): not this reader's
     data = json.loads(msg.data)
     if name in _TICK_PARTS:
         group = parts.setdefault(msg.sequence, {})

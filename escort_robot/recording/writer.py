@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, BinaryIO, Self
+from typing import TYPE_CHECKING, Any, BinaryIO, Protocol, Self
 
 import cv2
 import numpy as np
@@ -57,6 +57,15 @@ log = logging.getLogger("escort_robot.recording")
 _U32 = 0xFFFFFFFF
 # The mcap Writer never ends a chunk by itself: the recorder does, on tick boundaries.
 _NEVER = sys.maxsize
+
+
+class ExtraChannels(Protocol):
+    """More channels beside the JSON ones (ros2_channels.Ros2Channels): registered at
+    start, fed every record; each returns (channel name, log ns, sequence, bytes)."""
+
+    def register(self, writer: Writer) -> dict[str, int]: ...
+
+    def encode(self, kind: str, payload: Any) -> list[tuple[str, int, int, bytes]]: ...
 
 
 class RecordingError(Exception):
@@ -113,8 +122,10 @@ class Recorder:
         fsync: bool = True,
         max_pending: int = 4096,
         run_info: dict[str, str] | None = None,
+        extra_channels: ExtraChannels | None = None,
     ) -> None:
         self.path = Path(path)
+        self._extra = extra_channels  # e.g. ros2_channels.Ros2Channels
         self.settings = settings or RecordingConfig()
         self.stats = RecorderStats()
         self.error: str | None = None
@@ -262,6 +273,8 @@ class Recorder:
             "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             **run_info,
         }
+        if self._extra is not None:
+            self._channel_ids.update(self._extra.register(self._writer))
         self._writer.add_metadata("escort_robot", meta)
         self._sync()
 
@@ -304,6 +317,8 @@ class Recorder:
         kind, payload = item
         try:
             messages = self._encode(kind, payload)
+            if self._extra is not None:
+                messages = messages + self._extra.encode(kind, payload)
         except Exception as exc:  # a bad record must not stop the recording or the robot
             if kind not in self._warned_encode:
                 self._warned_encode.add(kind)
