@@ -7,11 +7,16 @@ generated here from rosbags' field definitions (:func:`idl_class`), and samples 
 carried as the CDR bytes rosbags writes (deserialised into the generated class to
 write, serialised back on receipt; both sides produce the same bytes).
 
+Samples are taken on the transport's own thread, woken by a WaitSet, not in Cyclone
+listener callbacks: a listener running while close() deletes the readers deadlocks
+Cyclone's Python finalisers (seen when a publisher vanished mid-run).
+
 Network settings come from Cyclone's own ``CYCLONEDDS_URI`` (interfaces, multicast,
 peers), as for a ROS 2 node with ``RMW_IMPLEMENTATION=rmw_cyclonedds_cpp``.
 
-Large images pay Cyclone's per-element sequence conversion (~70 ms for a 640x360
-``bgr8`` frame on one core); prefer zenoh, or ``CompressedImage``, for cameras.
+Large images pay Cyclone's per-element conversion of ``sequence<uint8>`` (~70 ms for a
+640x360 ``bgr8`` frame; its ``bytes`` fast path has no XTypes type object, which a
+topic needs); prefer zenoh, or a ``CompressedImage``, for cameras over DDS.
 """
 
 from __future__ import annotations
@@ -20,13 +25,22 @@ import dataclasses
 import functools
 import logging
 import threading
-import time
 import types as pytypes
 from typing import Any
 
 import cyclonedds.idl.types as idl_types
 from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
-from cyclonedds.core import DDSException, Listener, Policy, Qos
+from cyclonedds.core import (
+    DDSException,
+    GuardCondition,
+    InstanceState,
+    Policy,
+    Qos,
+    ReadCondition,
+    SampleState,
+    ViewState,
+    WaitSet,
+)
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
 from cyclonedds.pub import DataWriter
@@ -122,18 +136,6 @@ class _DdsPublisher(Publisher):
             raise Ros2Error(f"DDS write failed: {exc}") from None
 
 
-class _Relay(Listener):
-    def __init__(self, callback: Callback) -> None:
-        super().__init__()
-        self._callback = callback
-
-    def on_data_available(self, reader: DataReader) -> None:
-        for sample in reader.take(16):
-            if sample is None or not hasattr(sample, "serialize"):
-                continue  # an invalid sample (a writer's disposal) carries no data
-            self._callback(sample.serialize(), 0.0)
-
-
 class DdsTransport(Transport):
     def __init__(self, options: LinkOptions) -> None:
         super().__init__(options)
@@ -143,25 +145,70 @@ class DdsTransport(Transport):
         self._graph: BuiltinDataReader | None = None
         self._seen: dict[str, set[str]] = {}
         self._lock = threading.Lock()
+        self._readers: list[tuple[DataReader, Callback]] = []
+        self._waitset: WaitSet | None = None
+        self._wake: GuardCondition | None = None
+        self._closing = threading.Event()
+        self._thread: threading.Thread | None = None
 
     def open(self) -> None:
         try:
             self._participant = DomainParticipant(self.options.domain)
             self._graph = BuiltinDataReader(self._participant, BuiltinTopicDcpsPublication)
+            self._waitset = WaitSet(self._participant)
+            self._wake = GuardCondition(self._participant)
+            self._waitset.attach(self._wake)
         except DDSException as exc:
             raise Ros2Error(
                 f"cannot join DDS domain {self.options.domain} (check CYCLONEDDS_URI): {exc}"
             ) from None
+        self._closing.clear()
+        self._thread = threading.Thread(target=self._receive, name="ros2-dds-rx", daemon=True)
+        self._thread.start()
+
+    def _receive(self) -> None:
+        waitset = self._waitset
+        assert waitset is not None
+        while not self._closing.is_set():
+            try:
+                waitset.wait(duration(milliseconds=200))
+            except DDSException as exc:
+                log.debug("DDS wait failed: %s", exc)
+                return
+            if self._closing.is_set():
+                return
+            with self._lock:
+                readers = list(self._readers)
+            for reader, callback in readers:
+                try:
+                    samples = reader.take(16)
+                except DDSException as exc:
+                    log.debug("DDS take failed: %s", exc)
+                    continue
+                for sample in samples:
+                    if sample is None or not hasattr(sample, "serialize"):
+                        continue  # an invalid sample (a writer's disposal) carries no data
+                    callback(sample.serialize(), 0.0)
 
     def close(self) -> None:
         participant, self._participant = self._participant, None
+        if participant is None:
+            return
+        self._closing.set()
+        if self._wake is not None:
+            self._wake.set(True)
+        if self._thread is not None:
+            self._thread.join(2.0)
+        with self._lock:
+            self._readers.clear()
         self._entities.clear()
         self._topics.clear()
         self._graph = None
-        if participant is not None:
-            # Deleting the participant deletes its readers and writers (graph leaves).
-            del participant
-            time.sleep(0)  # let Cyclone's finaliser run before a reconnect
+        self._waitset = None
+        self._wake = None
+        # Deleting the participant deletes its readers and writers (the graph sees them
+        # leave); nothing of ours runs in Cyclone's threads, so nothing can deadlock.
+        del participant
 
     def _topic(self, topic: str, typename: str) -> Topic:
         if self._participant is None:
@@ -191,10 +238,17 @@ class DdsTransport(Transport):
         tp = self._topic(topic, typename)
         assert self._participant is not None  # _topic checked
         try:
-            reader = DataReader(self._participant, tp, qos=_qos(qos), listener=_Relay(callback))
+            reader = DataReader(self._participant, tp, qos=_qos(qos))
+            condition = ReadCondition(
+                reader, SampleState.NotRead | ViewState.Any | InstanceState.Any
+            )
+            assert self._waitset is not None
+            self._waitset.attach(condition)
         except DDSException as exc:
             raise Ros2Error(f"DDS reader on {topic}: {exc}") from None
-        self._entities.append(reader)
+        self._entities += [reader, condition]
+        with self._lock:
+            self._readers.append((reader, callback))
 
     def publisher_types(self, topic: str) -> set[str]:
         if self._graph is not None:

@@ -78,6 +78,12 @@ def test_dds_twist_bytes_equal_rosbags_and_cross_loopback(
     cls = idl_class(m.TWIST)
     assert cls.__idl_typename__ == "geometry_msgs::msg::dds_::Twist_"  # type: ignore[attr-defined]
     assert cls.deserialize(cdr).serialize() == cdr  # type: ignore[attr-defined]
+    image = m.msg_class(m.IMAGE)(
+        header=m.header(12.5, "camera"), height=2, width=3, encoding="rgb8",
+        is_bigendian=0, step=9, data=np.arange(18, dtype=np.uint8),
+    )  # fmt: skip
+    image_cdr = m.encode(image, m.IMAGE)
+    assert idl_class(m.IMAGE).deserialize(image_cdr).serialize() == image_cdr  # type: ignore[attr-defined]
 
     peer = start_peer("--transport", "dds", "--base", env=dds_env)
     clock = MonotonicClock()
@@ -85,8 +91,8 @@ def test_dds_twist_bytes_equal_rosbags_and_cross_loopback(
     base.connect()
     try:
         end = time.monotonic() + 5.0
-        while time.monotonic() < end and (0.25, 0.0) not in peer.commands():
-            base.send(Twist(0.25, 0.0))
+        while time.monotonic() < end and base.odometry().linear_mps != 0.25:
+            base.send(Twist(0.25, 0.0))  # out as Twist, back as the peer's odometry
             time.sleep(0.02)
         assert (0.25, 0.0) in peer.commands()
         assert base.odometry().linear_mps == pytest.approx(0.25)
