@@ -124,3 +124,59 @@ def test_the_camera_refuses_intrinsics_that_disagree_with_the_robot_file(
         assert first.stamp_s <= later.stamp_s <= clock.now_s()
     finally:
         cam.disconnect()
+
+
+def test_a_dds_camera_closes_under_traffic_without_hanging(
+    dds_env: dict[str, str], start_peer: Callable
+) -> None:
+    # A smoke test, not a reproduction: a Cyclone listener callback running while
+    # close() deleted the readers deadlocked its finalisers twice in tools/bench_ros2.py
+    # (300 JPEG frames, faulthandler trace), never in a short run; samples are now taken
+    # on the transport's own thread, and closing must still come back under traffic.
+    pytest.importorskip("cyclonedds")
+    import threading
+
+    start_peer("--transport", "dds", "--camera", "--compressed", env=dds_env)
+    clock = MonotonicClock()
+    for _ in range(2):
+        cam = open_camera(
+            "ros2://image_raw/compressed?transport=dds&info=none&connect_timeout_s=5", clock
+        )
+        cam.connect()
+        cam.read()
+        closer = threading.Thread(target=cam.disconnect, daemon=True)
+        closer.start()
+        closer.join(5.0)
+        assert not closer.is_alive(), "closing a DDS camera under traffic hung"
+
+
+def test_a_camera_whose_publisher_vanishes_is_lost_then_reconnects(
+    start_peer: Callable,
+) -> None:
+    from escort_robot.hardware import CameraLostError
+
+    port = free_port()
+    first = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--camera")
+    clock = MonotonicClock()
+    spec = f"ros2://image_raw?connect=tcp/127.0.0.1:{port}&info=none&timeout_ms=400"
+    cam = open_camera(spec, clock)
+    cam.connect()
+    try:
+        cam.read()
+        first.kill()
+        with pytest.raises(CameraLostError, match=r"no image for 0\.4 s"):
+            for _ in range(100):  # frames already in flight may still arrive
+                cam.read()
+        assert not cam.is_connected
+        start_peer("--listen", f"tcp/127.0.0.1:{port}", "--camera")  # the driver restarts
+        end = time.monotonic() + 10.0
+        while True:  # as the runtime's camera watch does: retry connect()
+            try:
+                cam.connect()
+                break
+            except CameraLostError:
+                assert time.monotonic() < end, "never reconnected"
+        assert cam.read().image.shape == (120, 160, 3)
+        assert cam.stats.reconnects == 1
+    finally:
+        cam.disconnect()
