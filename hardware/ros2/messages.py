@@ -16,7 +16,12 @@ import math
 import threading
 from typing import Any
 
-from rosbags.typesys import Stores, get_typestore
+try:
+    from rosbags.typesys import Stores, get_typestore
+except ImportError as exc:  # the registry turns this into one line naming the spec
+    raise ImportError(
+        f"ROS 2 needs the ros2 extra (pip install 'escort-robot[ros2]'): {exc}"
+    ) from None
 
 from .names import DISTRIBUTION
 

@@ -80,3 +80,28 @@ def test_the_built_in_drivers_are_registered_as_entry_points() -> None:
 def test_an_unknown_scheme_still_names_the_known_ones(toy_distribution: Path) -> None:
     with pytest.raises(SpecError, match=r"known: .*toy://"):
         open_base("nosuch://", FakeClock())
+
+
+def test_ros2_without_its_extra_is_one_line_naming_the_extra(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import sys
+
+    from escort_robot.hardware import HardwareError
+
+    monkeypatch.setattr(registry_module, "_BASES", dict(registry_module._BASES))
+    monkeypatch.setitem(
+        registry_module._BASES, "ros2", "escort_robot.hardware.ros2.base:open_ros2_base"
+    )
+    import escort_robot.hardware.ros2 as package
+
+    for name in ("base", "messages"):  # forget them, as in a fresh process
+        monkeypatch.delitem(sys.modules, f"{package.__name__}.{name}", raising=False)
+        monkeypatch.delattr(package, name, raising=False)
+    monkeypatch.setitem(sys.modules, "rosbags", None)  # as if not installed
+    monkeypatch.setitem(sys.modules, "rosbags.typesys", None)
+    with pytest.raises(HardwareError) as err:
+        open_base("ros2://cmd_vel", FakeClock())
+    text = str(err.value)
+    assert text.startswith("ros2://cmd_vel: the ros2:// base driver")
+    assert "pip install 'escort-robot[ros2]'" in text and "\n" not in text

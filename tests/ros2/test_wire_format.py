@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rosbags")
+pytest.importorskip("zenoh")
 
 from escort_robot.clock import MonotonicClock
 from escort_robot.hardware import CameraError, open_base, open_camera
