@@ -73,7 +73,7 @@ from escort_robot.perception.engine import (
     resolve_precision,
 )
 from escort_robot.perception.export import ModelParts, read_model_dir
-from escort_robot.perception.real_detector import OnnxPersonDetector, fuse_boxes
+from escort_robot.perception.real_detector import OnnxPersonDetector, PrimaryVote, fuse_boxes
 from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.supply import SupplyError
 from escort_robot.perception.yolos import YolosOutput, normalise_pixels
@@ -219,6 +219,8 @@ class FrameDetections:
     rgb01: torch.Tensor  # [1, 3, h, w] the frame at the model's input size
     scale_px: torch.Tensor  # [4] (W, H, W, H) of the input frame: normalised -> pixels
     started_s: float  # timer reading when the frame arrived
+    # [N] bool: the box is the real-image detector's (None: it did not run)
+    from_real: torch.Tensor | None = None
 
     def above(self, min_score: float) -> FrameDetections:
         """Only the people scoring at least ``min_score``."""
@@ -229,6 +231,7 @@ class FrameDetections:
             boxes_px=self.boxes_px[keep],
             scores=self.scores[keep],
             vectors=self.vectors[keep],
+            from_real=self.from_real[keep] if self.from_real is not None else None,
         )
 
 
@@ -420,6 +423,7 @@ class EscortPerception:
         # The real-image detector runs on its own thread beside the frame network (both
         # release the GIL in ONNX Runtime / torch), so a frame costs the slower of the two.
         self._beside: ThreadPoolExecutor | None = None
+        self.vote = PrimaryVote(parts.real_detector) if parts.real_detector else None
         if self.real_detector is not None:
             self._beside = ThreadPoolExecutor(1, thread_name_prefix="real-detector")
 
@@ -471,6 +475,16 @@ class EscortPerception:
         self._last_addition_frame = None
         self._subject_distances.clear()
         self._last_match_frame = None
+        if self.vote is not None:
+            self.vote.reset()
+
+    @property
+    def primary_detector(self) -> str:
+        """Which detector leads the fusion now: "real", "dense" (real_detector.PrimaryVote),
+        or "dense" when no real-image detector runs."""
+        if self.real_detector is None or self.vote is None:
+            return "dense"
+        return self.vote.primary
 
     @property
     def track_threshold(self) -> float | None:
@@ -554,7 +568,7 @@ class EscortPerception:
     def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""
         score = self.person_score if min_score is None else min_score
-        boxes_n, scores, vectors = self._people(net, score)
+        boxes_n, scores, vectors, from_real = self._people(net, score)
         return FrameDetections(
             boxes_n,
             boxes_n * net.scale_px,
@@ -564,6 +578,7 @@ class EscortPerception:
             net.rgb01,
             net.scale_px,
             net.started_s,
+            from_real,
         )
 
     def finish(
@@ -589,6 +604,8 @@ class EscortPerception:
         """Steps 4-6 on a frame's detections (each EscortPerception keeps its own state)."""
         t1 = self.timer()
         choice = self._choose(found.boxes_px, found.vectors, predicted_box, frame_index)
+        if choice.index is not None and found.from_real is not None and self.vote is not None:
+            self.vote.record(bool(found.from_real[choice.index]))
         t2 = self.timer()
         probs = None
         if self.enrolled:
@@ -706,35 +723,37 @@ class EscortPerception:
 
     def _people(
         self, net: NetworkPass, min_score: float
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(boxes [N, 4] normalised xyxy, scores [N], ReID person vectors [N, d])."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(boxes [N, 4] normalised xyxy, scores [N], ReID person vectors [N, d], from the
+        real-image detector [N] bool or None)."""
         out, heat, ltrb, cfg = net.out, net.heat, net.ltrb, self.config
         if heat is None or ltrb is None:
             found = people_from_tokens(out, 0, min_score)
             keep = found.scores.argsort(descending=True)[: cfg.max_people]
-            return found.boxes_xyxy[keep], found.scores[keep], found.vectors[keep].float()
+            return found.boxes_xyxy[keep], found.scores[keep], found.vectors[keep].float(), None
         assert self.parts.dense_head is not None
         spec = self.parts.dense_head.spec
         det = decode_maps(
             heat, ltrb, self.input_size_hw, spec.stride_px, min_score, cfg.max_people, spec.nms_iou
         )[0]
-        boxes, scores = det.boxes_xyxy, det.scores
+        boxes, scores, from_real = det.boxes_xyxy, det.scores, None
         if net.real is not None and self.parts.real_detector is not None:
-            boxes, scores = fuse_boxes(
+            boxes, scores, from_real = fuse_boxes(
                 *net.real,
                 boxes,
                 scores,
                 self.parts.real_detector,
                 self.person_score,
                 cfg.max_people,
+                self.primary_detector,
             )
             keep = scores >= min_score
-            boxes, scores = boxes[keep], scores[keep]
+            boxes, scores, from_real = boxes[keep], scores[keep], from_real[keep]
         with torch.no_grad():
             vectors = person_vectors(
                 out, boxes, images_rgb01=net.rgb01, spec=self.parts.reid_features
             )
-        return boxes, scores, vectors
+        return boxes, scores, vectors, from_real
 
     def _embed(self, vectors: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():

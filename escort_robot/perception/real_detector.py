@@ -8,8 +8,15 @@ score 0.5 on the synthetic test split). The default model therefore runs both on
 frame and fuses their boxes (:func:`fuse_boxes`): the union, de-duplicated by IoU, the
 real detector's box kept where both found someone (its boxes are tighter on real
 people), and a box that only the dense head found kept only from a stricter heat
-(``dense_only_score``), which removes the dense head's false boxes on real scenes while
-it still carries rendered people, whose heat is high.
+(``dense_only_score``), which removes the dense head's false boxes on real scenes.
+
+Which detector leads is decided per escort (:class:`PrimaryVote`): while the escortee's
+boxes mostly come from the dense head alone -- the synthetic world, whose rendered people
+the real detector misses, or a real scene it is blind to -- the dense head leads and its
+boxes keep their own heat; otherwise (and before anyone is matched) the real detector
+leads. Measured (docs/real-footage.md): on real footage the dense head's false boxes
+fall from 1.2-11.8 to 0.02-0.19 a frame at dense_only_score 0.7, while on the synthetic
+test split that threshold would lose half the escortee's boxes.
 
 The graph's interface is the TensorFlow Object Detection API's: ``image_tensor`` uint8
 [1, H, W, 3] RGB of any size -> ``detection_boxes`` [1, K, 4] (y1, x1, y2, x2 in [0, 1]),
@@ -41,13 +48,23 @@ class RealDetectorSpec:
     min_score: float = 0.4  # a real-detector box from this score is a person
     # A box only the dense head found needs this heat (the dense head's own threshold is
     # lower): measured on real and synthetic frames, docs/real-footage.md.
-    dense_only_score: float = 0.5
+    dense_only_score: float = 0.7
     merge_iou: float = 0.5  # boxes of both overlapping this much are one person
+    # The dense head leads once at least this share of the escortee's last matches were
+    # boxes only it found (over the last ``vote_frames`` matches, from ``vote_min`` on).
+    dense_lead_fraction: float = 0.5
+    vote_frames: int = 30
+    vote_min: int = 5
     input_max_side_px: int = 640  # frames are shrunk to this before the graph (it resizes
     # to 300x300 itself; a 1080p frame through the graph's own resize costs more)
 
     def __post_init__(self) -> None:
-        for name in ("min_score", "dense_only_score", "merge_iou"):
+        if not 1 <= self.vote_min <= self.vote_frames:
+            raise ValueError(
+                f"real_detector.vote_min = {self.vote_min}, vote_frames = {self.vote_frames}: "
+                "need 1 <= vote_min <= vote_frames"
+            )
+        for name in ("min_score", "dense_only_score", "merge_iou", "dense_lead_fraction"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"real_detector.{name} = {v}: must be in [0, 1]")
@@ -63,6 +80,30 @@ class RealDetectorSpec:
         if unknown:
             raise ValueError(f"real_detector: unknown keys {sorted(unknown)}")
         return cls(**data)
+
+
+class PrimaryVote:
+    """Which detector leads the fusion: the one whose boxes the escortee is matched on."""
+
+    def __init__(self, spec: RealDetectorSpec) -> None:
+        from collections import deque
+
+        self.spec = spec
+        self._dense_only: deque[bool] = deque(maxlen=spec.vote_frames)
+
+    def record(self, subject_from_real: bool) -> None:
+        self._dense_only.append(not subject_from_real)
+
+    def reset(self) -> None:
+        self._dense_only.clear()
+
+    @property
+    def primary(self) -> str:
+        votes = self._dense_only
+        if len(votes) < self.spec.vote_min:
+            return "real"
+        dense = sum(votes) / len(votes)
+        return "dense" if dense >= self.spec.dense_lead_fraction else "real"
 
 
 class OnnxPersonDetector:
@@ -124,23 +165,43 @@ def fuse_boxes(
     spec: RealDetectorSpec,
     person_score: float,
     max_people: int,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """One person list from both detectors (module docstring); boxes [N, 4], scores [N].
+    primary: str = "real",
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One person list from both detectors (module docstring): boxes [N, 4], scores [N],
+    from_real [N] bool.
 
-    Every real-detector box is kept with its score; a dense box overlapping one (IoU >=
-    merge_iou) is the same person and dropped; the other dense boxes are rescaled,
+    Boxes of both overlapping (IoU >= merge_iou) are one person, and the ``primary``
+    detector's box is kept. With ``primary`` "real" (the default: a robot meets real
+    people) a box only the dense head found is rescaled,
 
         s' = s * person_score / dense_only_score          (s: the dense head's heat)
 
-    so that the pipeline's one threshold ``person_score`` keeps a dense-only box exactly
-    when its heat reaches ``dense_only_score``, and the ranking an AP curve needs is kept.
+    so that the pipeline's one threshold ``person_score`` keeps it exactly when its heat
+    reaches ``dense_only_score``, and the ranking an AP curve needs is kept. With
+    ``primary`` "dense" (the escortee is being seen by the dense head, not the real
+    detector: the synthetic world, or a scene the real detector is blind to) every box
+    keeps its own score and the dense head's box wins.
     """
+    if primary not in ("real", "dense"):
+        raise ValueError(f"primary {primary!r}: 'real' or 'dense'")
+    overlap = None
     if dense_boxes.numel() and real_boxes.numel():
-        overlap = pairwise_iou(dense_boxes, real_boxes)[0].max(dim=1).values  # [Nd]
-        new = overlap < spec.merge_iou
-        dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
-    scale = min(1.0, person_score / max(spec.dense_only_score, 1e-6))
+        overlap = pairwise_iou(dense_boxes, real_boxes)[0]  # [Nd, Nr]
+    if primary == "real":
+        if overlap is not None:
+            new = overlap.max(dim=1).values < spec.merge_iou
+            dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
+        dense_scores = dense_scores * min(1.0, person_score / max(spec.dense_only_score, 1e-6))
+    elif overlap is not None:
+        new = overlap.max(dim=0).values < spec.merge_iou  # real boxes nobody dense covers
+        real_boxes, real_scores = real_boxes[new], real_scores[new]
     boxes = torch.cat((real_boxes.reshape(-1, 4), dense_boxes.reshape(-1, 4)))
-    scores = torch.cat((real_scores.reshape(-1), dense_scores.reshape(-1) * scale))
+    scores = torch.cat((real_scores.reshape(-1), dense_scores.reshape(-1)))
+    from_real = torch.cat(
+        (
+            torch.ones(real_scores.numel(), dtype=torch.bool),
+            torch.zeros(dense_scores.numel(), dtype=torch.bool),
+        )
+    )
     order = scores.argsort(descending=True)[:max_people]
-    return boxes[order], scores[order]
+    return boxes[order], scores[order], from_real[order]

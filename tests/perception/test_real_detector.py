@@ -17,6 +17,7 @@ from escort_robot.perception.export import random_parts, read_model_dir, write_m
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.real_detector import (
     OnnxPersonDetector,
+    PrimaryVote,
     RealDetectorSpec,
     fuse_boxes,
 )
@@ -75,7 +76,10 @@ def test_fusion_drops_dense_duplicates_and_demotes_dense_only_boxes() -> None:
     real = torch.tensor([[0.1, 0.1, 0.3, 0.9]])
     dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.6, 0.2, 0.8, 0.8], [0.0, 0.0, 0.1, 0.1]])
     dense_scores = torch.tensor([0.9, 0.6, 0.4])
-    boxes, scores = fuse_boxes(real, torch.tensor([0.8]), dense, dense_scores, spec, 0.3, 10)
+    boxes, scores, from_real = fuse_boxes(
+        real, torch.tensor([0.8]), dense, dense_scores, spec, 0.3, 10
+    )
+    assert from_real.tolist() == [True, False, False]
     # the first dense box is the real one's person: one box for them, the real one's
     assert boxes.shape == (3, 4)
     assert boxes[0].tolist() == pytest.approx(real[0].tolist())
@@ -84,9 +88,36 @@ def test_fusion_drops_dense_duplicates_and_demotes_dense_only_boxes() -> None:
     assert int((scores >= 0.3).sum()) == 2
 
 
+def test_when_the_dense_head_leads_its_boxes_win_and_keep_their_heat() -> None:
+    spec = RealDetectorSpec(dense_only_score=0.5)
+    real = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.1, 0.7, 0.5]])
+    dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.0, 0.0, 0.1, 0.1]])
+    boxes, scores, from_real = fuse_boxes(
+        real, torch.tensor([0.8, 0.7]), dense, torch.tensor([0.9, 0.4]), spec, 0.3, 10, "dense"
+    )
+    assert scores.tolist() == pytest.approx([0.9, 0.7, 0.4])  # heat as it is
+    assert from_real.tolist() == [False, True, False]  # the dense box for the shared person
+    assert boxes[0].tolist() == pytest.approx(dense[0].tolist())
+
+
+def test_the_detector_the_escortee_is_seen_by_leads() -> None:
+    vote = PrimaryVote(RealDetectorSpec(vote_frames=10, vote_min=4))
+    assert vote.primary == "real"  # before anyone is matched: a robot meets real people
+    for _ in range(3):
+        vote.record(subject_from_real=False)
+    assert vote.primary == "real"  # too few matches yet
+    vote.record(subject_from_real=False)
+    assert vote.primary == "dense"
+    for _ in range(10):
+        vote.record(subject_from_real=True)
+    assert vote.primary == "real"
+    vote.reset()
+    assert vote.primary == "real"
+
+
 def test_pipeline_fuses_the_fetched_detector_into_people(fake_store) -> None:
     fake_store(BOXES, SCORES, CLASSES)
-    # one dense person far from both real ones, heat sigmoid(3) = 0.95
+    # one dense person far from both real ones, heat sigmoid(3) = 0.95 (above 0.7)
     perception = _perception(PipelineConfig(real_detector="on"), cells=[(2, 10, 1.0, 3.0)])
     assert perception.uses_real_detector
     found = perception.detect(_image())
