@@ -7,13 +7,24 @@ are errors (``extra="forbid"``). Load with :func:`escort_robot.config_load.load_
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+
+# Longest text the robot says (prompts, the termination announcement): a few seconds
+# of speech. A longer text is a mistake, and would hold espeak for minutes.
+MAX_SPOKEN_CHARS = 200
+
+# An operator token shorter than this is guessable from the LAN.
+MIN_TOKEN_CHARS = 16
+MAX_TOKEN_CHARS = 256
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    # allow_inf_nan=False: every float in the configuration is finite (.inf, .nan are
+    # refused at load, naming the key); each field's range says what is physical.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- control
@@ -30,6 +41,7 @@ class ControlConfig(_Section):
     odometry_resync_mps: float = Field(
         0.15,
         gt=0.0,
+        le=2.0,
         description="resynchronise the speed profile from odometry beyond this deviation",
     )
 
@@ -81,8 +93,10 @@ class StopDetectionConfig(_Section):
 
 
 class PromptConfig(_Section):
-    text: str = Field("Please follow me.", min_length=1, max_length=200)
-    lost_text: str = Field("I can't see you. Please step behind me.", min_length=1)
+    text: str = Field("Please follow me.", min_length=1, max_length=MAX_SPOKEN_CHARS)
+    lost_text: str = Field(
+        "I can't see you. Please step behind me.", min_length=1, max_length=MAX_SPOKEN_CHARS
+    )
     interval_s: float = Field(6.0, gt=0.5, le=120.0, description="re-prompt period while halted")
     max_prompts: int = Field(3, ge=1, le=20, description="prompts before termination")
     lost_delay_s: float = Field(
@@ -102,7 +116,11 @@ class TerminateConfig(_Section):
     driver is disabled (IEC 60204-1 category 1).
     """
 
-    announce_text: str = Field("I am stopping the escort. Staff have been notified.")
+    announce_text: str = Field(
+        "I am stopping the escort. Staff have been notified.",
+        min_length=1,
+        max_length=MAX_SPOKEN_CHARS,
+    )
     call_staff: bool = Field(True, description="raise an operator alert on termination")
 
 
@@ -164,7 +182,7 @@ class TrackingConfig(_Section):
         0.999, gt=0.5, lt=1.0, description="chi-square gate (2 dof) on the innovation"
     )
     max_position_sigma_m: float = Field(
-        2.5, gt=0.0, description="coasting beyond this uncertainty: track lost"
+        2.5, gt=0.0, le=20.0, description="coasting beyond this uncertainty: track lost"
     )
     reacquire_frames: int = Field(
         5,
@@ -238,9 +256,10 @@ class PerceptionConfig(_Section):
 
 
 class AxisLimits(_Section):
-    velocity: float = Field(gt=0.0, description="|v| max (m/s or rad/s)")
-    acceleration: float = Field(gt=0.0, description="|a| max (m/s^2 or rad/s^2)")
-    jerk: float = Field(gt=0.0, description="|j| max (m/s^3 or rad/s^3)")
+    # Upper bounds: far beyond any indoor base, short of numbers that break the maths.
+    velocity: float = Field(gt=0.0, le=10.0, description="|v| max (m/s or rad/s)")
+    acceleration: float = Field(gt=0.0, le=50.0, description="|a| max (m/s^2 or rad/s^2)")
+    jerk: float = Field(gt=0.0, le=500.0, description="|j| max (m/s^3 or rad/s^3)")
 
 
 class ProfileLimits(_Section):
@@ -274,23 +293,61 @@ class VenueConfig(_Section):
 
 class KinematicsConfig(_Section):
     kind: Literal["differential"] = "differential"
-    wheel_radius_m: float = Field(0.08, gt=0.0, le=1.0)
-    track_width_m: float = Field(0.45, gt=0.0, le=3.0)
-    encoder_counts_per_rev: int = Field(4096, ge=1)
+    wheel_radius_m: float = Field(0.08, ge=0.01, le=1.0)
+    track_width_m: float = Field(0.45, ge=0.05, le=3.0)
+    # Quadrature edges per wheel turn, gearbox included: a 100 k-line encoder behind a
+    # 25:1 gearbox is 10 M. More would overflow the drivers' 32-bit speed registers.
+    encoder_counts_per_rev: int = Field(4096, ge=1, le=10_000_000)
 
 
 class CameraMount(_Section):
     width_px: int = Field(1280, ge=32, le=8192)
     height_px: int = Field(720, ge=32, le=8192)
-    fps: float = Field(30.0, gt=0.0, le=240.0)
+    fps: float = Field(30.0, ge=1.0, le=240.0)
     hfov_deg: float = Field(90.0, gt=10.0, lt=179.0)
-    fx_px: float | None = Field(None, gt=0.0, description="overrides hfov_deg when given")
-    fy_px: float | None = Field(None, gt=0.0)
-    cx_px: float | None = None
-    cy_px: float | None = None
+    fx_px: float | None = Field(
+        None,
+        gt=0.0,
+        description="overrides hfov_deg when given; the field of view it implies across "
+        "width_px must lie in hfov_deg's range",
+    )
+    fy_px: float | None = Field(None, gt=0.0, description="the same, across height_px")
+    cx_px: float | None = Field(None, description="principal point, inside [0, width_px]")
+    cy_px: float | None = Field(None, description="principal point, inside [0, height_px]")
     height_m: float = Field(1.1, gt=0.1, le=3.0, description="optical centre above floor")
     pitch_deg: float = Field(10.0, ge=-45.0, le=60.0, description="downward tilt")
     offset_x_m: float = Field(-0.25, ge=-2.0, le=2.0, description="camera x in robot frame")
+
+    # Fields validate in order, so width_px and height_px are in ``info.data`` (absent
+    # when they were refused themselves: then there is nothing to compare with).
+    @field_validator("fx_px", "fy_px")
+    @classmethod
+    def _focal_length_is_physical(cls, value: float | None, info: ValidationInfo) -> float | None:
+        size_key = "width_px" if info.field_name == "fx_px" else "height_px"
+        size = info.data.get(size_key)
+        if value is None or size is None:
+            return value
+        fov_deg = math.degrees(2.0 * math.atan(size / (2.0 * value)))
+        if not 10.0 < fov_deg < 179.0:
+            lo, hi = (size / (2.0 * math.tan(math.radians(a / 2))) for a in (179.0, 10.0))
+            raise ValueError(
+                f"implies a {fov_deg:.3g} deg field of view across {size_key} ({size}); "
+                f"expected {lo:.4g} < {info.field_name} < {hi:.4g} px (10 to 179 deg)"
+            )
+        return value
+
+    @field_validator("cx_px", "cy_px")
+    @classmethod
+    def _principal_point_is_in_the_image(
+        cls, value: float | None, info: ValidationInfo
+    ) -> float | None:
+        size_key = "width_px" if info.field_name == "cx_px" else "height_px"
+        size = info.data.get(size_key)
+        if value is None or size is None:
+            return value
+        if not 0.0 <= value <= size:
+            raise ValueError(f"must lie inside the image: 0 <= {info.field_name} <= {size}")
+        return value
 
 
 class RobotConfig(_Section):
@@ -310,7 +367,10 @@ class OperatorConfig(_Section):
     host: str = Field("127.0.0.1", description="bind address; localhost unless configured")
     port: int = Field(8765, ge=0, le=65535)
     token: str | None = Field(
-        None, description="required for every endpoint that moves the robot; None: disabled"
+        None,
+        max_length=MAX_TOKEN_CHARS,
+        description="required for every endpoint that moves the robot; None: disabled. "
+        "Better kept out of the venue file: see escort_robot.operator_token",
     )
 
 

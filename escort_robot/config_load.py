@@ -19,6 +19,8 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from escort_robot.config import AxisLimits, Config, Limits
+from escort_robot.config_secrets import TOKEN_ENV, operator_token_from, token_problem
+from escort_robot.config_yaml import MAX_FILE_BYTES, YamlLimitError, load_yaml_text
 
 ROBOT_SECTION = "robot"
 _VENUE_SECTIONS = frozenset(Config.model_fields) - {ROBOT_SECTION}
@@ -61,15 +63,34 @@ def resolve(kind: str, spec: str | Path) -> Path:
 
 
 def read_yaml(path: Path) -> dict[str, Any]:
-    """Safe-load one YAML mapping, with errors that name the file and line."""
+    """Safe-load one YAML mapping, with errors that name the file and line.
+
+    Through :mod:`escort_robot.config_yaml`: duplicate keys, aliases, deep nesting and
+    oversized files are refused before anything is built.
+    """
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)  # never more: a FIFO or /dev/zero ends here too
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError([ConfigIssue(str(path), "<file>", None, "file not found")]) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError([ConfigIssue(str(path), "<file>", None, f"cannot read: {exc}")]) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(
+            [
+                ConfigIssue(
+                    str(path),
+                    "<file>",
+                    None,
+                    f"larger than {MAX_FILE_BYTES // 1024} KiB: not a configuration file",
+                )
+            ]
+        )
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml_text(text)
+    except YamlLimitError as exc:
+        raise ConfigError([ConfigIssue(str(path), "<yaml>", None, f"refused: {exc}")]) from None
     except yaml.YAMLError as exc:
         where = ""
         mark = getattr(exc, "problem_mark", None)
@@ -134,8 +155,13 @@ def load_config(
     venue: str | Path | None = None,
     robot: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
+    environ: Mapping[str, str] | None = None,
 ) -> Config:
-    """Merge defaults.yaml, then the venue's overrides, then the robot; validate."""
+    """Merge defaults.yaml, then the venue's overrides, then the robot; validate.
+
+    The operator token may come from ``environ`` (default: the process environment)
+    instead, see :mod:`escort_robot.config_secrets`; it replaces the files' token.
+    """
     defaults_path = config_dir() / "defaults.yaml"
     merged: dict[str, Any] = {}
     prov: dict[str, str] = {}
@@ -157,6 +183,15 @@ def load_config(
     layers.append((str(rpath), {ROBOT_SECTION: read_yaml(rpath)}))
     if overrides:
         layers.append(("<overrides>", dict(overrides)))
+    secrets = operator_token_from(os.environ if environ is None else environ)
+    if len(secrets) > 1:
+        names = " and ".join(t.source for t in secrets)
+        issues.append(ConfigIssue(names, "operator.token", "***", "given twice: keep one"))
+    for secret in secrets[:1]:
+        if secret.problem is not None:
+            issues.append(ConfigIssue(secret.source, "operator.token", None, secret.problem))
+        else:
+            layers.append((secret.source, {"operator": {"token": secret.token}}))
 
     for source, data in layers:
         _merge(merged, data, source, prov, "")
@@ -304,9 +339,15 @@ def cross_field_issues(cfg: Config, prov: Mapping[str, str], fallback: str) -> l
 
     op = cfg.operator
     if not _is_loopback(op.host) and not op.token:
-        bad("operator.host", op.host, "is not loopback: set operator.token to bind there")
-    if op.token is not None and len(op.token) < 16:
-        bad("operator.token", "***", "must be at least 16 characters")
+        bad(
+            "operator.host",
+            op.host,
+            f"is not loopback: set operator.token (or {TOKEN_ENV}) to bind there",
+        )
+    if op.token is not None:
+        problem = token_problem(op.token)
+        if problem:
+            bad("operator.token", "***", problem)
     return out
 
 
