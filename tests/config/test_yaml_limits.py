@@ -58,9 +58,10 @@ def test_config_check_prints_the_duplicate_in_one_line_and_exits_2(
 
 
 def test_an_alias_is_refused_without_expanding_it(tmp_path: Path) -> None:
-    # A billion-laughs bomb: nine levels of ten aliases each would be 10^9 strings.
+    # A billion-laughs bomb, cut to five levels of ten aliases (10^5 strings) so that the
+    # old loader fails this test instead of exhausting the machine's memory.
     lines = ['a0: &a0 "lol"']
-    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 10)]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 6)]
     path = _venue(tmp_path, "\n".join(lines) + "\n")
     problem = _one_problem(path)
     assert "aliases (*a0) are not allowed" in problem
