@@ -5,6 +5,7 @@ The tree, so a caller catches exactly what it can handle::
     HardwareError
     ├── NotConnectedError        used before connect() / after disconnect(): a bug, not a fault
     ├── SpecError                a bad device spec string (also a ValueError)
+    ├── DeviceConfigError        settings the device can never run with (also a ValueError)
     ├── DriverError              a motor driver failed one transaction: fault, brake, report
     │   ├── DriverTimeoutError       no acknowledgement within the ack timeout
     │   ├── DriverRefusedError       the controller answered "no" (disabled, error state)
@@ -37,6 +38,12 @@ class NotConnectedError(HardwareError):
 
 class SpecError(HardwareError, ValueError):
     """A device spec string that cannot be parsed or names an unknown option/scheme."""
+
+
+class DeviceConfigError(HardwareError, ValueError):
+    """The configuration asks for what this device can never do (a value beyond its
+    registers): a person must change it, so it is bad configuration (exit 2), not a
+    device that may heal by itself."""
 
 
 class DriverError(HardwareError):

@@ -63,6 +63,7 @@ from escort_robot.types import Odometry, Twist
 
 from . import roboclaw_protocol as rp
 from .errors import (
+    DeviceConfigError,
     DriverDisconnectedError,
     DriverError,
     DriverRefusedError,
@@ -120,6 +121,13 @@ class RoboClawDriver(MotorDriver):
         self._firmware: str | None = None
         self._last_ack_s: float | None = None
         self._accel_cps2 = round(config.accel_mps2 * kinematics.counts_per_m)
+        if self._accel_cps2 > rp.U32_MAX:  # refused here, not as a ValueError at connect
+            raise DeviceConfigError(
+                f"{self._name}: accel_mps2={config.accel_mps2:g} is {self._accel_cps2} "
+                f"counts/s^2 with robot.kinematics ({kinematics.counts_per_m:.4g} counts/m), "
+                "beyond the controller's 32-bit register: check wheel_radius_m and "
+                "encoder_counts_per_rev"
+            )
         # Reply wait per attempt: the configured timeout plus the time both packets
         # spend on the wire (a 16-byte request and 7-byte reply take 23 ms at 9600 bit/s).
         line_s = _BITS_PER_BYTE / config.baud

@@ -4,7 +4,8 @@ Connects to the base a spec names (``mock://``, ``roboclaw:///dev/ttyACM0?baud=3
 prints its model, firmware, state and odometry, and disconnects. Only with ``--move``
 does it drive: forward at ``--speed-mps`` (0.1 m/s) for ``--seconds`` (1 s), commanded
 at 20 Hz so the base's own watchdog stays fed, then it stops and waits for the base
-to report standstill. Exit codes: 0 fine, 1 device fault, 2 bad input.
+to report standstill. Exit codes: 0 fine, 1 device fault, 2 bad input (also a configuration the base
+cannot run with).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ def register(sub: Any) -> None:
 def run_check(args: argparse.Namespace) -> int:
     # Imported here: `escort-robot --help` should not pay for the hardware package.
     from escort_robot.hardware import DriverError, HardwareError, SpecError, open_base
+    from escort_robot.hardware.errors import DeviceConfigError
 
     if not (math.isfinite(args.speed_mps) and 0.0 < args.speed_mps <= _MAX_SPEED_MPS):
         raise UsageError(f"--speed-mps {args.speed_mps} is not in (0, {_MAX_SPEED_MPS}] m/s")
@@ -74,6 +76,8 @@ def run_check(args: argparse.Namespace) -> int:
         driver = open_base(args.base, clock, cfg.robot)
     except SpecError as exc:
         raise UsageError(str(exc)) from None
+    except DeviceConfigError as exc:
+        raise UsageError(f"configuration the base cannot run: {exc}") from None
     except HardwareError as exc:
         return _fault(exc)
     try:

@@ -38,7 +38,8 @@ EXIT_DEVICE = 4  # the camera or the base could not be opened
 EPILOG = """exit codes:
   0  stopped as asked (SIGINT/SIGTERM, --max-frames, end of a file or folder), no fault
   1  a fault during the run (camera, perception, base): the robot was braked to zero
-  2  bad input: arguments, configuration, device spec, recording path, frame size
+  2  bad input: arguments, configuration (also one a device cannot run with), device
+     spec, recording path, frame size
   3  the perception model failed to load
   4  the camera or the base could not be opened"""
 
@@ -104,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         open_camera,
         open_prompter,
     )
+    from escort_robot.hardware.errors import DeviceConfigError
     from escort_robot.recording import Recorder, RecordingError
     from escort_robot.runtime.control_stack import ControlStack
     from escort_robot.runtime.realtime import Runtime, RuntimeOptions, StartError, stop_on_signals
@@ -131,6 +133,9 @@ def run(args: argparse.Namespace) -> int:
         driver = open_base(args.base, clock, cfg.robot)
     except SpecError as exc:
         raise UsageError(str(exc)) from None
+    except DeviceConfigError as exc:  # no restart can fix it: exit 2, which systemd keeps
+        log.error("refusing to start: configuration the device cannot run: %s", exc)
+        return EXIT_USAGE
     except HardwareError as exc:
         log.error("refusing to start: %s", exc)
         return EXIT_DEVICE

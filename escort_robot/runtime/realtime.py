@@ -200,6 +200,13 @@ class Runtime:
         try:
             try:
                 self.stack.driver.connect()
+            except (ValueError, OverflowError) as exc:  # DeviceConfigError is a ValueError
+                # Numbers the base cannot take (a register overflowed): a person must
+                # change the configuration, so not the device code a restart may heal.
+                raise StartError(
+                    f"the base cannot run with this configuration: {type(exc).__name__}: {exc}",
+                    "config",
+                ) from None
             except HardwareError as exc:
                 raise StartError(f"the base cannot be opened: {exc}", "device") from None
             first = open_camera_checked(
