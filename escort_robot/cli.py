@@ -14,6 +14,8 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from escort_robot import __version__
+
 # Order here is the order in --help.
 COMMAND_MODULES: tuple[str, ...] = (
     "config",
@@ -40,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Escort robot: perception, tracking, behaviours, motion and safety.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"escort-robot {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:

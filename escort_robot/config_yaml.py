@@ -20,7 +20,7 @@ PyYAML's YAML 1.1 rules make of it.
 from __future__ import annotations
 
 import re
-from typing import Any, ClassVar
+from typing import Any
 
 import yaml
 from yaml.constructor import ConstructorError
@@ -55,11 +55,6 @@ _FLOAT_EXP = re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$
 
 class StrictLoader(yaml.SafeLoader):
     """``SafeLoader`` that refuses duplicate keys and aliases and bounds depth and size."""
-
-    # A copy, so that the float resolver below does not change yaml.SafeLoader itself.
-    yaml_implicit_resolvers: ClassVar[dict[Any, Any]] = {
-        k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
-    }
 
     def __init__(self, stream: Any) -> None:
         super().__init__(stream)
@@ -110,6 +105,7 @@ class StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+# add_implicit_resolver copies the parent's table first: yaml.SafeLoader is unchanged.
 StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_EXP, list("-+0123456789."))
 
 

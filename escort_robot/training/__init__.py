@@ -1,0 +1,1 @@
+"""Training the perception heads: data, losses' loops, metrics and reports (``train``)."""
