@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test lint typecheck pytest bench clean
+.PHONY: setup demo test lint typecheck pytest bench wheel-smoke clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -27,6 +27,11 @@ pytest: setup
 	$(VENV)/bin/pytest
 
 test: lint typecheck pytest
+
+# Build the wheel, install it in a fresh venv, run every command's --help and a smoke
+# test from outside the checkout (what an editable install would hide).
+wheel-smoke: setup
+	DEV_PYTHON=$(abspath $(PY)) .ci/wheel-smoke
 
 bench: setup
 	$(VENV)/bin/escort-robot bench control --json runs/bench/control.json
