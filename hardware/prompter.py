@@ -5,6 +5,11 @@ returns; a newer prompt cuts off one still being spoken (a termination announcem
 must not wait behind "Please follow me."). Choose one with :func:`open_prompter`:
 ``log``, ``console``, ``espeak`` (falls back to log, with a warning, where espeak-ng is
 not installed), ``auto`` (espeak where installed, else log, silently) or ``record``.
+
+A prompt nobody heard is a fault the operator must learn of: espeak-ng that exits
+non-zero or writes to stderr (no sound device, a bad voice) is logged at ERROR with
+what it said, and counted in :attr:`Prompter.failures` (the run's counters show it as
+``prompt_failures``). A prompt cut off by a newer one is not a failure.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import logging
 import shutil
 import subprocess
 import sys
+import threading
 from abc import ABC, abstractmethod
 from types import TracebackType
 from typing import Self, TextIO
@@ -23,6 +29,9 @@ PROMPTER_KINDS = ("log", "console", "espeak", "auto", "record")
 
 
 class Prompter(ABC):
+    #: prompts that were not said (espeak-ng failed); 0 for prompters that cannot fail
+    failures: int = 0
+
     @abstractmethod
     def say(self, text: str, stamp_s: float) -> None:
         """Announce ``text`` (``stamp_s``: controller-clock time, for logs). Never blocks."""
@@ -89,6 +98,11 @@ class EspeakPrompter(Prompter):
         self.speed_wpm = speed_wpm
         self._fallback = LogPrompter()
         self._proc: subprocess.Popen[bytes] | None = None
+        self._lock = threading.Lock()
+        self._cut: set[int] = set()  # pids this prompter terminated: not failures
+        self._watchers: list[threading.Thread] = []
+        self.failures = 0
+        self.last_failure: str | None = None
         self.executable: str | None = shutil.which(self.EXECUTABLE)
         if self.executable is None and warn_if_missing:
             log.warning("%s is not installed: prompts go to the log only", self.EXECUTABLE)
@@ -109,24 +123,61 @@ class EspeakPrompter(Prompter):
         self._cut_off(wait=False)
         cmd = [self.executable, "-v", self.voice, "-s", str(self.speed_wpm), "--", text]
         try:
-            self._proc = subprocess.Popen(
-                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            proc = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
             )
         except OSError as exc:
+            self._failed(text, f"cannot run {self.executable}: {exc}")
             log.warning("cannot run %s (%s): prompts go to the log only", self.executable, exc)
             self.executable = None
+            return
+        self._proc = proc
+        # A watcher per prompt reads stderr and the exit status as soon as it ends, so
+        # say() never blocks and a failure is reported when it happens, not at the next
+        # prompt. Prompts are seconds apart: a thread each is cheap.
+        watcher = threading.Thread(
+            target=self._watch, args=(proc, text), name="espeak-watch", daemon=True
+        )
+        self._watchers = [w for w in self._watchers if w.is_alive()] + [watcher]
+        watcher.start()
+
+    def _watch(self, proc: subprocess.Popen[bytes], text: str) -> None:
+        _, err = proc.communicate()
+        said = err.decode("utf-8", "replace").strip()
+        with self._lock:
+            cut = proc.pid in self._cut
+            self._cut.discard(proc.pid)
+        if cut:
+            return
+        if proc.returncode != 0:
+            self._failed(
+                text, f"{self.EXECUTABLE} exited {proc.returncode}: {said or 'no message'}"
+            )
+        elif said:
+            self._failed(text, f"{self.EXECUTABLE} wrote to stderr: {said}")
+
+    def _failed(self, text: str, why: str) -> None:
+        with self._lock:
+            self.failures += 1
+            self.last_failure = why
+        log.error("prompt not said (%s): %r", why[:500], text)
 
     def close(self) -> None:
         self._cut_off(wait=True)
+        for watcher in self._watchers:
+            watcher.join(timeout=1.0)
+        self._watchers = []
 
     def _cut_off(self, *, wait: bool) -> None:
         proc, self._proc = self._proc, None
         if proc is None:
             return
         if proc.poll() is None:
+            with self._lock:
+                self._cut.add(proc.pid)
             proc.terminate()
         if not wait:
-            return  # say() must not block; subprocess reaps a finished child later
+            return  # say() must not block; the watcher reaps the child
         try:
             proc.wait(timeout=1.0)
         except subprocess.TimeoutExpired:

@@ -308,6 +308,7 @@ class Runtime:
             "observations_used": self.stack.counters.observations,
             "control_ticks": self.stack.counters.ticks,
             "control_overruns": self.loop.stats.overruns,
+            "prompt_failures": self.stack.prompter.failures,
         }
 
     # ------------------------------------------------------------------ threads

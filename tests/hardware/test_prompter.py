@@ -88,9 +88,73 @@ def test_espeak_speaks_in_the_background_and_cuts_off_old_prompts(
         assert first is not None and first.wait(timeout=5.0) != 0  # cut off
         assert "I am stopping the escort." in wait_for(out)
     assert not p.speaking
+    assert p.failures == 0  # prompts cut off by a newer one, or by close(), did not fail
 
 
 def test_open_prompter_rejects_unknown_kinds() -> None:
     assert isinstance(open_prompter("record"), RecordingPrompter)
     with pytest.raises(ValueError, match="expected one of log, console, espeak, auto, record"):
         open_prompter("speaker")
+
+
+def finish(p: EspeakPrompter) -> None:
+    """Let the utterance end by itself (close() would cut it off), then close."""
+    deadline = time.monotonic() + 5.0
+    while p.speaking and time.monotonic() < deadline:
+        time.sleep(0.01)
+    p.close()  # joins the watcher
+
+
+def scripted_espeak(tmp_path: Path, body: str) -> Path:
+    script = tmp_path / "espeak-ng"
+    script.write_text("#!/bin/sh\n" + body + "\n")
+    script.chmod(script.stat().st_mode | stat.S_IEXEC)
+    return script
+
+
+@pytest.mark.parametrize(
+    ("body", "expected"),
+    [
+        # What espeak-ng says where the unit closed the sound devices.
+        (
+            'echo "ALSA lib pcm.c: Unknown PCM default" >&2\n'
+            'echo "espeak-ng: audio output failed" >&2\nexit 1',
+            "exited 1: ALSA lib pcm.c: Unknown PCM default",
+        ),
+        ("exit 3", "exited 3: no message"),
+        ('echo "voice not found: xx" >&2', "wrote to stderr: voice not found: xx"),
+    ],
+)
+def test_a_prompt_espeak_failed_to_say_is_an_error_counted(
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
+    caplog: pytest.LogCaptureFixture,
+    body: str,
+    expected: str,
+) -> None:
+    script = scripted_espeak(tmp_path, body)
+    monkeypatch.setattr(shutil, "which", lambda name: str(script) if name == "espeak-ng" else None)
+    with caplog.at_level(logging.INFO, logger="escort_robot.hardware.prompter"):
+        p = EspeakPrompter()
+        p.say("Please follow me.", 1.0)
+        finish(p)
+    assert p.failures == 1
+    assert p.last_failure is not None and expected in p.last_failure
+    (error,) = [r for r in caplog.records if r.levelname == "ERROR"]
+    assert expected in error.getMessage() and "Please follow me." in error.getMessage()
+
+
+def test_a_prompt_said_without_complaint_is_no_failure(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    script = scripted_espeak(tmp_path, "exit 0")
+    monkeypatch.setattr(shutil, "which", lambda name: str(script) if name == "espeak-ng" else None)
+    p = EspeakPrompter()
+    p.say("Please follow me.", 1.0)
+    finish(p)
+    assert p.failures == 0 and p.last_failure is None
+    assert not [r for r in caplog.records if r.levelname == "ERROR"]
+
+
+def test_prompters_that_cannot_fail_count_no_failures() -> None:
+    assert LogPrompter().failures == RecordingPrompter().failures == 0
