@@ -20,18 +20,25 @@ PyYAML's YAML 1.1 rules make of it.
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
-from yaml.constructor import ConstructorError
+from yaml.composer import Composer
+from yaml.constructor import ConstructorError, SafeConstructor
 from yaml.nodes import MappingNode, Node
+from yaml.resolver import Resolver
+
+if TYPE_CHECKING:
+    _LoaderBase = yaml.SafeLoader  # what the mixin's methods may call
+else:
+    _LoaderBase = object
 
 # The shipped files are under 5 KB, 180 values and 6 levels deep; these leave a wide
 # margin for real venues and scenarios while keeping a hostile file's cost in
-# milliseconds (a 256 KiB file composes in well under a second on a slow core).
-MAX_FILE_BYTES = 256 * 1024
+# milliseconds (docs/hardening.md has the figures).
+MAX_FILE_BYTES = 128 * 1024
 MAX_DEPTH = 32
-MAX_NODES = 20_000
+MAX_NODES = 5_000
 
 
 class YamlLimitError(yaml.YAMLError):
@@ -53,13 +60,12 @@ class YamlLimitError(yaml.YAMLError):
 _FLOAT_EXP = re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$")
 
 
-class StrictLoader(yaml.SafeLoader):
-    """``SafeLoader`` that refuses duplicate keys and aliases and bounds depth and size."""
+class _Strict(_LoaderBase):
+    """The rules, over either event source: refuse duplicate keys and aliases, bound
+    depth and count. Composing and constructing stay PyYAML's Python classes."""
 
-    def __init__(self, stream: Any) -> None:
-        super().__init__(stream)
-        self._depth = 0
-        self._nodes = 0
+    _depth = 0
+    _nodes = 0
 
     def compose_node(self, parent: Node | None, index: Any) -> Node | None:
         if self.check_event(yaml.AliasEvent):
@@ -105,8 +111,34 @@ class StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+class PureStrictLoader(_Strict, yaml.SafeLoader):
+    """:class:`_Strict` over PyYAML's pure-Python scanner and parser."""
+
+
+try:
+    from yaml.cyaml import CParser  # type: ignore[attr-defined]  # not re-exported
+except ImportError:  # PyYAML built without libyaml
+    StrictLoader: type[yaml.SafeLoader] = PureStrictLoader
+else:
+
+    class FastStrictLoader(_Strict, Composer, CParser, SafeConstructor, Resolver):
+        """:class:`_Strict` over libyaml's scanner and parser: 6x faster on a 10 000-key
+        file, and libyaml has no quadratic scan of deep flow nesting. Composer comes
+        before CParser so that the Python composer, with the rules, is the one used."""
+
+        def __init__(self, stream: Any) -> None:
+            CParser.__init__(self, stream)
+            Composer.__init__(self)
+            SafeConstructor.__init__(self)
+            Resolver.__init__(self)
+
+    StrictLoader = FastStrictLoader
+
+
 # add_implicit_resolver copies the parent's table first: yaml.SafeLoader is unchanged.
-StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_EXP, list("-+0123456789."))
+PureStrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_EXP, list("-+.0123456789"))
+if StrictLoader is not PureStrictLoader:
+    StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_EXP, list("-+.0123456789"))
 
 
 def load_yaml_text(text: str) -> Any:

@@ -6,13 +6,22 @@ minutes (bombs, a million keys) or crashed with a traceback (deep nesting).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
+import yaml
 
 from escort_robot.cli import main
 from escort_robot.config_load import ConfigError, load_config, read_yaml
-from escort_robot.config_yaml import MAX_DEPTH, MAX_FILE_BYTES, MAX_NODES
+from escort_robot.config_yaml import (
+    MAX_DEPTH,
+    MAX_FILE_BYTES,
+    MAX_NODES,
+    PureStrictLoader,
+    StrictLoader,
+    YamlLimitError,
+)
 
 
 def _venue(tmp_path: Path, text: str) -> Path:
@@ -76,7 +85,11 @@ def test_even_a_harmless_alias_is_refused(tmp_path: Path) -> None:
 @pytest.mark.parametrize("levels", [MAX_DEPTH + 1, 5000])
 def test_deep_nesting_is_refused_not_a_recursion_error(tmp_path: Path, levels: int) -> None:
     path = _venue(tmp_path, "escort: " + "[" * levels + "]" * levels + "\n")
-    assert f"nested more than {MAX_DEPTH} levels deep" in _one_problem(path)
+    # Ours past MAX_DEPTH; libyaml's own limit (1000) answers first on the deepest.
+    problem = _one_problem(path)
+    assert f"nested more than {MAX_DEPTH} levels deep" in problem or (
+        "exceeded maximum nesting depth" in problem and levels > 1000
+    )
 
 
 def test_a_block_style_deep_mapping_is_refused(tmp_path: Path) -> None:
@@ -95,7 +108,7 @@ def test_too_many_keys_is_one_problem_not_one_per_key(tmp_path: Path) -> None:
 
 def test_a_file_over_the_size_limit_is_refused_before_parsing(tmp_path: Path) -> None:
     path = _venue(tmp_path, "# padding\n" * (MAX_FILE_BYTES // 10 + 1))
-    assert "larger than 256 KiB" in _one_problem(path)
+    assert f"larger than {MAX_FILE_BYTES // 1024} KiB" in _one_problem(path)
 
 
 def test_a_two_megabyte_prompt_is_refused(tmp_path: Path) -> None:
@@ -118,3 +131,23 @@ def test_plain_yaml_still_reads_as_before(tmp_path: Path) -> None:
     assert data["a"] == 1 and data["b"] == [1, 2.5, "x", None, True]
     assert data["c"] == {"d": "1e3"}  # quoted stays a string
     assert str(data["e"]) == "2001-01-01"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("a: 1\nb: 2\na: 3\n", "duplicate key 'a' at line 3 (first at line 1)"),
+        ("a: &x 1\nb: *x\n", "aliases (*x) are not allowed"),
+        ("a: " + "[" * 40 + "]" * 40 + "\n", f"nested more than {MAX_DEPTH} levels deep"),
+        ("".join(f"k{i}: 0\n" for i in range(MAX_NODES)), f"more than {MAX_NODES} values"),
+    ],
+)
+@pytest.mark.parametrize("loader", sorted({PureStrictLoader, StrictLoader}, key=str))
+def test_both_loaders_apply_the_rules(loader: type, text: str, expected: str) -> None:
+    # StrictLoader uses libyaml's parser where PyYAML has it, else the pure-Python one.
+    with pytest.raises(YamlLimitError, match=re.escape(expected)):
+        yaml.load(text, Loader=loader)  # both are SafeLoader-based
+
+
+def test_the_float_rule_does_not_leak_into_pyyaml() -> None:
+    assert yaml.safe_load("a: 1e3") == {"a": "1e3"}  # yaml.SafeLoader itself is unchanged
