@@ -35,12 +35,17 @@ from .errors import SpecError
 
 _SCHEME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*$")
 _KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
+# An integer option with no range of its own (a seed, a frame number, a history length)
+# still stays within 32 bits: beyond that no device option means anything, and Python
+# ints that large overflow C sizes (deque maxlen, array lengths) far from the spec.
+INT_OPTION_MIN = -(2**31)
+INT_OPTION_MAX = 2**31 - 1
 _TRUE = frozenset({"1", "true", "yes", "on"})
 _FALSE = frozenset({"0", "false", "no", "off"})
 
 
 def _fmt(x: float) -> str:
-    return f"{x:g}"
+    return str(x) if isinstance(x, int) else f"{x:g}"  # 2147483647, not 2.14748e+09
 
 
 def _range_text(lo: float | None, hi: float | None) -> str:
@@ -171,9 +176,13 @@ class Spec:
         min: int | None = None,
         max: int | None = None,
     ) -> int | None:
-        """The option as an int (decimal, or 0x.. hex) in [min, max], or ``default``."""
+        """The option as an int (decimal, or 0x.. hex) in [min, max], or ``default``.
+
+        An absent bound is :data:`INT_OPTION_MIN` / :data:`INT_OPTION_MAX`."""
         if name not in self.options:
             return default
+        min = INT_OPTION_MIN if min is None else min
+        max = INT_OPTION_MAX if max is None else max
         text = self.options[name]
         allowed = f"an integer {_range_text(min, max)}"
         try:

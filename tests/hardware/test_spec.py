@@ -208,3 +208,13 @@ def test_registered_scheme_gets_the_parsed_spec(monkeypatch: pytest.MonkeyPatch)
     register_base_scheme("lazy", "escort_robot.hardware.no_such_module:open")
     with pytest.raises(HardwareError, match="cannot be loaded"):
         open_base("lazy://", FakeClock())
+
+
+def test_an_integer_option_without_its_own_range_stays_within_32_bits() -> None:
+    from escort_robot.hardware.spec import INT_OPTION_MAX
+
+    spec = parse_spec("mock://?history_max=100000000000000000000&seed=7")
+    assert spec.get_int("seed", 0, min=0) == 7
+    with pytest.raises(SpecError, match=r"history_max=.*expected an integer in \[1, 2147483647\]"):
+        spec.get_int("history_max", 1, min=1)
+    assert parse_spec(f"mock://?n={INT_OPTION_MAX}").get_int("n", 0) == INT_OPTION_MAX
