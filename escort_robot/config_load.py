@@ -68,9 +68,12 @@ def read_yaml(path: Path) -> dict[str, Any]:
     Through :mod:`escort_robot.config_yaml`: duplicate keys, aliases, deep nesting and
     oversized files are refused before anything is built.
     """
+    if path.exists() and not path.is_file():  # a FIFO would block open(); /dev/zero
+        problem = "is a folder" if path.is_dir() else "not a regular file"
+        raise ConfigError([ConfigIssue(str(path), "<file>", None, problem)])
     try:
         with path.open("rb") as f:
-            raw = f.read(MAX_FILE_BYTES + 1)  # never more: a FIFO or /dev/zero ends here too
+            raw = f.read(MAX_FILE_BYTES + 1)  # never more than the limit
         text = raw.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError([ConfigIssue(str(path), "<file>", None, "file not found")]) from None

@@ -50,7 +50,7 @@ class YamlLimitError(yaml.YAMLError):
         super().__init__(problem)
 
     def __str__(self) -> str:
-        if self.problem_mark is None:
+        if self.problem_mark is None or " line " in self.problem:
             return self.problem
         return f"{self.problem} (line {self.problem_mark.line + 1})"
 
@@ -91,8 +91,13 @@ class _Strict(_LoaderBase):
             self._depth -= 1
 
     def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict[Any, Any]:
-        seen: dict[Any, int] = {}
+        seen: dict[Any, str] = {}
         for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                raise YamlLimitError(
+                    "merge keys (<<) are not allowed in configuration: write the keys out",
+                    key_node.start_mark,
+                )
             key = self.construct_object(key_node, deep=True)
             try:
                 first = seen.get(key)
@@ -100,14 +105,15 @@ class _Strict(_LoaderBase):
                 raise ConstructorError(
                     None, None, "a key must be a plain value", key_node.start_mark
                 ) from None
-            line = key_node.start_mark.line + 1
+            mark = key_node.start_mark
+            where = f"line {mark.line + 1}, column {mark.column + 1}"
             if first is not None:
                 raise YamlLimitError(
-                    f"duplicate key {key!r} at line {line} (first at line {first}): "
+                    f"duplicate key {key!r} at {where} (first at {first}): "
                     "the second would silently replace the first",
-                    key_node.start_mark,
+                    mark,
                 )
-            seen[key] = line
+            seen[key] = where
         return super().construct_mapping(node, deep=deep)
 
 

@@ -6,7 +6,9 @@ minutes (bombs, a million keys) or crashed with a traceback (deep nesting).
 
 from __future__ import annotations
 
+import os
 import re
+import threading
 from pathlib import Path
 
 import pytest
@@ -47,7 +49,7 @@ def test_a_second_section_is_refused_naming_both_lines(tmp_path: Path) -> None:
     )
     problem = _one_problem(path)
     assert "duplicate key 'escort'" in problem
-    assert "line 5" in problem and "line 1" in problem
+    assert "at line 5, column 1 (first at line 1, column 1)" in problem
 
 
 def test_a_repeated_key_inside_a_section_is_refused(tmp_path: Path) -> None:
@@ -136,7 +138,9 @@ def test_plain_yaml_still_reads_as_before(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("a: 1\nb: 2\na: 3\n", "duplicate key 'a' at line 3 (first at line 1)"),
+        ("a: 1\nb: 2\na: 3\n", "duplicate key 'a' at line 3, column 1 (first at line 1,"),
+        ("a: {x: 1, x: 2}\n", "duplicate key 'x' at line 1, column 11 (first at line 1, column 5)"),
+        ("<<: {a: 1}\n", "merge keys (<<) are not allowed"),
         ("a: &x 1\nb: *x\n", "aliases (*x) are not allowed"),
         ("a: " + "[" * 40 + "]" * 40 + "\n", f"nested more than {MAX_DEPTH} levels deep"),
         ("".join(f"k{i}: 0\n" for i in range(MAX_NODES)), f"more than {MAX_NODES} values"),
@@ -151,3 +155,32 @@ def test_both_loaders_apply_the_rules(loader: type, text: str, expected: str) ->
 
 def test_the_float_rule_does_not_leak_into_pyyaml() -> None:
     assert yaml.safe_load("a: 1e3") == {"a": "1e3"}  # yaml.SafeLoader itself is unchanged
+
+
+def _feed_fifo(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+    except OSError:
+        return  # nobody is reading: the loader did not open it
+    with os.fdopen(fd, "w") as f:
+        f.write("escort:\n  cruise_speed_mps: 0.5\n")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "folder", "device"])
+def test_a_path_that_is_not_a_regular_file_is_refused_without_blocking(
+    tmp_path: Path, kind: str
+) -> None:
+    path = tmp_path / "venue.yaml"
+    if kind == "fifo":
+        os.mkfifo(path)  # open() would wait for a writer for ever
+        # A loader that opens it anyway gets a valid venue after 2 s (so this test fails
+        # instead of hanging); with no reader the write end cannot open (ENXIO).
+        threading.Timer(2.0, _feed_fifo, args=(path,)).start()
+    elif kind == "folder":
+        path.mkdir()
+    else:
+        path = Path("/dev/zero")
+    with pytest.raises(ConfigError) as info:
+        load_config(venue=path)
+    (issue,) = info.value.issues
+    assert issue.problem in ("not a regular file", "is a folder")
