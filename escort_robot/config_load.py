@@ -43,7 +43,15 @@ class ConfigError(Exception):
 
     def __init__(self, issues: list[ConfigIssue]) -> None:
         self.issues = issues
-        super().__init__("\n".join(str(i) for i in issues))
+        super().__init__("\n".join(self.lines()))
+
+    def lines(self, limit: int = 20) -> list[str]:
+        """One line per problem, the first ``limit`` of them: a file of a thousand
+        unknown keys is one mistake, not a thousand lines to scroll past."""
+        out = [str(i) for i in self.issues[:limit]]
+        if len(self.issues) > limit:
+            out.append(f"... and {len(self.issues) - limit} more")
+        return out
 
 
 def config_dir() -> Path:

@@ -67,8 +67,8 @@ def run_check(args: argparse.Namespace) -> int:
         cfg = load_config(robot=args.robot)
     except ConfigError as exc:
         print(f"{_PREFIX}: error: robot configuration invalid:", file=sys.stderr)
-        for issue in exc.issues:
-            print(f"  {issue}", file=sys.stderr)
+        for line in exc.lines():
+            print(f"  {line}", file=sys.stderr)
         return 2
     _ensure_roboclaw_scheme()
     clock = MonotonicClock()

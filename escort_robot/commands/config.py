@@ -37,8 +37,8 @@ def run_check(args: argparse.Namespace) -> int:
             print(json.dumps({"ok": False, "errors": issues}, indent=2))
         else:
             print(f"configuration invalid ({len(exc.issues)} problem(s)):", file=sys.stderr)
-            for issue in exc.issues:
-                print(f"  {issue}", file=sys.stderr)
+            for line in exc.lines():
+                print(f"  {line}", file=sys.stderr)
         return 2
     data = config_as_dict(cfg)
     if args.json:

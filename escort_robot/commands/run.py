@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(venue=args.venue, robot=args.robot)
     except ConfigError as exc:
-        issues = "; ".join(str(i) for i in exc.issues)
+        issues = "; ".join(exc.lines(limit=5))
         log.error("refusing to start: configuration invalid: %s", issues)
         return EXIT_USAGE
     perception = _perception(args, cfg)

@@ -184,3 +184,13 @@ def test_a_path_that_is_not_a_regular_file_is_refused_without_blocking(
         load_config(venue=path)
     (issue,) = info.value.issues
     assert issue.problem in ("not a regular file", "is a folder")
+
+
+def test_a_thousand_unknown_keys_print_twenty_lines_and_a_count(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _venue(tmp_path, "".join(f"k{i}: 0\n" for i in range(1000)))
+    assert main(["config", "check", "--venue", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == "configuration invalid (1000 problem(s)):"
+    assert len(err) == 22 and err[-1].strip() == "... and 980 more"
