@@ -46,7 +46,9 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> zipfile.ZipFile:
     shutil.copytree(ROOT, src, ignore=_NOT_SOURCE, symlinks=True)
     out = tmp_path_factory.mktemp("wheel")
     cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q"]
-    subprocess.run([*cmd, "-w", str(out), str(src)], check=True, capture_output=True)
+    done = subprocess.run([*cmd, "-w", str(out), str(src)], capture_output=True, text=True)
+    # Without build isolation the environment's setuptools builds: it needs >= 77.
+    assert done.returncode == 0, done.stderr[-3000:]
     (built,) = out.glob("escort_robot-*.whl")
     return zipfile.ZipFile(built)
 
