@@ -28,6 +28,21 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   is checked at load); termination at ``t0 + max_prompts * interval_s`` if still
   halted, or when unseen for ``lost_timeout_s`` since the last measurement
   (``stamp_s - estimate.measurement_age_s``), whichever comes first.
+- leading off (``lead_off``, ``lead_off_blind``, ``reacquired_lagging``; the rules of a
+  human guide): halted, the robot does not wait for the escortee to move first. After
+  each prompt (one lead-off per prompt) and ``lead_off.delay_s`` for them to react,
+  an escortee seen within ``follow_gap_m`` whose gap is not growing faster than
+  ``lead_off.max_gap_rate_mps``, or one unseen but last measured within
+  ``lead_off.blind_gap_m`` (close behind, below or beside the camera's view), is led
+  off: the robot creeps at ``min_creep_speed_mps`` in "slowing" and watches for
+  ``lead_off.watch_s``, during which neither a stop nor a loss halts it. They follow:
+  the ordinary ``following`` rule takes it to escorting. At the end of the watch an
+  escortee not seen walking halts it again (``not_following``) *within the same halt*:
+  the prompt count, the prompt times and the termination deadline go on from the halt
+  that led off, so leading off never postpones the end of an escort nobody follows.
+- A halt because the subject was not seen ends as soon as the tracker reports them
+  again (its ``reacquire_frames`` is the confirmation): within ``follow_gap_m`` it sets
+  off (``reacquired``), farther (but within ``halt_gap_m``) it leads off.
 - An estimate with any non-finite number counts as "not seen".
 - A reported fault wins over everything, in every mode; FAULT latches until an
   operator RESET arrives on a tick with no fault reported, and RESET leads to IDLE.
@@ -72,12 +87,13 @@ class _Subject:
     seen: bool
     gap_m: float  # NaN when the estimate is unusable
     p_moving: float  # P(following) + P(lagging); 0 when not seen
+    gap_rate_mps: float  # d(gap)/dt, + while the escortee falls behind; NaN when not seen
     p_stopping: float  # 0 when not seen
     action: Action | None  # None when not seen
     last_measured_s: float | None  # stamp - measurement_age_s, None when unknown
 
 
-_UNSEEN = _Subject(False, math.nan, 0.0, 0.0, None, None)
+_UNSEEN = _Subject(False, math.nan, 0.0, math.nan, 0.0, None, None)
 
 
 def _usable(est: Estimate) -> bool:
@@ -93,10 +109,12 @@ def _read_subject(est: Estimate | None, stamp_s: float) -> _Subject:
     age_s = max(est.measurement_age_s, 0.0)
     last_s = stamp_s - age_s if math.isfinite(age_s) else None
     if not (est.seen and math.isfinite(age_s)):
-        return _Subject(False, est.gap_m, 0.0, 0.0, None, last_s)
+        return _Subject(False, est.gap_m, 0.0, math.nan, 0.0, None, last_s)
     p = est.action_probs
     p_moving = p[Action.FOLLOWING] + p[Action.LAGGING]
-    return _Subject(True, est.gap_m, p_moving, p[Action.STOPPING], est.action, last_s)
+    return _Subject(
+        True, est.gap_m, p_moving, est.gap_rate_mps, p[Action.STOPPING], est.action, last_s
+    )
 
 
 def _check_config(cfg: EscortConfig) -> None:
@@ -130,16 +148,24 @@ class EscortStateMachine:
         self._transitions: list[Transition] = []
         self._last_stamp_s = -math.inf
         self._last_seen_s: float | None = None  # latest measurement time this escort
+        self._last_seen_gap_m = math.nan  # the gap on the latest tick they were seen
         self._acquire_t0_s = 0.0
         self._halt_t0_s = 0.0
         self._prompts_issued = 0
+        self._last_prompt_s = -math.inf
+        # The current halt (led off from and halted again within: one halt, module
+        # docstring): its first prompt's delay, whether it began unseen, its lead-offs.
+        self._halt_prompt_delay_s = 0.0
+        self._halt_unseen = False
+        self._lead_offs = 0
+        # Leading off: creeping in SLOWING, watching until then (None: not leading off).
+        self._lead_off_until_s: float | None = None
         self._total_prompts = 0
         # "held" timers: the stamp since which each condition has been true, or None.
         self._stop_since_s: float | None = None
         self._behind_since_s: float | None = None
         self._unseen_since_s: float | None = None
         self._moving_since_s: float | None = None
-        self._seen_since_s: float | None = None
         # Close and following (leaves slowing). Every way into slowing needs the escortee
         # lagging, so this is None on entry: the hold counts from inside slowing.
         self._following_since_s: float | None = None
@@ -235,11 +261,21 @@ class EscortStateMachine:
 
     def _step_moving(self, inp: BehaviourInput, subj: _Subject) -> None:
         cfg, t = self._cfg, inp.stamp_s
+        until_s = self._lead_off_until_s
+        watching = until_s is not None and t < until_s - _EPS_S
+        over = until_s is not None and not watching
+        if over and not inp.at_goal and inp.operator is not OperatorCommand.CANCEL:
+            if self._moving_since_s is None:  # stopped, unseen or undecided
+                state = f"standing at {subj.gap_m:.1f} m" if subj.seen else "not seen"
+                reason = f"escortee did not follow: {state}"
+                self._enter(Mode.HALTED, Trigger.NOT_FOLLOWING, reason, t, subj)
+                return
+            self._lead_off_until_s = None  # they walk: ordinary slowing from here
         if inp.operator is OperatorCommand.CANCEL:
             self._enter(Mode.IDLE, Trigger.CANCEL, "cancelled by operator", t, subj)
         elif inp.at_goal:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
-        elif self._held(self._unseen_since_s, cfg.unseen_grace_s, t):
+        elif not watching and self._held(self._unseen_since_s, cfg.unseen_grace_s, t):
             self._enter(Mode.HALTED, Trigger.UNSEEN, "subject not seen", t, subj)
         elif (
             self._held(self._stop_since_s, cfg.stop_detection.hold_s, t)
@@ -279,13 +315,13 @@ class EscortStateMachine:
             else:
                 self._enter(Mode.ESCORTING, Trigger.RESUMED, "escortee following again", t, subj)
             return
-        if (
-            self._halt_trigger is Trigger.UNSEEN
-            and self._held(self._seen_since_s, cfg.stop_detection.resume_hold_s, t)
-            and subj.gap_m <= cfg.follow_gap_m
-        ):
+        if self._halt_unseen and subj.seen and subj.gap_m < cfg.halt_gap_m:
             reason = f"escortee seen again: gap {subj.gap_m:.1f} m"
-            self._enter(Mode.ESCORTING, Trigger.REACQUIRED, reason, t, subj)
+            if subj.gap_m <= cfg.follow_gap_m:
+                self._enter(Mode.ESCORTING, Trigger.REACQUIRED, reason, t, subj)
+            else:
+                reason += f", leading off at {cfg.min_creep_speed_mps:.2f} m/s"
+                self._enter(Mode.SLOWING, Trigger.REACQUIRED_LAGGING, reason, t, subj)
             return
         prompts_deadline_s = self._halt_t0_s + cfg.prompt.max_prompts * cfg.prompt.interval_s
         last_seen_s = self._last_seen_s if self._last_seen_s is not None else self._halt_t0_s
@@ -299,21 +335,36 @@ class EscortStateMachine:
                 self._enter(Mode.TERMINATED, Trigger.MAX_PROMPTS, reason, t, subj)
             return
         # Prompt k is due at t0 + d + (k - 1) * interval; a coarse tick says it once.
-        since_first_s = t - self._halt_t0_s - self._prompt_delay_s()
-        if since_first_s < -_EPS_S:
+        since_first_s = t - self._halt_t0_s - self._halt_prompt_delay_s
+        if since_first_s >= -_EPS_S:
+            due = 1 + math.floor(since_first_s / cfg.prompt.interval_s + _EPS_S)
+            due = min(due, cfg.prompt.max_prompts)
+            if due > self._prompts_issued:
+                self._issue_prompt(subj, t, count=due - self._prompts_issued)
+                return  # the prompt first, then a moment for them to answer it
+        self._maybe_lead_off(subj, t)
+
+    def _maybe_lead_off(self, subj: _Subject, t: float) -> None:
+        """Lead off once per prompt, ``lead_off.delay_s`` after it, when the escortee is
+        close and not walking away, or unseen but last measured close (module docstring)."""
+        cfg, lead = self._cfg, self._cfg.lead_off
+        if self._lead_offs >= self._prompts_issued:
             return
-        due = 1 + math.floor(since_first_s / cfg.prompt.interval_s + _EPS_S)
-        due = min(due, cfg.prompt.max_prompts)
-        if due > self._prompts_issued:
-            self._issue_prompt(subj, count=due - self._prompts_issued)
+        if t < self._last_prompt_s + lead.delay_s - _EPS_S:
+            return
+        creep = f"creep {cfg.min_creep_speed_mps:.2f} m/s"
+        if subj.seen:
+            if subj.gap_m <= cfg.follow_gap_m and subj.gap_rate_mps <= lead.max_gap_rate_mps:
+                reason = f"leading off: escortee close ({subj.gap_m:.1f} m), {creep}"
+                self._enter(Mode.SLOWING, Trigger.LEAD_OFF, reason, t, subj)
+        elif self._last_seen_gap_m <= lead.blind_gap_m:
+            reason = (
+                f"leading off: escortee last seen close ({self._last_seen_gap_m:.1f} m), "
+                f"out of view, {creep}"
+            )
+            self._enter(Mode.SLOWING, Trigger.LEAD_OFF_BLIND, reason, t, subj)
 
     # --------------------------------------------------------------------- helpers
-
-    def _prompt_delay_s(self) -> float:
-        """How late the current halt's first prompt comes: a halt because the subject was
-        not seen waits ``prompt.lost_delay_s`` (a brief miss should not speak)."""
-        unseen = self._halt_trigger is Trigger.UNSEEN
-        return self._cfg.prompt.lost_delay_s if unseen else 0.0
 
     def _waiting_to_close_in(self, subj: _Subject) -> bool:
         """Halted as left behind, and still beyond the lag gap: walking is not enough to
@@ -336,6 +387,8 @@ class EscortStateMachine:
         if subj.last_measured_s is not None:
             previous = self._last_seen_s if self._last_seen_s is not None else -math.inf
             self._last_seen_s = max(previous, subj.last_measured_s)
+        if subj.seen:
+            self._last_seen_gap_m = subj.gap_m
         sd = self._cfg.stop_detection
         stopped = subj.seen and subj.p_stopping >= sd.probability
         moving = subj.seen and subj.p_moving >= sd.resume_probability and not stopped
@@ -344,15 +397,15 @@ class EscortStateMachine:
         self._behind_since_s = _since(self._behind_since_s, behind, t)
         self._unseen_since_s = _since(self._unseen_since_s, not subj.seen, t)
         self._moving_since_s = _since(self._moving_since_s, moving, t)
-        self._seen_since_s = _since(self._seen_since_s, subj.seen, t)
         following = subj.seen and self._following(subj)
         self._following_since_s = _since(self._following_since_s, following, t)
 
-    def _issue_prompt(self, subj: _Subject, count: int = 1) -> None:
+    def _issue_prompt(self, subj: _Subject, t: float, count: int = 1) -> None:
         prompt = self._cfg.prompt
         self._tick_prompt = prompt.text if subj.seen else prompt.lost_text
         self._prompts_issued += count
         self._total_prompts += 1
+        self._last_prompt_s = t
 
     def _enter(self, to: Mode, trigger: Trigger, reason: str, t: float, subj: _Subject) -> None:
         """Take a declared transition and run the new mode's entry actions."""
@@ -375,7 +428,14 @@ class EscortStateMachine:
             self._behind_since_s = t if self._behind_since_s is not None else None
             self._unseen_since_s = t if self._unseen_since_s is not None else None
             self._moving_since_s = t if self._moving_since_s is not None else None
-            self._seen_since_s = t if self._seen_since_s is not None else None
+        leads_off = trigger in (Trigger.LEAD_OFF, Trigger.LEAD_OFF_BLIND)
+        if leads_off or trigger is Trigger.REACQUIRED_LAGGING:
+            # Creep and watch; the lead-off window is also the stop grace.
+            self._lead_off_until_s = t + self._cfg.lead_off.watch_s
+            self._stop_grace_until_s = self._lead_off_until_s
+            self._lead_offs += 1 if leads_off else 0
+        else:
+            self._lead_off_until_s = None
         if to in _MOVING and (came_from is Mode.ACQUIRING or trigger is Trigger.REACQUIRED):
             # Setting off with an escortee who stood still (at START, or behind the
             # halted robot): they need a moment to walk, the action window to forget.
@@ -383,12 +443,19 @@ class EscortStateMachine:
         if to is Mode.ACQUIRING:
             self._acquire_t0_s = t
             self._last_seen_s = subj.last_measured_s
+            self._last_seen_gap_m = math.nan
         elif to is Mode.HALTED:
             self._halt_trigger = trigger
-            self._halt_t0_s = t
-            self._prompts_issued = 0
-            if self._prompt_delay_s() <= 0.0:
-                self._issue_prompt(subj)
+            self._halt_unseen = not subj.seen
+            if trigger is not Trigger.NOT_FOLLOWING:  # a new halt (module docstring)
+                self._halt_t0_s = t
+                self._prompts_issued = 0
+                self._lead_offs = 0
+                self._last_prompt_s = -math.inf
+                unseen = trigger is Trigger.UNSEEN
+                self._halt_prompt_delay_s = self._cfg.prompt.lost_delay_s if unseen else 0.0
+                if self._halt_prompt_delay_s <= 0.0:
+                    self._issue_prompt(subj, t)
         elif to is Mode.TERMINATED:
             self._tick_prompt = self._cfg.terminate.announce_text
 
@@ -412,6 +479,11 @@ class EscortStateMachine:
         elif mode is Mode.ESCORTING:
             target_mps = cfg.cruise_speed_mps
             reason = "cruising" + self._moving_note(subj, t)
+        elif mode is Mode.SLOWING and self._lead_off_until_s is not None:
+            target_mps = cfg.min_creep_speed_mps
+            left_s = max(self._lead_off_until_s - t, 0.0)
+            reason = f"leading off: creep {target_mps:.2f} m/s, watching the escortee"
+            reason += f" ({left_s:.1f} s)" if left_s > 0.0 else ""
         elif mode is Mode.SLOWING:
             target_mps = slowdown_speed(subj.gap_m, cfg)
             if math.isfinite(subj.gap_m):

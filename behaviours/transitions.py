@@ -33,6 +33,10 @@ class Trigger(enum.StrEnum):
     RESUMED = "resumed"
     RESUMED_LAGGING = "resumed_lagging"
     REACQUIRED = "reacquired"
+    REACQUIRED_LAGGING = "reacquired_lagging"
+    LEAD_OFF = "lead_off"
+    LEAD_OFF_BLIND = "lead_off_blind"
+    NOT_FOLLOWING = "not_following"
     MAX_PROMPTS = "max_prompts"
     LOST_TIMEOUT = "lost_timeout"
     CANCEL = "cancel"
@@ -100,7 +104,19 @@ TRANSITIONS: tuple[Rule, ...] = (
         "seen at gap >= `halt_gap_m` for `stop_detection.hold_s`, whatever the action "
         "(same start grace as `stopped`)",
     ),
-    Rule(_M.SLOWING, _M.HALTED, _T.UNSEEN, "escortee not seen for `unseen_grace_s`"),
+    Rule(
+        _M.SLOWING,
+        _M.HALTED,
+        _T.UNSEEN,
+        "escortee not seen for `unseen_grace_s` (not while leading off)",
+    ),
+    Rule(
+        _M.SLOWING,
+        _M.HALTED,
+        _T.NOT_FOLLOWING,
+        "led off `lead_off.watch_s` ago and the escortee is not seen walking: halt again; "
+        "the halt's prompts and deadline go on where they were",
+    ),
     Rule(_M.SLOWING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),
     Rule(_M.SLOWING, _M.IDLE, _T.CANCEL, "operator CANCEL (controlled stop)"),
     Rule(
@@ -120,8 +136,31 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.HALTED,
         _M.ESCORTING,
         _T.REACQUIRED,
-        "halted because unseen: seen again within `follow_gap_m` for "
-        "`stop_detection.resume_hold_s` (standing right behind the robot is ready to go)",
+        "halted because unseen: seen again within `follow_gap_m`, at once (the tracker's "
+        "`reacquire_frames` confirmed them; standing right behind the robot is ready to go)",
+    ),
+    Rule(
+        _M.HALTED,
+        _M.SLOWING,
+        _T.REACQUIRED_LAGGING,
+        "halted because unseen: seen again beyond `follow_gap_m` but within `halt_gap_m`, "
+        "at once: creep at `min_creep_speed_mps` and watch them follow, as on `lead_off`",
+    ),
+    Rule(
+        _M.HALTED,
+        _M.SLOWING,
+        _T.LEAD_OFF,
+        "seen within `follow_gap_m`, gap rate <= `lead_off.max_gap_rate_mps`, "
+        "`lead_off.delay_s` after a prompt (one lead-off per prompt): creep at "
+        "`min_creep_speed_mps` and watch for `lead_off.watch_s` (stop and loss do not halt "
+        "meanwhile; following ends it in `following`)",
+    ),
+    Rule(
+        _M.HALTED,
+        _M.SLOWING,
+        _T.LEAD_OFF_BLIND,
+        "not seen, last measured within `lead_off.blind_gap_m` (waiting below or beside "
+        "the view), `lead_off.delay_s` after a prompt: creep and watch as on `lead_off`",
     ),
     Rule(
         _M.HALTED,

@@ -95,6 +95,42 @@ class PromptConfig(_Section):
     )
 
 
+class LeadOffConfig(_Section):
+    """How the halted robot leads off first, as a human guide does (README table rows
+    ``lead_off``, ``lead_off_blind``, ``not_following``): a prompt, a moment to react,
+    then a creep at ``min_creep_speed_mps`` while it watches whether the escortee comes."""
+
+    delay_s: float = Field(
+        1.5,
+        ge=0.0,
+        le=30.0,
+        description="after each prompt of a halt, wait this long for the escortee to move "
+        "first before leading off (a person's reaction time)",
+    )
+    watch_s: float = Field(
+        3.0,
+        gt=0.0,
+        le=30.0,
+        description="creep this long watching: a stop or a loss does not halt meanwhile; "
+        "after it, an escortee still stopped or unseen halts the robot again",
+    )
+    max_gap_rate_mps: float = Field(
+        0.3,
+        ge=0.0,
+        le=2.0,
+        description="seen within follow_gap_m and the gap growing no faster than this: "
+        "close and not walking away, so the robot may lead off",
+    )
+    blind_gap_m: float = Field(
+        1.3,
+        ge=0.0,
+        le=5.0,
+        description="halted because unseen, last measured this close: the escortee is "
+        "probably waiting below or beside the camera's view, so the robot leads off too "
+        "(0: never)",
+    )
+
+
 class TerminateConfig(_Section):
     """What happens when the escort is given up.
 
@@ -122,6 +158,7 @@ class EscortConfig(_Section):
     slowdown: SlowdownConfig = SlowdownConfig()
     stop_detection: StopDetectionConfig = StopDetectionConfig()
     prompt: PromptConfig = PromptConfig()
+    lead_off: LeadOffConfig = LeadOffConfig()
     lost_timeout_s: float = Field(
         20.0, gt=0.0, le=600.0, description="subject unseen this long: terminate"
     )

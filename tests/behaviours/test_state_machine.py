@@ -172,6 +172,39 @@ def _reacquire(rig: Rig) -> Decision:
     return rig.until(stopped(1.5))
 
 
+# Standing beyond every venue's follow gap (1.8-2.0 m) but within its halt gap: the robot
+# does not lead off (that is for an escortee close behind it), so a halt stays a halt.
+FAR_M = 2.5
+
+
+def _lead_off(rig: Rig) -> Decision:
+    """Halted for an escortee standing 1.5 m behind: the prompt, then the robot leads off."""
+    return rig.until(stopped(1.5))
+
+
+def _lead_off_blind(rig: Rig) -> Decision:
+    """Following 1.0 m behind, then out of view (below the frame): halt, then lead off."""
+    assert rig.until(following(1.0)).mode is Mode.ESCORTING
+    rig.run(following(1.0), 0.5)
+    last_s = rig.t
+    assert rig.until(unseen(last_s)).mode is Mode.HALTED
+    return rig.until(unseen(last_s))
+
+
+def _reacquire_far(rig: Rig) -> Decision:
+    """Resume, lose the escortee, then see them standing 2.8 m behind the robot."""
+    rig.until(following())
+    assert _unseen_now(rig).mode is Mode.HALTED
+    return rig.until(stopped(2.8))
+
+
+def _not_following(rig: Rig) -> Decision:
+    """From slowing: a stop halts, the robot leads off, the escortee stays standing."""
+    assert rig.until(stopped(1.5)).mode is Mode.HALTED
+    assert _lead_off(rig).mode is Mode.SLOWING
+    return rig.until(stopped(1.5))
+
+
 # (from, to, trigger) -> (config or None, action from that mode, text the reason contains)
 Case = tuple[EscortConfig | None, Callable[[Rig], Decision], str]
 _FAULT_CASE: Case = (None, lambda r: r.until(following(), fault="driver: no ack"), "driver: no ack")
@@ -236,9 +269,25 @@ CASES: dict[tuple[Mode, Mode, Trigger], Case] = {
         "following again, lagging: gap 2.8 m",
     ),
     (M.HALTED, M.ESCORTING, T.REACQUIRED): (None, _reacquire, "seen again: gap 1.5 m"),
+    (M.HALTED, M.SLOWING, T.REACQUIRED_LAGGING): (
+        None,
+        _reacquire_far,
+        "seen again: gap 2.8 m, leading off at 0.25 m/s",
+    ),
+    (M.HALTED, M.SLOWING, T.LEAD_OFF): (None, _lead_off, "leading off: escortee close (1.5 m)"),
+    (M.HALTED, M.SLOWING, T.LEAD_OFF_BLIND): (
+        None,
+        _lead_off_blind,
+        "leading off: escortee last seen close (1.0 m), out of view",
+    ),
+    (M.SLOWING, M.HALTED, T.NOT_FOLLOWING): (
+        None,
+        _not_following,
+        "escortee did not follow: standing at 1.5 m",
+    ),
     (M.HALTED, M.TERMINATED, T.MAX_PROMPTS): (
         None,
-        lambda r: r.until(stopped()),
+        lambda r: r.until(stopped(FAR_M)),
         "no response after 3 prompts",
     ),
     (M.HALTED, M.TERMINATED, T.LOST_TIMEOUT): (
@@ -307,7 +356,7 @@ def test_prompts_at_interval_then_termination_at_exactly_the_deadline(venue: str
     t0 = rig.t
     halted = rig.decisions[-1:]
     while rig.sm.mode is Mode.HALTED:
-        halted.append(rig.tick(stopped()))
+        halted.append(rig.tick(stopped(FAR_M)))
     end = halted.pop()
     prompts = [(d.stamp_s, d.prompt) for d in halted if d.prompt is not None]
     assert [p for _, p in prompts] == [cfg.prompt.text] * n
@@ -360,7 +409,7 @@ def test_one_prompt_config_terminates_one_interval_after_the_halt() -> None:
     cfg = EscortConfig(prompt=PromptConfig(max_prompts=1, interval_s=2.0))
     rig = drive_to(Mode.HALTED, cfg)
     t0 = rig.t
-    dec = rig.until(stopped())
+    dec = rig.until(stopped(FAR_M))
     assert dec.mode is Mode.TERMINATED
     assert within_one_tick(dec.stamp_s, t0 + 2.0)
     assert sum(d.prompt == cfg.prompt.text for d in rig.decisions) == 1
@@ -410,7 +459,8 @@ def test_seeing_the_subject_again_restarts_the_lost_clock() -> None:
     rig = drive_to(Mode.ESCORTING, cfg)
     rig.until(unseen(rig.t))
     rig.run(unseen(rig.t - DT_S), 15.0)
-    rig.run(stopped(3.0), 1.0)  # seen again, standing still away from the robot: no resume
+    # Seen again standing still past the halt gap (left behind): no resume.
+    rig.run(stopped(rig.cfg.halt_gap_m + 0.5), 1.0)
     assert rig.sm.mode is Mode.HALTED
     last_s = rig.t
     end = rig.until(unseen(last_s))
@@ -586,7 +636,9 @@ def test_resume_must_hold() -> None:
 def test_no_resume_while_the_stop_rule_still_holds() -> None:
     cfg = EscortConfig(stop_detection=StopDetectionConfig(probability=0.3, resume_probability=0.3))
     rig = drive_to(Mode.HALTED, cfg)
-    ambiguous = lambda t: make_est(t, action=Action.FOLLOWING, probs=(0.35, 0.0, 0.65))  # noqa: E731
+    ambiguous = lambda t: make_est(  # noqa: E731
+        t, gap_m=FAR_M, action=Action.FOLLOWING, probs=(0.35, 0.0, 0.65)
+    )
     assert all(d.mode is Mode.HALTED for d in rig.run(ambiguous, 3.0))
 
 
