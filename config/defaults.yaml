@@ -45,6 +45,10 @@ escort:
 tracking:
   person_height_m: 1.7         # assumed height for range-from-box
   range_offset_m: 0.19         # box range (near side) -> body centre; measured: docs/tracking.md
+  box_top_inset_fraction: 0.0  # the detector's box top this fraction of the person's image
+                               # height below the head (0: the oracle's; docs/tracking.md)
+  box_bottom_inset_fraction: 0.0  # ... its bottom this fraction above the feet
+  box_width_m: 0.47            # its box width of a walking adult cut at head and feet
   accel_noise_mps2: 1.5
   range_noise_fraction: 0.06
   lateral_noise_m: 0.08

@@ -36,6 +36,23 @@ with r_z/a = -(tan β_t + tan β_b)/2 when head and feet are in view, and r_z = 
 
 A box cut at a side has its centre pulled towards the image; the uncut edge plus the
 expected half width replaces it.
+
+Cut or whole. A network's box edge stops short of the image border by a fraction of a
+cell, so an end within ``NEAR_BORDER_FRACTION`` of the image height of its border counts
+as cut, for every box: the escortee following 1.3-1.5 m behind (head and feet out of
+view with the default mount) is otherwise ranged by its short box as a whole person,
+0.4 m long (docs/tracking.md).
+
+The detector's box (:class:`BoxBias`). A detector need not put its box edges on the
+person's head and feet: the shipped network's boxes at 640x360 stop ~8 % of the
+person's image height short of each (measured, docs/tracking.md), which ranges every
+box ~0.45 m long through both the floor and the height methods alike (one cannot see
+it from the boxes alone: a shorter box is a farther person). With the top edge
+``top_fraction`` T below the head row and the bottom edge ``bottom_fraction`` T above
+the feet row, T the person's image height, an uncut box gives T = (y2 - y1)/(1 - t - b)
+and both rows back; a box with one end cut takes T from the person's projection at the
+depth its other end gives (a fixed point, three iterations). ``project_person`` applies
+the same bias, so the motion gate predicts the box the detector will report.
 """
 
 from __future__ import annotations
@@ -54,13 +71,33 @@ PERSON_HEIGHT_SIGMA_M = 0.07  # spread of adult heights around the assumed heigh
 PIXEL_SIGMA_PX = 2.0  # detector jitter of a box edge
 PITCH_SIGMA_RAD = math.radians(1.0)  # mount tolerance plus the base rocking
 BORDER_MARGIN_PX = 3.0 * PIXEL_SIGMA_PX  # an edge this close to the border counts as cut
-# A standing adult's box is ~3.4 times as high as wide (1.7 m / 0.5 m). One squatter than
-# this is missing part of the body: a network's box edge can stop well short of the
-# border (a fraction of a cell at its input size), so such a box counts as cut at every
-# end that lies within NEAR_BORDER_FRACTION of the image height of its border.
-SQUAT_ASPECT = 2.5
+# A network's box edge can stop well short of the border (a fraction of a cell at its
+# input size: 95 % of the shipped network's within 22 px at 640x360), so a box's top or
+# bottom within this fraction of the image height of its border counts as cut.
 NEAR_BORDER_FRACTION = 0.1
 _MIN_TAN = 1e-3  # rays closer than ~0.06° to the horizontal carry no range
+
+
+@dataclass(frozen=True, slots=True)
+class BoxBias:
+    """Where a detector puts a person's box edges, as fractions of the person's image
+    height T (head row to feet row): its top ``top_fraction`` T below the head, its
+    bottom ``bottom_fraction`` T above the feet. Zero: the edges on head and feet."""
+
+    top_fraction: float = 0.0
+    bottom_fraction: float = 0.0
+    width_m: float = 0.47  # its box width of a walking adult (PERSON_WIDTH_M)
+
+    def __post_init__(self) -> None:
+        t, b = self.top_fraction, self.bottom_fraction
+        if not (0.0 <= t < 0.4 and 0.0 <= b < 0.4):
+            raise ValueError(f"box bias fractions must be in [0, 0.4), got top {t}, bottom {b}")
+        if not 0.1 <= self.width_m <= 1.5:
+            raise ValueError(f"box width must be in [0.1, 1.5] m, got {self.width_m}")
+
+    @property
+    def is_zero(self) -> bool:
+        return self.top_fraction == 0.0 and self.bottom_fraction == 0.0
 
 
 class GeometryError(ValueError):
@@ -89,9 +126,10 @@ class RearCamera:
     height_m: float  # optical centre above the floor
     pitch_rad: float  # downward tilt
     offset_x_m: float  # camera x in the robot frame
+    box_bias: BoxBias = BoxBias()  # the detector's box edges against head and feet
 
     @classmethod
-    def from_mount(cls, mount: CameraMount) -> RearCamera:
+    def from_mount(cls, mount: CameraMount, box_bias: BoxBias | None = None) -> RearCamera:
         # fx from the horizontal field of view: the image half-width subtends hfov/2.
         fx = mount.fx_px or (0.5 * mount.width_px) / math.tan(math.radians(mount.hfov_deg) / 2.0)
         return cls(
@@ -104,6 +142,7 @@ class RearCamera:
             height_m=mount.height_m,
             pitch_rad=math.radians(mount.pitch_deg),
             offset_x_m=mount.offset_x_m,
+            box_bias=box_bias or BoxBias(),
         )
 
     # ------------------------------------------------------------------ forward model
@@ -124,10 +163,12 @@ class RearCamera:
     def project_person(
         self, x_m: float, y_m: float, person_height_m: float, near_side_m: float = 0.0
     ) -> BoxPx:
-        """The ideal (unclipped) box of a person standing at (x_m, y_m) in the robot frame.
+        """The (unclipped) box the detector reports of a person standing at (x_m, y_m) in
+        the robot frame.
 
-        Rows: head and feet. Columns: the mid-height point ± half the box width
-        at that depth. Use :meth:`clip` for what a detector would report. With
+        Rows: head and feet, moved in by :attr:`box_bias` (none by default: the ideal
+        box). Columns: the mid-height point ± half the box width at that depth. Use
+        :meth:`clip` for what a detector would report at the border. With
         ``near_side_m`` the person is centred at (x_m, y_m) and the box shows their near
         side, that much closer to the camera: the inverse of
         :meth:`ground_position_from_box` with the same ``near_side_m``.
@@ -138,9 +179,14 @@ class RearCamera:
             x_m, y_m = self.farther(x_m, y_m, -near_side_m)
         _, v_top = self.project_point(x_m, y_m, person_height_m)
         _, v_bot = self.project_point(x_m, y_m, 0.0)
+        span = v_bot - v_top
+        v_top, v_bot = (
+            v_top + self.box_bias.top_fraction * span,
+            v_bot - self.box_bias.bottom_fraction * span,
+        )
         u_mid, _ = self.project_point(x_m, y_m, 0.5 * person_height_m)
         zc_mid = self._to_camera(x_m, y_m, 0.5 * person_height_m)[2]
-        half_w = 0.5 * self.fx_px * PERSON_WIDTH_M / zc_mid
+        half_w = 0.5 * self.fx_px * self.box_bias.width_m / zc_mid
         return BoxPx(u_mid - half_w, v_top, u_mid + half_w, v_bot)
 
     def clip(self, box: BoxPx) -> BoxPx | None:
@@ -166,14 +212,63 @@ class RearCamera:
         return (1.0 + tan_beta * tan_beta) * sigma_beta
 
     def _cut(self, box: BoxPx) -> tuple[bool, bool, bool, bool]:
-        """(left, top, right, bottom): which box edges lie on the image border."""
+        """(left, top, right, bottom): which box edges lie on (or near) the image border.
+
+        Sides: within ``BORDER_MARGIN_PX``. Top and bottom: within
+        ``NEAR_BORDER_FRACTION`` of the image height, for every box (module docstring).
+        """
         m = BORDER_MARGIN_PX
-        top, bottom = box.y1_px <= m, box.y2_px >= self.height_px - m
-        if not (top and bottom) and box.height_px < SQUAT_ASPECT * box.width_px:
-            near = NEAR_BORDER_FRACTION * self.height_px
-            top = top or box.y1_px <= near
-            bottom = bottom or box.y2_px >= self.height_px - near
+        near = max(NEAR_BORDER_FRACTION * self.height_px, m)
+        top, bottom = box.y1_px <= near, box.y2_px >= self.height_px - near
         return (box.x1_px <= m, top, box.x2_px >= self.width_px - m, bottom)
+
+    def _person_rows(self, depth_m: float, person_height_m: float) -> tuple[float, float]:
+        """(head row, feet row) of a person ``depth_m`` behind the camera (unbiased)."""
+        x_m = self.offset_x_m - max(depth_m, 0.05)
+        _, v_top = self.project_point(x_m, 0.0, person_height_m)
+        _, v_bot = self.project_point(x_m, 0.0, 0.0)
+        return v_top, v_bot
+
+    def person_rows(self, box: BoxPx, person_height_m: float) -> tuple[float, float]:
+        """(head row, feet row) the detector's ``box`` stands for: its uncut edges moved
+        out by :attr:`box_bias` (module docstring); a cut edge is returned as it is."""
+        _, top_cut, _, bottom_cut = self._cut(box)
+        y1, y2 = box.y1_px, box.y2_px
+        t, b = self.box_bias.top_fraction, self.box_bias.bottom_fraction
+        if self.box_bias.is_zero or (top_cut and bottom_cut):
+            return y1, y2
+        if not top_cut and not bottom_cut:
+            span = (y2 - y1) / (1.0 - t - b)
+            return y1 - t * span, y2 + b * span
+        head, feet = y1, y2
+        for _ in range(3):  # T from the projection at the depth the uncut end gives
+            if bottom_cut:
+                tan_top = self._tan_below_horizontal(head)
+                drop = self.height_m - person_height_m
+                if abs(tan_top) <= _MIN_TAN or drop * tan_top <= 0.0:
+                    break
+                v_top, v_bot = self._person_rows(drop / tan_top, person_height_m)
+                head = y1 - t * (v_bot - v_top)
+            else:
+                tan_bot = self._tan_below_horizontal(feet)
+                if tan_bot <= _MIN_TAN:
+                    break
+                v_top, v_bot = self._person_rows(self.height_m / tan_bot, person_height_m)
+                feet = y2 + b * (v_bot - v_top)
+        return head, feet
+
+    def height_from_box(self, box: BoxPx) -> float | None:
+        """The person's height from a box with head and feet well inside the image: the
+        floor range a = H / tan β_b times (tan β_b - tan β_t). None for any other box."""
+        _check_box(box)
+        _, top_cut, _, bottom_cut = self._cut(box)
+        if top_cut or bottom_cut:
+            return None
+        head, feet = self.person_rows(box, 1.0)  # both ends uncut: no height needed
+        t_top, t_bot = self._tan_below_horizontal(head), self._tan_below_horizontal(feet)
+        if t_bot <= _MIN_TAN:
+            return None
+        return self.height_m / t_bot * (t_bot - t_top)
 
     def range_from_box(self, box: BoxPx, person_height_m: float) -> RangeEstimate:
         """Depth behind the camera (metres along -x), choosing the methods the box allows."""
@@ -181,8 +276,9 @@ class RearCamera:
         if not person_height_m > 0.0:
             raise GeometryError(f"person_height_m must be > 0, got {person_height_m}")
         _, top_cut, _, bottom_cut = self._cut(box)
-        t_top = self._tan_below_horizontal(box.y1_px)
-        t_bot = self._tan_below_horizontal(box.y2_px)
+        head, feet = self.person_rows(box, person_height_m)
+        t_top = self._tan_below_horizontal(head)
+        t_bot = self._tan_below_horizontal(feet)
         estimates: list[RangeEstimate] = []
         if not top_cut and not bottom_cut:
             # a = h / (tan β_b - tan β_t); relative error from the height prior and both edges.
@@ -191,7 +287,7 @@ class RearCamera:
                 a = person_height_m / span
                 rel = math.hypot(
                     PERSON_HEIGHT_SIGMA_M / person_height_m,
-                    math.sqrt(2.0) * PIXEL_SIGMA_PX / max(box.height_px, 1.0),
+                    math.sqrt(2.0) * PIXEL_SIGMA_PX / max(feet - head, 1.0),
                 )
                 estimates.append(RangeEstimate(a, a * rel, "height"))
         if not bottom_cut and t_bot > _MIN_TAN:
@@ -220,8 +316,9 @@ class RearCamera:
             raise GeometryError(
                 f"box {_fmt(box)} is cut at top and bottom and at a side: no range from it"
             )
-        # Zc_mid = fx W / width, and Zc = a cos θ - r_z sin θ at the mid-height point.
-        zc = self.fx_px * PERSON_WIDTH_M / box.width_px
+        # Zc_mid = fx W / width (W: the detector's box width of a person), and
+        # Zc = a cos θ - r_z sin θ at the mid-height point.
+        zc = self.fx_px * self.box_bias.width_m / box.width_px
         rz_mid = 0.5 * person_height_m - self.height_m
         depth = (zc + math.sin(self.pitch_rad) * rz_mid) / math.cos(self.pitch_rad)
         if not depth > 0.0:
@@ -237,8 +334,9 @@ class RearCamera:
         _, top_cut, _, bottom_cut = self._cut(box)
         s, c = math.sin(self.pitch_rad), math.cos(self.pitch_rad)
         if not (top_cut or bottom_cut):
-            t_top = self._tan_below_horizontal(box.y1_px)
-            t_bot = self._tan_below_horizontal(box.y2_px)
+            head, feet = self.person_rows(box, person_height_m)
+            t_top = self._tan_below_horizontal(head)
+            t_bot = self._tan_below_horizontal(feet)
             return c + s * 0.5 * (t_top + t_bot)
         return c - s * (0.5 * person_height_m - self.height_m) / max(depth_m, 1e-3)
 
@@ -247,7 +345,7 @@ class RearCamera:
         left, _, right, _ = self._cut(box)
         if left == right:  # neither cut, or the person spans the whole width
             return box.centre_x_px
-        half_w = 0.5 * self.fx_px * PERSON_WIDTH_M / max(depth_m * k, 1e-3)
+        half_w = 0.5 * self.fx_px * self.box_bias.width_m / max(depth_m * k, 1e-3)
         return box.x2_px - half_w if left else box.x1_px + half_w
 
     def _lateral_per_depth(self, box: BoxPx, depth_m: float, person_height_m: float) -> float:

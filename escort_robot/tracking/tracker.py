@@ -19,6 +19,15 @@ gate is wide, and a stranger matched for three or four frames used to pull it me
 away, where the escortee's own boxes were then gated out (the demo, 640×360, traced in
 docs/tracking.md).
 
+Range (geometry.py). The camera model carries the detector's box bias (the
+``tracking.box_*`` keys: where its box edges lie against head and feet, its box width of
+a close person), and the escortee's own height is learned at acquisition: the median
+height of the first ``HEIGHT_LEARN_BOXES`` accepted boxes with head and feet well inside
+the image (the floor range times the box's angular height, :meth:`RearCamera.height_from_box`),
+so that the head-row range of a box cut at the feet, and the height range fused with the
+floor range, are this person's rather than an average adult's. Until then, and after
+:meth:`reset`, ``tracking.person_height_m``.
+
 Measurement noise, robot frame: range std σ_r = max(range_noise_fraction · range,
 geometry's sigma hint) along the camera->person ray, ``lateral_noise_m`` across it;
 rotated into the world frame by (yaw + ray angle): R = Rot Diag(σ_r², σ_l²) Rotᵀ.
@@ -52,11 +61,17 @@ from escort_robot.tracking.action_filter import (
     EmaActionFilter,
     HmmActionFilter,
 )
-from escort_robot.tracking.geometry import GeometryError, RearCamera
+from escort_robot.tracking.geometry import BoxBias, GeometryError, RearCamera
 from escort_robot.tracking.kalman import PositionFilter, position_sigma, predict
-from escort_robot.types import Estimate, Observation, Odometry
+from escort_robot.types import BoxPx, Estimate, Observation, Odometry
 
 Array = NDArray[np.float64]
+
+# Whole-person boxes whose median height becomes the escortee's (module docstring): about
+# a second of frames, few enough to be done while the escort sets off.
+HEIGHT_LEARN_BOXES = 30
+# Heights outside this band are a box of something else (a child, a trolley, two people).
+LEARNED_HEIGHT_RANGE_M = (1.3, 2.2)
 
 
 def make_action_filter(tracking: TrackingConfig) -> ActionFilter:
@@ -90,7 +105,12 @@ class SubjectTracker:
         if not max_perception_age_s > 0.0:
             raise ValueError(f"max_perception_age_s must be > 0, got {max_perception_age_s}")
         self.tracking = tracking
-        self.camera = RearCamera.from_mount(camera)
+        bias = BoxBias(
+            tracking.box_top_inset_fraction,
+            tracking.box_bottom_inset_fraction,
+            tracking.box_width_m,
+        )
+        self.camera = RearCamera.from_mount(camera, bias)
         self.max_perception_age_s = max_perception_age_s
         self._filter = PositionFilter.from_config(tracking)
         self._actions = make_action_filter(tracking)
@@ -109,6 +129,8 @@ class SubjectTracker:
         # no candidate) and the filter they feed, swapped with the track's on handover.
         self._candidate_boxes = 0
         self._candidate = PositionFilter.from_config(self.tracking)
+        self._heights_m: list[float] = []  # learned-height samples (module docstring)
+        self.person_height_m = self.tracking.person_height_m
 
     @property
     def position_filter(self) -> PositionFilter:
@@ -150,7 +172,24 @@ class SubjectTracker:
         self._last_accept_s = obs.stamp_s
         f = self._filter
         self._last_posterior = (f.time_s, f.state, f.covariance)
+        if obs.subject is not None:
+            self._learn_height(obs.subject.box)
         return True
+
+    def _learn_height(self, box: BoxPx) -> None:
+        """One accepted box towards the escortee's height (module docstring)."""
+        if len(self._heights_m) >= HEIGHT_LEARN_BOXES:
+            return
+        try:
+            h = self.camera.height_from_box(box)
+        except GeometryError:
+            return
+        lo, hi = LEARNED_HEIGHT_RANGE_M
+        if h is None or not lo <= h <= hi:
+            return
+        self._heights_m.append(h)
+        if len(self._heights_m) == HEIGHT_LEARN_BOXES:
+            self.person_height_m = float(np.median(self._heights_m))
 
     def _reacquiring(self, stamp_s: float) -> bool:
         """The escortee was tracked once and has gone unseen since: boxes must confirm."""
@@ -193,10 +232,10 @@ class SubjectTracker:
         try:
             d = obs.subject_distance_m
             if d is not None and math.isfinite(d) and d > 0.0:
-                xy = self.camera.position_from_distance(box, d, self.tracking.person_height_m)
+                xy = self.camera.position_from_distance(box, d, self.person_height_m)
                 return xy, 0.0
             x, y, sigma = self.camera.ground_position_from_box(
-                box, self.tracking.person_height_m, self.tracking.range_offset_m
+                box, self.person_height_m, self.tracking.range_offset_m
             )
             return (x, y), sigma
         except GeometryError:
