@@ -26,7 +26,8 @@ heights; a pitch error of 1° biases the second by ~7 % at 4 m and grows with ra
 so when both are valid they are fused by inverse variance. A box whose top is cut by
 the image border uses the floor estimate only; one whose bottom is cut uses the head
 row with the assumed height; a box cut at both ends uses its width with an assumed
-box width (0.47 m). The box's centre column is the projection of the person's mid-height
+box width (0.47 m), and one cut at a side as well its visible width, an upper bound on
+the depth with a loose sigma. The box's centre column is the projection of the person's mid-height
 point, which fixes the lateral offset without iteration:
 
     y = a · Xn · k,   Xn = (u_centre - cx) / fx,   k = Zc_mid / a = cos θ - sin θ · r_z / a
@@ -110,7 +111,7 @@ class RangeEstimate:
 
     depth_m: float
     sigma_m: float
-    method: str  # "fused" | "height" | "floor" | "head" | "width"
+    method: str  # "fused" | "height" | "floor" | "head" | "width" | "width-cut"
 
 
 @dataclass(frozen=True, slots=True)
@@ -312,9 +313,9 @@ class RearCamera:
 
     def _range_from_width(self, box: BoxPx, person_height_m: float) -> RangeEstimate:
         left, _, right, _ = self._cut(box)
-        if left or right or box.width_px <= 1.0:
+        if (left and right) or box.width_px <= 1.0:
             raise GeometryError(
-                f"box {_fmt(box)} is cut at top and bottom and at a side: no range from it"
+                f"box {_fmt(box)} is cut at top, bottom and both sides: no range from it"
             )
         # Zc_mid = fx W / width (W: the detector's box width of a person), and
         # Zc = a cos θ - r_z sin θ at the mid-height point.
@@ -323,6 +324,11 @@ class RearCamera:
         depth = (zc + math.sin(self.pitch_rad) * rz_mid) / math.cos(self.pitch_rad)
         if not depth > 0.0:
             raise GeometryError(f"box {_fmt(box)} is too wide for a person in front of the camera")
+        if left or right:
+            # Beside the view, close: what is in view is narrower than the person, so this
+            # depth is an upper bound (far by up to 2x with half of them in view). Better a
+            # loose measurement than none: the escortee waiting there is re-acquired.
+            return RangeEstimate(depth, 0.5 * depth, "width-cut")
         return RangeEstimate(depth, 0.3 * depth, "width")  # widths vary by ~30 %
 
     def _k(self, box: BoxPx, depth_m: float, person_height_m: float) -> float:

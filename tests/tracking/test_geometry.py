@@ -124,8 +124,8 @@ def test_unusable_boxes_raise_a_clear_error() -> None:
         cam.ground_position_from_box(BoxPx(0.0, math.nan, 10.0, 20.0), HEIGHT_M)
     with pytest.raises(GeometryError, match="empty"):
         cam.ground_position_from_box(BoxPx(10.0, 10.0, 10.0, 20.0), HEIGHT_M)
-    with pytest.raises(GeometryError, match="cut at top and bottom"):
-        cam.ground_position_from_box(BoxPx(0.0, 0.0, 300.0, 720.0), HEIGHT_M)
+    with pytest.raises(GeometryError, match="both sides"):
+        cam.ground_position_from_box(BoxPx(0.0, 0.0, 1280.0, 720.0), HEIGHT_M)
     with pytest.raises(GeometryError, match="behind the camera"):
         cam.project_person(1.0, 0.0, HEIGHT_M)
     with pytest.raises(GeometryError, match="distance_m"):
@@ -140,3 +140,19 @@ def test_jittered_edge_near_the_border_still_counts_as_cut() -> None:
     assert cam.range_from_box(jittered, HEIGHT_M).method == "width"
     x, y, _ = cam.ground_position_from_box(jittered, HEIGHT_M)
     assert math.hypot(x + 1.5, y - 0.3) < 0.05
+
+
+def test_a_close_person_beside_the_view_gets_a_loose_far_bound_not_none() -> None:
+    """Cut at top, bottom and a side (close behind, half beside the frame): the visible
+    width bounds the depth from above; a loose measurement lets the tracker re-find them."""
+    cam = camera()
+    x_m, y_m = -1.3, 0.9
+    box = cam.clip(cam.project_person(x_m, y_m, HEIGHT_M))
+    assert box is not None and box.x2_px == 1280.0 and box.y1_px == 0.0
+    rng = cam.range_from_box(box, HEIGHT_M)
+    assert rng.method == "width-cut"
+    _, y, sigma = cam.ground_position_from_box(box, HEIGHT_M)
+    true_depth = cam.offset_x_m - x_m
+    assert true_depth - 0.05 < rng.depth_m < 2.0 * true_depth
+    assert sigma >= 0.5 * rng.depth_m - 1e-9
+    assert y > 0.3  # on the side it is cut at
