@@ -109,6 +109,42 @@ class PromptConfig(_Section):
     )
 
 
+class LeadOffConfig(_Section):
+    """How the halted robot leads off first, as a human guide does (README table rows
+    ``lead_off``, ``lead_off_blind``, ``not_following``): a prompt, a moment to react,
+    then a creep at ``min_creep_speed_mps`` while it watches whether the escortee comes."""
+
+    delay_s: float = Field(
+        1.5,
+        ge=0.0,
+        le=30.0,
+        description="after each prompt of a halt, wait this long for the escortee to move "
+        "first before leading off (a person's reaction time)",
+    )
+    watch_s: float = Field(
+        3.0,
+        gt=0.0,
+        le=30.0,
+        description="creep this long watching: a stop or a loss does not halt meanwhile; "
+        "after it, an escortee still stopped or unseen halts the robot again",
+    )
+    max_gap_rate_mps: float = Field(
+        0.3,
+        ge=0.0,
+        le=2.0,
+        description="seen within follow_gap_m and the gap growing no faster than this: "
+        "close and not walking away, so the robot may lead off",
+    )
+    blind_gap_m: float = Field(
+        1.3,
+        ge=0.0,
+        le=5.0,
+        description="halted because unseen, last measured this close: the escortee is "
+        "probably waiting below or beside the camera's view, so the robot leads off too "
+        "(0: never)",
+    )
+
+
 class TerminateConfig(_Section):
     """What happens when the escort is given up.
 
@@ -140,6 +176,7 @@ class EscortConfig(_Section):
     slowdown: SlowdownConfig = SlowdownConfig()
     stop_detection: StopDetectionConfig = StopDetectionConfig()
     prompt: PromptConfig = PromptConfig()
+    lead_off: LeadOffConfig = LeadOffConfig()
     lost_timeout_s: float = Field(
         20.0, gt=0.0, le=600.0, description="subject unseen this long: terminate"
     )
@@ -170,6 +207,27 @@ class TrackingConfig(_Section):
         ge=0.0,
         le=0.5,
         description="the body's centre lies this far beyond the range a box gives",
+    )
+    box_top_inset_fraction: float = Field(
+        0.0,
+        ge=0.0,
+        lt=0.4,
+        description="the detector's box top lies this fraction of the person's image height "
+        "below their head (0: on it, as the oracle's; measured per detector: docs/tracking.md)",
+    )
+    box_bottom_inset_fraction: float = Field(
+        0.0,
+        ge=0.0,
+        lt=0.4,
+        description="the detector's box bottom lies this fraction of the person's image "
+        "height above their feet (0: on them; docs/tracking.md)",
+    )
+    box_width_m: float = Field(
+        0.47,
+        ge=0.1,
+        le=1.5,
+        description="the detector's box width of a walking adult cut at head and feet (the "
+        "range of a close escortee; 0.47 m for rendered boxes, docs/tracking.md)",
     )
     accel_noise_mps2: float = Field(
         1.5, gt=0.0, le=20.0, description="white-acceleration process noise (std)"
