@@ -1,4 +1,5 @@
-"""`escort-robot sim`: one scenario through the closed-loop simulator."""
+"""`escort-robot sim`: one scenario through the closed-loop simulator (or, with --fuzz,
+many drawn escorts checked against the invariants: sim/fuzz.py, docs/fuzzing.md)."""
 
 from __future__ import annotations
 
@@ -19,8 +20,14 @@ def register(sub: Any) -> None:
         "sim",
         help="run a scenario in the synthetic world, the controller driving the mocked base",
     )
+    parser.add_argument("--scenario", help="scenario name (config/scenarios/NAME.yaml) or path")
     parser.add_argument(
-        "--scenario", required=True, help="scenario name (config/scenarios/NAME.yaml) or path"
+        "--fuzz",
+        type=int,
+        metavar="N",
+        help="instead of a scenario: draw N escorts (venue, route, crowd, escortee "
+        "behaviour, lighting) from --seed and check the invariants on each; fuzz.json and "
+        "a replayable scenario per violating run in --out (docs/fuzzing.md)",
     )
     parser.add_argument("--venue", help="override the scenario's venue config (name or path)")
     parser.add_argument(
@@ -41,7 +48,10 @@ def register(sub: Any) -> None:
         "and the perception noise; prints how many met the expectations (sweep.json in --out)",
     )
     parser.add_argument(
-        "--jobs", type=int, default=1, help="--seeds: runs at a time, one process each (default 1)"
+        "--jobs",
+        type=int,
+        default=1,
+        help="--seeds, --fuzz: runs at a time, one process each (default 1)",
     )
     parser.add_argument(
         "--baseline",
@@ -94,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seed is not None and args.seed < 0:
         raise UsageError("--seed must be >= 0")
+    if args.fuzz is not None:
+        return run_fuzz(args)
+    if args.scenario is None:
+        raise UsageError("give --scenario NAME (or --fuzz N)")
     if args.video and args.out is None:
         raise UsageError("--video needs --out DIR")
     try:
@@ -203,6 +217,84 @@ def run_sweep(args: argparse.Namespace, scenario: Any, path: Path) -> int:
     if args.out is not None:
         print(f"wrote {args.out}/sweep.json and seed_S/ for each run")
     return 1 if args.check and met < len(rows) else 0
+
+
+def run_fuzz(args: argparse.Namespace) -> int:
+    """--fuzz N: N drawn escorts, each checked against the invariants."""
+    from tqdm import tqdm
+
+    from escort_robot.sim.fuzz import MAX_ESCORTS, fuzz
+
+    clashing = [
+        flag
+        for flag, given in (
+            ("--scenario", args.scenario is not None),
+            ("--seeds", args.seeds is not None),
+            ("--venue", args.venue is not None),
+            ("--baseline", args.baseline is not None),
+            ("--video", args.video),
+            ("--record", args.record is not None),
+            ("--live", args.live),
+            ("--operator", args.operator),
+        )
+        if given
+    ]
+    if clashing:
+        raise UsageError(
+            f"--fuzz draws its own escorts (venue included): {', '.join(clashing)} is for "
+            "a scenario"
+        )
+    if not 1 <= args.fuzz <= MAX_ESCORTS:
+        raise UsageError(f"--fuzz {args.fuzz}: must be in [1, {MAX_ESCORTS}]")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs {args.jobs}: must be >= 1")
+    seed = 0 if args.seed is None else args.seed
+    model = None
+    if args.perception == "network":
+        from escort_robot.shipped import resolve_model
+
+        network_perception(args.model)  # fail here, before any run, when unusable
+        model = resolve_model(args.model)
+    print(
+        f"fuzz: {args.fuzz} escorts from seed {seed}, perception {args.perception}, "
+        f"{args.jobs} at a time",
+        flush=True,
+    )
+    with tqdm(total=args.fuzz, unit="escort", dynamic_ncols=True) as bar:
+
+        def done(row: dict[str, Any]) -> None:
+            bar.update(1)
+            if row["violations"]:
+                bar.write(
+                    f"  {row['name']} ({row['venue']}, {row['outcome']}): "
+                    f"{', '.join(row['violations'])}"
+                )
+
+        record = fuzz(
+            args.fuzz,
+            seed,
+            perception=args.perception,
+            model=model,
+            out=args.out,
+            jobs=args.jobs,
+            on_done=done,
+        )
+    by = record["violations_by_invariant"]
+    print(f"{record['violating_runs']} of {args.fuzz} escorts broke an invariant")
+    for name, count in by.items():
+        if count or name != "error":
+            print(f"  {name:<24} {count}")
+    factor = record["realtime_factor_per_core"]
+    if factor is not None:
+        print(
+            f"{record['sim_s']:.0f} s of escort in {record['wall_s']:.0f} s wall "
+            f"({factor:.1f}x real time per core, CPU time)"
+        )
+    if args.out is not None:
+        print(
+            f"wrote {args.out}/fuzz.json and a scenario per violating run in {args.out}/violations/"
+        )
+    return 1 if args.check and record["violating_runs"] else 0
 
 
 def compared_with(

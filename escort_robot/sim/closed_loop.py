@@ -4,7 +4,11 @@ rendered world, and the base's motion moves the camera for the next frame.
 Frames are rendered at the camera rate; perception (the oracle, or the network) turns
 each into an Observation that reaches the controller after its latency; the control
 loop runs at its own fixed rate on a fake clock, so a run is deterministic and much
-faster than real time.
+faster than real time. An oracle scenario with ``perception.labels_from: geometry``
+takes its labels from the world's geometry (sim.geometric_labels) and renders pixels
+only for what needs them (a video, a recording).
+
+An escortee with a ``behaviour`` (sim.escortee_behaviour) hears the robot's prompts.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ from escort_robot.runtime.control_stack import ControlStack, TickRecord
 from escort_robot.runtime.loop import ControlLoop
 from escort_robot.sim.camera import PinholeCamera
 from escort_robot.sim.crowd import CrowdSpec
+from escort_robot.sim.escortee_behaviour import BehaviourParams, Episode
+from escort_robot.sim.geometric_labels import GeometricLabeller
 from escort_robot.sim.identity import IDENTITY_SPLITS
 from escort_robot.sim.labels import FrameLabels
 from escort_robot.sim.oracle import Oracle
@@ -43,6 +49,7 @@ FINAL_MODES = frozenset({Mode.ARRIVED, Mode.TERMINATED, Mode.FAULT})
 SETTLE_S = 0.5  # after the outcome, tick until stopped and this long more (the brake shows)
 SETTLE_MAX_S = 10.0
 ORACLE_RENDER_WH = (320, 180)
+NO_PIXELS = np.zeros((0, 0, 3), np.uint8)  # what the oracle is handed when none are rendered
 
 
 class FramePerception(Protocol):
@@ -121,10 +128,28 @@ class SimRun:
     frames: list[FrameRecord] = field(default_factory=list)
     true_gap_m: list[float] = field(default_factory=list)  # per tick
     escortee_speed_mps: list[float] = field(default_factory=list)  # per tick
+    escortee_intent: list[str] = field(default_factory=list)  # per tick: segment or intent
+    escortee_willing: list[bool] = field(default_factory=list)  # per tick
     prompts: list[tuple[float, str]] = field(default_factory=list)
     script_starts_s: list[tuple[str, float]] = field(default_factory=list)
     outcome: str = "timeout"
     escortee_identity: int = 0
+
+
+class _InlineExecutor:
+    """Runs each submitted call at once (perception from geometry is cheaper than a
+    thread hand-off); the same interface as the worker, and the same results."""
+
+    def submit(self, fn: Callable[..., Observation], *args: object) -> Future[Observation]:
+        future: Future[Observation] = Future()
+        try:
+            future.set_result(fn(*args))
+        except Exception as exc:  # re-raised by result(), as from the worker
+            future.set_exception(exc)
+        return future
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        pass
 
 
 def mount_camera(cfg: Config) -> PinholeCamera:
@@ -181,6 +206,8 @@ def cut_route(route: Route, length_m: float) -> Route:
 
 def build_world(scenario: Scenario) -> World:
     venue = Venue.generate(seed=scenario.world.seed, kind=scenario.world.kind)
+    if scenario.world.light_gain != 1.0:
+        venue = replace(venue, light=venue.light * np.float32(scenario.world.light_gain))
     route = venue.route
     if scenario.world.route_length_m is not None:
         route = cut_route(route, scenario.world.route_length_m)
@@ -201,6 +228,13 @@ def build_world(scenario: Scenario) -> World:
         seed=c.seed,
         identity_range=IDENTITY_SPLITS["test"],
     )
+    behaviour = None
+    if esc.behaviour is not None:
+        b = esc.behaviour
+        behaviour = BehaviourParams(
+            **b.model_dump(exclude={"episodes"}),
+            episodes=tuple(Episode(**e.model_dump()) for e in b.episodes),  # the same fields
+        )
     return World(
         venue,
         route=route,
@@ -208,6 +242,7 @@ def build_world(scenario: Scenario) -> World:
         crowd=crowd,
         seed=scenario.seed,
         escortee_identity=esc.identity,
+        behaviour=behaviour,
     )
 
 
@@ -229,7 +264,14 @@ def run_scenario(
     world = build_world(scenario)
     camera = mount_camera(cfg)
     render_cam = camera.scaled(*render_wh)
-    renderer = Renderer(render_cam, world.venue)
+    # The oracle needs no pixels: its labels may come from geometry (the scenario says).
+    geometric = (
+        GeometricLabeller(render_cam, world.venue)
+        if perception is None and scenario.perception.labels_from == "geometry"
+        else None
+    )
+    pixels_needed = geometric is None or on_frame is not None or recorder is not None
+    renderer = Renderer(render_cam, world.venue) if pixels_needed else None
     if perception is None:
         oracle = Oracle(
             scenario.perception, scale=camera.width_px / render_wh[0], seed=scenario.seed
@@ -260,7 +302,11 @@ def run_scenario(
     # perceived with the inputs taken at its capture, in order, so the run is the same
     # as one done strictly in turn (which is what a shorter latency gets).
     overlap = latency_s >= frame_period_s - 1e-9
-    worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-perception")
+    worker: ThreadPoolExecutor | _InlineExecutor = ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="sim-perception"
+    )
+    if renderer is None:
+        worker = _InlineExecutor()  # nothing to overlap with: a hand-off only costs
     pending: deque[_Perceiving] = deque()
 
     def resolve() -> None:
@@ -283,7 +329,14 @@ def run_scenario(
             dt = capture_s - world.t_s
             if dt > 1e-9:
                 world.step(dt, pose, odom.linear_mps)
-            image, labels = renderer.render(world, pose, odom.linear_mps, rng)
+            if geometric is None:
+                assert renderer is not None
+                image, labels = renderer.render(world, pose, odom.linear_mps, rng)
+            else:
+                labels = geometric.labels(world, pose)
+                image = NO_PIXELS
+                if renderer is not None:  # a video or a recording: the same course, with pixels
+                    image, _ = renderer.render(world, pose, odom.linear_mps, rng)
             while pending:
                 resolve()
             cs.frame += 1
@@ -312,6 +365,10 @@ def run_scenario(
         pose = compose_pose(start_pose, base.true_odometry())
         run.true_gap_m.append(math.hypot(esc.x_m - pose[0], esc.y_m - pose[1]))
         run.escortee_speed_mps.append(esc.speed_mps)
+        run.escortee_intent.append(world.escortee_segment)
+        run.escortee_willing.append(world.escortee_willing)
+        if record.decision.prompt and record.decision.mode is not Mode.TERMINATED:
+            world.hear_prompt(record.stamp_s)  # the termination announcement asks nothing
 
     stack.listeners.append(on_tick)
     stack.listeners.extend(listeners)

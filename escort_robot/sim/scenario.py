@@ -10,6 +10,7 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
       kind: mall                      # mall | airport | hospital (the rendered venue)
       seed: 7                         # venue layout and route
       route_length_m: 60              # optional: cut the venue's route to this length
+      light_gain: 1.0                 # optional: scale the venue's lighting (0.4-1.6)
     escortee:
       identity: 123456                # who the escortee is (any non-negative integer)
       follow_gap_m: 1.4               # their preferred gap while following
@@ -20,6 +21,13 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
         - {kind: stop, duration_s: 10}
         - {kind: step_aside, duration_s: 5, side: left}   # beside: true walks alongside
         - {kind: rejoin, duration_s: 4}
+      behaviour:                      # instead of a script: an escortee who reacts
+        preferred_gap_m: 1.6          # (sim/escortee_behaviour.py; docs/fuzzing.md)
+        preferred_speed_mps: 1.2
+        reaction_time_s: 0.8
+        episodes:                     # from start_s on the clock, one at a time
+          - {kind: stop, start_s: 15, duration_s: 30}      # until prompted
+          - {kind: close, start_s: 40, duration_s: 8, gap_m: 0.6}
     crowd: {count: 8, lookalikes: 1, crossing_fraction: 0.3, seed: 3}
     perception:                       # oracle: labels through configurable noise
       box_noise_px: 1.5
@@ -27,6 +35,9 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
       identity_confusion: 0.0         # chance a visible look-alike is reported instead
       min_visible_fraction: 0.35      # less visible than this: not detected
       latency_s: 0.05                 # capture → observation
+      labels_from: render             # render | geometry: the oracle's ground truth from
+                                      # the rendered pixels, or from the world's geometry
+                                      # (sim/geometric_labels.py; no pixels, much faster)
     duration_s: 120                   # timeout (outcome "timeout" when reached)
     seed: 1                           # perception noise
     expect:                           # every key optional
@@ -39,6 +50,7 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
       min_gap_m: 0.5
       prompts_min: 1
       prompts_max: 3
+      invariants: [no_giving_up]      # the fuzz's invariants that must hold (sim/invariants.py)
 """
 
 from __future__ import annotations
@@ -46,11 +58,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from escort_robot.config_load import config_dir, load_model, resolve
 
 SegmentKind = Literal["follow", "lag", "stop", "step_aside", "rejoin"]
+EpisodeKind = Literal["lag", "hesitate", "stop", "never_resume", "step_out", "close"]
+InvariantName = Literal[
+    "no_giving_up",
+    "min_gap",
+    "resumes_when_moving",
+    "no_waiting_on_waiting",
+    "motion_limits",
+    "arrives",
+]
 Outcome = Literal["arrived", "terminated", "fault", "timeout"]
 
 
@@ -66,11 +87,40 @@ class SegmentSpec(_Strict):
     beside: bool = False  # step_aside: walk alongside the robot, out of the camera's view
 
 
+class EpisodeSpec(_Strict):
+    """sim.escortee_behaviour.Episode."""
+
+    kind: EpisodeKind
+    start_s: float = Field(ge=0.0, le=3600.0)
+    duration_s: float = Field(5.0, gt=0.0, le=3600.0)
+    speed_factor: float = Field(0.5, ge=0.05, le=1.0)
+    side: Literal["left", "right"] = "left"
+    gap_m: float = Field(0.7, ge=0.4, le=2.5)
+
+
+class BehaviourSpec(_Strict):
+    """sim.escortee_behaviour.BehaviourParams: an escortee who reacts to the robot."""
+
+    preferred_gap_m: float = Field(1.4, ge=0.8, le=2.5)
+    preferred_speed_mps: float = Field(1.3, ge=0.8, le=1.8)
+    reaction_time_s: float = Field(0.8, ge=0.0, le=5.0)
+    answer_step_m: float = Field(0.3, ge=0.0, le=1.0)
+    gap_wobble_m: float = Field(0.15, ge=0.0, le=0.5)
+    episodes: tuple[EpisodeSpec, ...] = ()
+
+
 class EscorteeSpec(_Strict):
     identity: int = Field(0, ge=0)
     follow_gap_m: float = Field(1.4, ge=0.8, le=1.9)
     walk_speed_mps: float = Field(1.25, ge=0.3, le=2.5)
     script: tuple[SegmentSpec, ...] = ()
+    behaviour: BehaviourSpec | None = None
+
+    @model_validator(mode="after")
+    def _script_or_behaviour(self) -> EscorteeSpec:
+        if self.script and self.behaviour is not None:
+            raise ValueError("give a script or a behaviour, not both")
+        return self
 
 
 class WorldSpec(_Strict):
@@ -79,6 +129,7 @@ class WorldSpec(_Strict):
     route_length_m: float | None = Field(
         None, ge=5.0, le=2000.0, description="cut the venue's route to this length"
     )
+    light_gain: float = Field(1.0, ge=0.4, le=1.6, description="scale the venue's lighting")
 
 
 class CrowdConfig(_Strict):
@@ -98,6 +149,7 @@ class OraclePerception(_Strict):
     min_visible_fraction: float = Field(0.35, ge=0.0, le=1.0)
     latency_s: float = Field(0.05, ge=0.0, le=1.0)
     probs_noise: float = Field(0.08, ge=0.0, le=1.0)
+    labels_from: Literal["render", "geometry"] = "render"
 
 
 class Expectations(_Strict):
@@ -110,6 +162,7 @@ class Expectations(_Strict):
     min_gap_m: float | None = Field(None, ge=0.0)
     prompts_min: int | None = Field(None, ge=0)
     prompts_max: int | None = Field(None, ge=0)
+    invariants: tuple[InvariantName, ...] = ()
 
 
 class Scenario(_Strict):

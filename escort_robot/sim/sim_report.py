@@ -34,6 +34,7 @@ import numpy as np
 
 from escort_robot.recording.report import Timeline, plot_timeline, summarize
 from escort_robot.sim.closed_loop import SimRun
+from escort_robot.sim.invariants import check as check_invariants
 from escort_robot.sim.wrong_person import episodes, wrong_observations
 from escort_robot.types import MOVING_MODES, Mode
 
@@ -140,6 +141,11 @@ def check_expectations(run: SimRun, summary: dict[str, Any]) -> list[dict[str, A
         fail("prompts", f">= {exp.prompts_min}", n_prompts)
     if exp.prompts_max is not None and n_prompts > exp.prompts_max:
         fail("prompts", f"<= {exp.prompts_max}", n_prompts)
+    if exp.invariants:
+        for v in check_invariants(run, exp.invariants):
+            if not v.ok:
+                at = "" if v.at_s is None else f" (from {v.at_s:.2f} s)"
+                fail(f"invariant {v.name}", "holds", f"{v.detail}{at}")
     return failed
 
 

@@ -15,7 +15,10 @@ The escortee's script is a list of timed segments, counted from the world's star
   alongside it), so a robot that moves on does not bring them back into view;
 - ``rejoin``: walk briskly back to the follow position.
 
-After the last segment the escortee keeps following. ``escortee_appearance`` overrides
+After the last segment the escortee keeps following. With ``behaviour`` (a
+``sim.escortee_behaviour.BehaviourParams``) the escortee reacts to the robot instead of
+following a script (``script`` is then ignored); ``hear_prompt`` tells it what the robot
+said. ``escortee_appearance`` overrides
 the appearance of ``escortee_identity`` (a scenario's "escortee in a red coat").
 Everything is deterministic for a seed: all randomness comes from generators seeded by
 (seed, crowd.seed).
@@ -31,6 +34,7 @@ import numpy as np
 
 from escort_robot.sim.crowd import Crowd as _Crowd
 from escort_robot.sim.crowd import CrowdSpec
+from escort_robot.sim.escortee_behaviour import BehaviourParams, ReactiveEscortee
 from escort_robot.sim.identity import Appearance, appearance_for
 from escort_robot.sim.people import PersonState, Walker, stride_frequency_hz
 from escort_robot.sim.route import Route
@@ -119,6 +123,7 @@ class World:
         escortee_identity: int = 0,
         robot_start_s_m: float = 0.0,
         escortee_appearance: Appearance | None = None,
+        behaviour: BehaviourParams | None = None,
     ) -> None:
         self.venue = venue
         self.route = route if route is not None else venue.route
@@ -142,7 +147,14 @@ class World:
         if escortee_appearance is None:
             escortee_appearance = appearance_for(self.escortee_identity)
         self._escortee = Walker(self.escortee_identity, escortee_appearance, "escortee")
-        s_e = self._robot_s - script.follow_gap_m
+        self._behaviour: ReactiveEscortee | None = None
+        start_gap_m = script.follow_gap_m
+        if behaviour is not None:
+            # Its own generator: the script's draws above stay as they were.
+            behaviour_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xBE4A]))
+            self._behaviour = ReactiveEscortee(behaviour, self.route, venue, behaviour_rng)
+            start_gap_m = behaviour.preferred_gap_m
+        s_e = self._robot_s - start_gap_m
         ex, ey = self.route.offset_point(s_e, 0.0)
         rx, ry, _ = self.route.point_at(self._robot_s)
         self._escortee.place(ex, ey, math.atan2(ry - ey, rx - ex))
@@ -181,9 +193,24 @@ class World:
 
     @property
     def escortee_segment(self) -> str:
-        """The script segment in force now ("follow" after the script ends)."""
+        """The script segment in force now ("follow" after the script ends), or the
+        reacting escortee's intent (sim.escortee_behaviour)."""
+        if self._behaviour is not None:
+            return self._behaviour.intent
         _, seg = self.script.segment_at(self._t)
         return seg.kind if seg is not None else "follow"
+
+    @property
+    def escortee_willing(self) -> bool:
+        """Would the escortee follow if led now (a scripted one: not in a stop)."""
+        if self._behaviour is not None:
+            return self._behaviour.willing
+        return self.escortee_segment != "stop"
+
+    def hear_prompt(self, t_s: float) -> None:
+        """The robot prompted at ``t_s``: a reacting escortee answers (a script does not)."""
+        if self._behaviour is not None:
+            self._behaviour.hear_prompt(t_s)
 
     # Stepping --------------------------------------------------------------------------
     def step(
@@ -215,9 +242,15 @@ class World:
         self, dt_s: float, robot_xy: tuple[float, float], robot_speed: float
     ) -> None:
         e, mem, script = self._escortee, self._mem, self.script
+        mem.s_m, _ = self.route.project(e.x, e.y, s_hint_m=mem.s_m)
+        if self._behaviour is not None:
+            vx, vy, accel = self._behaviour.velocity(
+                self._t, (e.x, e.y), mem.s_m, robot_xy, self._robot_s, robot_speed
+            )
+            e.drive(self.venue, dt_s, vx, vy, accel_mps2=accel, face_xy=robot_xy)
+            return
         index, seg = script.segment_at(self._t)
         kind = seg.kind if seg is not None else "follow"
-        mem.s_m, _ = self.route.project(e.x, e.y, s_hint_m=mem.s_m)
         if index != mem.segment_index:
             mem.segment_index = index
             if seg is not None and kind == "step_aside":

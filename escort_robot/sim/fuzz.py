@@ -1,0 +1,203 @@
+"""`sim --fuzz N --seed S`: N escorts nobody wrote, each checked against the invariants.
+
+Escort i is drawn by sim.fuzz_draw from (S, i) and run through the same closed loop as
+every scenario (sim.closed_loop.run_scenario: frame -> perception -> control stack ->
+mocked base); sim.invariants then judges the run. The outputs, in ``out``:
+
+- ``fuzz.json``: the fuzz's seed, perception, and one row per escort (index, name,
+  venue, outcome, simulated and wall seconds, how much faster than real time, the
+  escortee's behaviour in brief, and every invariant's verdict), plus violations
+  counted by invariant; rewritten after every run, so an interrupted fuzz keeps what it
+  has measured;
+- ``violations/NAME.yaml``: the scenario of each escort that broke an invariant. It
+  replays the run (the same drawn parameters and seed): ``escort-robot sim --scenario
+  FILE --check`` exits 1 while an invariant is broken, so a fix turns it into a
+  regression test.
+
+Runs are independent and deterministic: with ``jobs`` > 1 they run in worker processes
+(spawned), each giving the same result as in turn.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from escort_robot.sim.fuzz_draw import draw_scenario
+from escort_robot.sim.invariants import INVARIANTS, check
+from escort_robot.sim.scenario import Scenario
+from escort_robot.sim.sim_report import json_default
+
+MAX_ESCORTS = 10_000
+
+
+@dataclass(frozen=True)
+class FuzzSpec:
+    """One escort for a worker (picklable)."""
+
+    seed: int
+    index: int
+    perception: str = "oracle"  # oracle | network
+    model: Path | None = None
+
+
+def scenario_yaml(scenario: Scenario) -> str:
+    """A scenario file (YAML) that loads back to ``scenario`` (only non-defaults)."""
+    body = scenario.model_dump(mode="json", exclude_defaults=True)
+    head = (
+        f"# {scenario.description}\n"
+        f"# Replay: escort-robot sim --scenario THIS_FILE --check (exit 1: an invariant broke)\n"
+    )
+    return head + yaml.safe_dump(body, sort_keys=False)
+
+
+def run_escort(spec: FuzzSpec) -> dict[str, Any]:
+    """Draw escort ``spec.index`` and run it; its row of fuzz.json (with the scenario)."""
+    from escort_robot.sim.closed_loop import run_scenario
+
+    scenario = draw_scenario(spec.seed, spec.index)
+    perception = None
+    if spec.perception == "network":
+        from escort_robot.commands.sim import network_perception
+
+        perception = network_perception(spec.model, scenario.venue)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    control_log = logging.getLogger("escort_robot")
+    level = control_log.level
+    control_log.setLevel(logging.WARNING)  # a transition line per tick would drown the bar
+    try:
+        run = run_scenario(scenario, perception=perception)
+    finally:
+        control_log.setLevel(level)
+    wall_s, cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
+    verdicts = check(run)
+    sim_s = run.ticks[-1].stamp_s if run.ticks else 0.0
+    b = scenario.escortee.behaviour
+    assert b is not None
+    return {
+        "index": spec.index,
+        "name": scenario.name,
+        "venue": scenario.venue,
+        "outcome": run.outcome,
+        "sim_s": sim_s,
+        "wall_s": wall_s,
+        "cpu_s": cpu_s,
+        "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
+        "escortee": {
+            "preferred_gap_m": b.preferred_gap_m,
+            "preferred_speed_mps": b.preferred_speed_mps,
+            "reaction_time_s": b.reaction_time_s,
+            "episodes": [e.kind for e in b.episodes],
+        },
+        "violations": [v.name for v in verdicts if not v.ok],
+        "verdicts": [v.to_json() for v in verdicts],
+        "scenario": scenario_yaml(scenario),
+    }
+
+
+def failed_row(spec: FuzzSpec, error: BaseException) -> dict[str, Any]:
+    """A run that raised: a result of the fuzz (counted as a violation of everything)."""
+    scenario = draw_scenario(spec.seed, spec.index)
+    return {
+        "index": spec.index,
+        "name": scenario.name,
+        "venue": scenario.venue,
+        "outcome": "error",
+        "error": f"{type(error).__name__}: {error}",
+        "violations": ["error"],
+        "verdicts": [],
+        "scenario": scenario_yaml(scenario),
+    }
+
+
+def fuzz(
+    n: int,
+    seed: int,
+    *,
+    perception: str = "oracle",
+    model: Path | None = None,
+    out: Path | None = None,
+    jobs: int = 1,
+    on_done: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run escorts 0..n-1 of the fuzz with ``seed``; the fuzz.json record (also written
+    to ``out`` with the violating scenarios). ``on_done(row)`` as each run finishes."""
+    if not 1 <= n <= MAX_ESCORTS:
+        raise ValueError(f"N = {n}: must be in [1, {MAX_ESCORTS}]")
+    if seed < 0:
+        raise ValueError(f"seed {seed}: must be >= 0")
+    if jobs < 1:
+        raise ValueError(f"jobs = {jobs}: must be >= 1")
+    specs = [FuzzSpec(seed, i, perception, model) for i in range(n)]
+    rows: dict[int, dict[str, Any]] = {}
+    started = time.perf_counter()
+
+    def record() -> dict[str, Any]:
+        done = [rows[i] for i in sorted(rows)]
+        by_invariant = Counter(v for r in done for v in r["violations"])
+        finished = [r for r in done if r["outcome"] != "error"]
+        sim_s = sum(r["sim_s"] for r in finished)
+        cpu_s = sum(r["cpu_s"] for r in finished)
+        return {
+            "seed": seed,
+            "escorts": n,
+            "perception": perception,
+            "model": None if model is None else str(model),
+            "jobs": jobs,
+            "complete": len(done) == n,
+            "wall_s": time.perf_counter() - started,
+            "sim_s": sim_s,
+            "cpu_s": cpu_s,
+            "realtime_factor_per_core": sim_s / cpu_s if cpu_s > 0 else None,
+            "violating_runs": sum(1 for r in done if r["violations"]),
+            "violations_by_invariant": {k: by_invariant.get(k, 0) for k in (*INVARIANTS, "error")},
+            "runs": [{k: v for k, v in r.items() if k != "scenario"} for r in done],
+        }
+
+    def finished(spec: FuzzSpec, row: dict[str, Any]) -> None:
+        rows[spec.index] = row
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            if row["violations"]:
+                folder = out / "violations"
+                folder.mkdir(exist_ok=True)
+                (folder / f"{row['name']}.yaml").write_text(row["scenario"])
+            text = json.dumps(record(), indent=2, default=json_default)
+            (out / "fuzz.json").write_text(text)
+        if on_done is not None:
+            on_done(row)
+
+    if jobs == 1:
+        for spec in specs:
+            try:
+                result = run_escort(spec)
+            except Exception as exc:  # one broken run is a result, not the fuzz's end
+                result = failed_row(spec, exc)
+            finished(spec, result)
+    else:
+        with ProcessPoolExecutor(
+            max_workers=min(jobs, n), mp_context=get_context("spawn"), initializer=_one_thread
+        ) as pool:
+            futures = {pool.submit(run_escort, spec): spec for spec in specs}
+            for future in as_completed(futures):
+                spec = futures[future]
+                error = future.exception()
+                finished(spec, failed_row(spec, error) if error is not None else future.result())
+    return record()
+
+
+def _one_thread() -> None:
+    """Worker set-up: one OpenCV thread each, so the jobs share the cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
