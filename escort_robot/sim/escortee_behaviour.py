@@ -3,8 +3,9 @@
 A scripted escortee (sim.world's segments) does the same at the same time whatever the
 robot does; this one keeps a preferred gap behind the robot at no more than a preferred
 speed, so it waits when the robot waits and follows when the robot creeps off, both
-after a reaction time (it sees the robot as it was ``reaction_time_s`` ago), and it
-hears the robot's prompts. Now and then (``episodes``, each from a start time on the
+after a reaction time (it sees the robot as it was ``reaction_time_s`` ago, and expects
+it to have moved on at the speed it saw; a robot slowing down it notices sooner), and
+it hears the robot's prompts. Now and then (``episodes``, each from a start time on the
 world's clock, one at a time, in order) it does something else:
 
 - ``lag``: walk at ``speed_factor`` x the preferred speed for ``duration_s``;
@@ -47,10 +48,11 @@ STAND_RADIUS_M = 0.25  # this near the follow point behind a still robot: stand
 STILL_ROBOT_MPS = 0.1
 FOLLOW_GAIN_PER_S = 1.0  # pull toward the follow point (as the scripted escortee)
 REJOIN_SPEED_FACTOR = 1.2  # coming back from a step out: a little brisker
-COLLISION_M = 0.35  # nobody walks into the robot
+COLLISION_M = 0.45  # nobody walks into the robot
 WALK_ACCEL_MPS2 = 1.5
-STOP_ACCEL_MPS2 = 2.5  # people stop within a step
+STOP_ACCEL_MPS2 = 2.5  # people slow down and stop within a step
 ANSWER_HOLD_S = 1.5  # how long the answering step lasts
+BRAKE_REACTION_S = 0.3  # a leader slowing close in front is noticed this fast
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,9 +161,11 @@ class ReactiveEscortee:
         robot_xy: tuple[float, float],
         robot_s_m: float,
         robot_speed_mps: float,
+        speed_mps: float = 0.0,
     ) -> tuple[float, float, float]:
-        """(vx_des, vy_des, accel_mps2) for the person at ``xy`` (route coordinate ``s_m``)
-        at world time ``t_s``, the robot at ``robot_xy`` (``robot_s_m``) now."""
+        """(vx_des, vy_des, accel_mps2) for the person at ``xy`` (route coordinate ``s_m``,
+        walking at ``speed_mps``) at world time ``t_s``, the robot at ``robot_xy``
+        (``robot_s_m``) now."""
         p = self.params
         seen_s, seen_speed = self._perceive(t_s, robot_s_m, robot_speed_mps)
         self._advance_episodes(t_s, s_m)
@@ -192,30 +196,43 @@ class ReactiveEscortee:
         if t_s < self._answer_step_until_s:
             gap = max(0.7, gap - p.answer_step_m)
         lane = 0.25 * math.sin(2 * math.pi * self._lane_hz * t_s + self._lane_phase)
-        target_s = seen_s - gap
+        # Where they expect the robot now: as seen, moved on at the speed seen (a person
+        # keeping pace does not fall back by their reaction time).
+        target_s = seen_s + seen_speed * p.reaction_time_s - gap
         tx, ty = self.route.offset_point(target_s, lane)
         _, _, h = self.route.point_at(target_s)
         # Feed-forward of the robot's speed (as seen) plus a pull toward the follow point.
         vx = seen_speed * math.cos(h) + FOLLOW_GAIN_PER_S * (tx - xy[0])
         vy = seen_speed * math.sin(h) + FOLLOW_GAIN_PER_S * (ty - xy[1])
         vx, vy = _capped(vx, vy, cap)
-        if seen_speed < STILL_ROBOT_MPS and math.hypot(tx - xy[0], ty - xy[1]) < STAND_RADIUS_M:
-            vx = vy = 0.0  # behind a waiting robot: wait
+        near_target = math.hypot(tx - xy[0], ty - xy[1]) < STAND_RADIUS_M
+        if seen_speed < STILL_ROBOT_MPS and (near_target or s_m > target_s):
+            vx = vy = 0.0  # behind a waiting robot (nearer than they like, too): wait
         dx, dy = robot_xy[0] - xy[0], robot_xy[1] - xy[1]
         if math.hypot(dx, dy) < COLLISION_M and vx * dx + vy * dy > 0:
             vx = vy = 0.0  # about to walk into the robot: stop
         if kind == "rejoin" and math.hypot(tx - xy[0], ty - xy[1]) < 0.5:
             self._rejoining = False
-        return vx, vy, WALK_ACCEL_MPS2
+        slowing = math.hypot(vx, vy) < speed_mps - 0.05
+        return vx, vy, STOP_ACCEL_MPS2 if slowing else WALK_ACCEL_MPS2
 
     # ------------------------------------------------------------------------- helpers
     def _perceive(self, t_s: float, robot_s_m: float, speed_mps: float) -> tuple[float, float]:
-        """The robot as the person sees it: as it was ``reaction_time_s`` ago."""
+        """The robot as the person sees it: as it was ``reaction_time_s`` ago when it sets
+        off or speeds up, but at most BRAKE_REACTION_S ago when it slows down (a leader
+        who slows close in front is seen at once: the gap looms)."""
         self._seen.append((t_s, robot_s_m, speed_mps))
         horizon = t_s - self.params.reaction_time_s
         while len(self._seen) > 1 and self._seen[1][0] <= horizon + 1e-9:
             self._seen.popleft()
         _, s, v = self._seen[0]
+        brake_horizon = t_s - min(BRAKE_REACTION_S, self.params.reaction_time_s)
+        for t_b, s_b, v_b in reversed(self._seen):
+            if t_b <= brake_horizon + 1e-9:
+                if v_b < v - 0.05:
+                    # Slowing, seen sooner: where it is then, moved on at the speed seen.
+                    return s_b + v_b * (t_s - t_b) - v_b * self.params.reaction_time_s, v_b
+                break
         return s, v
 
     def _advance_episodes(self, t_s: float, s_m: float) -> None:

@@ -245,7 +245,7 @@ class World:
         mem.s_m, _ = self.route.project(e.x, e.y, s_hint_m=mem.s_m)
         if self._behaviour is not None:
             vx, vy, accel = self._behaviour.velocity(
-                self._t, (e.x, e.y), mem.s_m, robot_xy, self._robot_s, robot_speed
+                self._t, (e.x, e.y), mem.s_m, robot_xy, self._robot_s, robot_speed, e.speed
             )
             e.drive(self.venue, dt_s, vx, vy, accel_mps2=accel, face_xy=robot_xy)
             return
