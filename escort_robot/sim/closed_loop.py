@@ -367,8 +367,9 @@ def run_scenario(
         run.escortee_speed_mps.append(esc.speed_mps)
         run.escortee_intent.append(world.escortee_segment)
         run.escortee_willing.append(world.escortee_willing)
-        if record.decision.prompt and record.decision.mode is not Mode.TERMINATED:
-            world.hear_prompt(record.stamp_s)  # the termination announcement asks nothing
+        said = record.decision.prompt
+        if said and record.decision.mode is not Mode.TERMINATED:  # an announcement asks nothing
+            world.hear_prompt(record.stamp_s, lost=said == cfg.escort.prompt.lost_text)
 
     stack.listeners.append(on_tick)
     stack.listeners.extend(listeners)

@@ -20,7 +20,9 @@ world's clock, one at a time, in order) it does something else:
   or until prompted (then drop back to the preferred gap).
 
 A prompt heard while simply waiting behind a halted robot is answered with a small step
-toward it (``answer_step_m``): a person says "I'm here" with their feet, not more.
+toward it (``answer_step_m``): a person says "I'm here" with their feet, not more. The
+"I can't see you, step behind me" prompt (``lost``) is answered by stepping back to at
+least LOST_GAP_M behind the robot, on its track (and ends a ``close`` episode so).
 
 ``willing`` is what the fuzz's invariants read: the escortee would follow if led (False
 while hesitating, stopped and not yet answered, or never resuming).
@@ -53,6 +55,7 @@ WALK_ACCEL_MPS2 = 1.5
 STOP_ACCEL_MPS2 = 2.5  # people slow down and stop within a step
 ANSWER_HOLD_S = 1.5  # how long the answering step lasts
 BRAKE_REACTION_S = 0.3  # a leader slowing close in front is noticed this fast
+LOST_GAP_M = 1.3  # "I can't see you, step behind me": at least this far back
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,14 +142,18 @@ class ReactiveEscortee:
         self._active: _Active | None = None
         self._rejoining = False  # walking back after a step out
         self._answer_at_s: float | None = None  # a prompt heard: act on it then
+        self._answer_lost = False  # ... and it was "I can't see you"
         self._answer_step_until_s = -math.inf
+        self._dropping_back = False  # stepping back behind a still robot to be seen
         self.intent = "follow"
 
     # ------------------------------------------------------------------ the robot's side
-    def hear_prompt(self, t_s: float) -> None:
-        """The robot spoke at ``t_s`` ("please follow me", "I can't see you")."""
+    def hear_prompt(self, t_s: float, lost: bool = False) -> None:
+        """The robot spoke at ``t_s``: "please follow me", or with ``lost`` "I can't see
+        you, please step behind me"."""
         if self._answer_at_s is None:
             self._answer_at_s = t_s + self.params.reaction_time_s
+            self._answer_lost = lost
 
     @property
     def willing(self) -> bool:
@@ -193,9 +200,13 @@ class ReactiveEscortee:
             cap = self._active.episode.speed_factor * p.preferred_speed_mps
         elif kind == "rejoin":
             cap = REJOIN_SPEED_FACTOR * p.preferred_speed_mps
+        lane = 0.25 * math.sin(2 * math.pi * self._lane_hz * t_s + self._lane_phase)
         if t_s < self._answer_step_until_s:
             gap = max(0.7, gap - p.answer_step_m)
-        lane = 0.25 * math.sin(2 * math.pi * self._lane_hz * t_s + self._lane_phase)
+        if self._dropping_back:
+            gap, lane = max(gap, LOST_GAP_M), 0.0
+            if seen_speed >= STILL_ROBOT_MPS:
+                self._dropping_back = False  # it moves on: follow as ever
         # Where they expect the robot now: as seen, moved on at the speed seen (a person
         # keeping pace does not fall back by their reaction time).
         target_s = seen_s + seen_speed * p.reaction_time_s - gap
@@ -206,7 +217,8 @@ class ReactiveEscortee:
         vy = seen_speed * math.sin(h) + FOLLOW_GAIN_PER_S * (ty - xy[1])
         vx, vy = _capped(vx, vy, cap)
         near_target = math.hypot(tx - xy[0], ty - xy[1]) < STAND_RADIUS_M
-        if seen_speed < STILL_ROBOT_MPS and (near_target or s_m > target_s):
+        backing = self._dropping_back and not near_target
+        if seen_speed < STILL_ROBOT_MPS and (near_target or s_m > target_s) and not backing:
             vx = vy = 0.0  # behind a waiting robot (nearer than they like, too): wait
         dx, dy = robot_xy[0] - xy[0], robot_xy[1] - xy[1]
         if math.hypot(dx, dy) < COLLISION_M and vx * dx + vy * dy > 0:
@@ -262,9 +274,14 @@ class ReactiveEscortee:
             a.ends_s = min(a.ends_s, t_s)
             if a.episode.kind == "step_out":
                 self._rejoining = True
+            if a.episode.kind == "close":
+                self._dropping_back = seen_speed < STILL_ROBOT_MPS
             self._active = None
         elif a is None and seen_speed < STILL_ROBOT_MPS:
-            self._answer_step_until_s = t_s + ANSWER_HOLD_S
+            if self._answer_lost:
+                self._dropping_back = True
+            else:
+                self._answer_step_until_s = t_s + ANSWER_HOLD_S
 
     def _update_intent(self) -> None:
         if self._active is not None:

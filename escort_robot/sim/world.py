@@ -207,10 +207,11 @@ class World:
             return self._behaviour.willing
         return self.escortee_segment != "stop"
 
-    def hear_prompt(self, t_s: float) -> None:
-        """The robot prompted at ``t_s``: a reacting escortee answers (a script does not)."""
+    def hear_prompt(self, t_s: float, lost: bool = False) -> None:
+        """The robot prompted at ``t_s`` (``lost``: "I can't see you"): a reacting
+        escortee answers (a script does not)."""
         if self._behaviour is not None:
-            self._behaviour.hear_prompt(t_s)
+            self._behaviour.hear_prompt(t_s, lost)
 
     # Stepping --------------------------------------------------------------------------
     def step(

@@ -138,3 +138,22 @@ def test_parameters_out_of_range_are_refused(field: str, value: float) -> None:
 def test_unknown_episode_kind_is_refused() -> None:
     with pytest.raises(ValueError, match="unknown episode kind 'dance'"):
         Episode("dance", start_s=1.0)
+
+
+def test_too_close_to_be_seen_steps_back_when_told(venue: Venue) -> None:
+    """Walking closer than the camera sees, then the robot halts and says "I can't see
+    you": after their reaction time they step back to be seen (and wait there)."""
+    reaction = 0.7
+    params = BehaviourParams(
+        preferred_gap_m=1.0,
+        reaction_time_s=reaction,
+        episodes=(Episode("close", start_s=2.0, duration_s=60.0, gap_m=0.55),),
+    )
+    d = Drive(venue, params)
+    d.run(14.0, lambda t: braking(t, 8.0, from_mps=0.6))
+    close = d.at(14.0)[1]
+    assert close < 0.8  # standing right behind the halted robot
+    d.world.hear_prompt(14.0, lost=True)
+    d.run(24.0, lambda t: 0.0)
+    assert abs(d.at(14.0 + reaction - 0.1)[1] - close) < 0.05  # not yet
+    assert d.at(24.0)[1] > 1.0 and d.at(24.0)[2] < 0.05  # stepped back, waiting
