@@ -40,7 +40,9 @@ def _episode(rng: np.random.Generator, kind: str, start_s: float) -> dict[str, f
         e["side"] = "left" if rng.random() < 0.5 else "right"
     elif kind == "close":
         e["duration_s"] = round(float(rng.uniform(5.0, 15.0)), 2)
-        e["gap_m"] = round(float(rng.uniform(0.5, 0.8)), 2)
+        # Not under 0.6 m: a gap below the venue's minimum (0.5 m) is then the robot's
+        # doing (braking hard in front of them), not the escortee's choice.
+        e["gap_m"] = round(float(rng.uniform(0.6, 0.8)), 2)
     return e
 
 
