@@ -9,6 +9,7 @@ import pytest
 
 import escort_robot.sim.fuzz as fuzz_module
 from escort_robot.cli import main
+from escort_robot.sim.closed_loop import run_scenario
 from escort_robot.sim.fuzz import scenario_yaml
 from escort_robot.sim.fuzz_draw import draw_scenario
 from escort_robot.sim.invariants import INVARIANTS
@@ -102,3 +103,15 @@ def test_bad_fuzz_arguments_are_one_clear_line(
     assert main(["sim", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_pixels_for_a_video_do_not_change_the_course() -> None:
+    """A fuzzed escort with labels from geometry renders pixels only when asked (a video,
+    a recording); the run is the same with them."""
+    scenario = short(1, 3).model_copy(update={"duration_s": 2.0})
+    images: list[tuple[int, ...]] = []
+    plain = run_scenario(scenario)
+    filmed = run_scenario(scenario, on_frame=lambda image, frame, tick: images.append(image.shape))
+    assert images and all(shape == (180, 320, 3) for shape in images)
+    assert [r.command for r in filmed.ticks] == [r.command for r in plain.ticks]
+    assert [f.observation for f in filmed.frames] == [f.observation for f in plain.frames]
