@@ -21,7 +21,13 @@ from escort_robot.sim.scenario import load_scenario
 CASES = sorted((config_dir() / "scenarios" / "fuzz").glob("*.yaml"))
 GUIDE_RULES = "needs issue 29 item 3 (the guide rules on the other branch)"
 # file stem -> why it fails today (None: it must pass now)
-EXPECTED_TO_FAIL: dict[str, str] = {}
+EXPECTED_TO_FAIL: dict[str, str] = {
+    # Hospital, no episodes, reaction 1.25 s: the robot sets off from a halt, the
+    # escortee (standing behind it) takes their reaction time to walk, the robot reads
+    # "stopped" and halts again; three prompts with them waiting 1.8 m behind (10.8 s >
+    # the 10 s interval), then stop-go every 1.5 s to the goal.
+    "fuzz_s1_0014": f"{GUIDE_RULES}: lead off slowly after a halt when the escortee is close",
+}
 
 
 def _param(path: Path) -> object:
