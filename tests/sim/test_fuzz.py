@@ -115,3 +115,23 @@ def test_pixels_for_a_video_do_not_change_the_course() -> None:
     assert images and all(shape == (180, 320, 3) for shape in images)
     assert [r.command for r in filmed.ticks] == [r.command for r in plain.ticks]
     assert [f.observation for f in filmed.frames] == [f.observation for f in plain.frames]
+
+
+def test_fuzz_with_the_network_renders_and_perceives(
+    untrained_model: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """--perception network: the drawn escort perceived by the EscortE pipeline on
+    rendered frames (an untrained tiny model), judged by the same invariants."""
+
+    def tiny(seed: int, index: int) -> Scenario:
+        return short(seed, index).model_copy(update={"duration_s": 1.5})
+
+    monkeypatch.setattr(fuzz_module, "draw_scenario", tiny)
+    out = tmp_path / "net"
+    argv = ["sim", "--fuzz", "1", "--perception", "network", "--model", str(untrained_model)]
+    assert main([*argv, "--out", str(out)]) == 0
+    record = json.loads((out / "fuzz.json").read_text())
+    assert record["perception"] == "network" and record["model"] == str(untrained_model)
+    (run,) = record["runs"]
+    assert run["outcome"] != "error" and run["sim_s"] >= 1.4
+    assert [v["name"] for v in run["verdicts"]] == list(INVARIANTS)
