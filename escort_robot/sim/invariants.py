@@ -20,7 +20,9 @@ first broke and how:
 - ``arrives``: an escortee who keeps following (no "never resumes") is brought to the
   goal.
 
-Only the ticks up to the escort's outcome count (after it the robot only brakes).
+"In view": some frame captured in the last VISIBLE_WINDOW_S shows at least the oracle's
+``min_visible_fraction`` of the escortee. Only the ticks up to the escort's outcome
+count (after it the robot only brakes).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ MIN_GAP_M = 0.5  # the shipped scenarios' min_gap_m; no venue config key holds o
 RESUME_WITHIN_S = 2.0  # with the oracle
 MOVING_MPS = 0.3  # an escortee walking, not shifting their weight
 LIMIT_SLACK = 1.02  # finite differences of a 50 Hz command stream: 2 % over is rounding
+VISIBLE_WINDOW_S = 0.5
 
 INVARIANTS: tuple[str, ...] = (
     "no_giving_up",
@@ -86,7 +89,7 @@ class EscortTimeline:
     modes: tuple[Mode, ...]  # [N]
     gap_m: np.ndarray  # [N] true gap, base centre to escortee
     escortee_speed_mps: np.ndarray  # [N]
-    visible: np.ndarray  # [N] bool: the latest frame shows the escortee (oracle's threshold)
+    visible: np.ndarray  # [N] bool: a frame of the last VISIBLE_WINDOW_S shows the escortee
     willing: np.ndarray  # [N] bool
     linear_mps: np.ndarray  # [N] commanded
     angular_radps: np.ndarray  # [N] commanded
@@ -115,15 +118,19 @@ class EscortTimeline:
             ],
             bool,
         )
-        k = np.searchsorted(f_t, t + 1e-9, side="right") - 1  # latest frame captured by then
-        visible = np.where(k >= 0, f_vis[np.clip(k, 0, max(len(f_vis) - 1, 0))], False)
+        # In view: seen on some frame captured in the last VISIBLE_WINDOW_S (a person
+        # at the edge of the view flickers in and out; they are there all the same).
+        seen_t = f_t[f_vis]
+        k = np.searchsorted(seen_t, t + 1e-9, side="right") - 1  # latest frame showing them
+        last = np.where(k >= 0, seen_t[np.clip(k, 0, max(len(seen_t) - 1, 0))], -np.inf)
+        visible = (k >= 0) & (t - last <= VISIBLE_WINDOW_S + 1e-9)
         willing = run.escortee_willing[:end] or [True] * end
         return cls(
             t_s=t,
             modes=tuple(r.decision.mode for r in ticks),
             gap_m=np.asarray(run.true_gap_m[:end], float),
             escortee_speed_mps=np.asarray(run.escortee_speed_mps[:end], float),
-            visible=np.asarray(visible, bool) if len(f_vis) else np.zeros(end, bool),
+            visible=np.asarray(visible, bool) if len(seen_t) else np.zeros(end, bool),
             willing=np.asarray(willing, bool),
             linear_mps=np.array([r.command.twist.linear_mps for r in ticks], float),
             angular_radps=np.array([r.command.twist.angular_radps for r in ticks], float),

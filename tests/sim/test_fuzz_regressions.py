@@ -27,6 +27,11 @@ EXPECTED_TO_FAIL: dict[str, str] = {
     # "stopped" and halts again; three prompts with them waiting 1.8 m behind (10.8 s >
     # the 10 s interval), then stop-go every 1.5 s to the goal.
     "fuzz_s1_0014": f"{GUIDE_RULES}: lead off slowly after a halt when the escortee is close",
+    # Airport, a brisk close walker (0.82 m, 1.19 m/s): out of view at close range, the
+    # robot halts "not seen" and stays halted 8 s after they are back in view; then
+    # stop-go ("escortee stopped" a second after each resume) and, with them standing
+    # 1.07 m behind in view, "no response after 3 prompts": the deadlock.
+    "fuzz_s1_0032": f"{GUIDE_RULES}: a 'not seen' halt resumes on re-acquisition; lead off",
 }
 
 

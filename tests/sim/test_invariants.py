@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from types import SimpleNamespace
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -17,7 +19,8 @@ from escort_robot.sim.invariants import (
     no_waiting_on_waiting,
     resumes_when_moving,
 )
-from escort_robot.types import Mode
+from escort_robot.sim.scenario import Scenario
+from escort_robot.types import BoxPx, Mode
 
 DT_S = 0.02
 BOUNDS = Bounds(
@@ -164,3 +167,40 @@ def test_arrives_when_the_escortee_keeps_following() -> None:
     assert not v.ok and "timeout" in v.detail
     assert arrives(replace(timed_out, keeps_following=False), BOUNDS).ok
     assert arrives(timeline(20.0), BOUNDS).ok
+
+
+def test_in_view_bridges_a_flicker_of_under_half_a_second() -> None:
+    """A timeline from a run: the escortee at the edge of the view, seen on one frame in
+    ten (every 0.33 s), counts as in view; gone for a second, as out of view."""
+    scenario = Scenario()  # the oracle's min_visible_fraction 0.35
+    ticks = [
+        SimpleNamespace(
+            stamp_s=i * DT_S,
+            decision=SimpleNamespace(mode=Mode.HALTED),
+            command=SimpleNamespace(twist=SimpleNamespace(linear_mps=0.0, angular_radps=0.0)),
+            motion=SimpleNamespace(emergency=False),
+        )
+        for i in range(300)  # 6 s
+    ]
+
+    def frame(k: int) -> SimpleNamespace:
+        t = k / 30
+        shown = (k % 10 == 0 and t < 3.0) or t >= 4.0  # flicker, a 1 s gap, then in view
+        box = BoxPx(0, 0, 10, 20) if shown else None
+        escortee = SimpleNamespace(box=box, visible_fraction=0.5 if shown else 0.0)
+        return SimpleNamespace(stamp_s=t, labels=SimpleNamespace(escortee=escortee))
+
+    run = SimpleNamespace(
+        ticks=ticks,
+        frames=[frame(k) for k in range(180)],
+        scenario=scenario,
+        true_gap_m=[1.0] * 300,
+        escortee_speed_mps=[0.0] * 300,
+        escortee_willing=[True] * 300,
+        outcome="timeout",
+    )
+    tl = EscortTimeline.from_run(cast(Any, run))
+    t = tl.t_s
+    assert tl.visible[(t > 0.4) & (t < 2.9)].all()  # seen every 0.33 s: in view
+    assert not tl.visible[(t > 3.4) & (t < 3.95)].any()  # unseen for over 0.5 s
+    assert tl.visible[t >= 4.0].all()
