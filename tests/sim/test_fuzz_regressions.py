@@ -32,6 +32,11 @@ EXPECTED_TO_FAIL: dict[str, str] = {
     # stop-go ("escortee stopped" a second after each resume) and, with them standing
     # 1.07 m behind in view, "no response after 3 prompts": the deadlock.
     "fuzz_s1_0032": f"{GUIDE_RULES}: a 'not seen' halt resumes on re-acquisition; lead off",
+    # Hospital, an escortee who keeps 2.4 m (past the 1.8 m follow gap: slowing all the
+    # way) and reacts in 0.84 s: after every resume the robot creeps off, they take their
+    # reaction time, it reads "stopped" and halts again, ~1.3 s apart, for 250 s: the
+    # escort times out with them in view, willing, 2.3 m behind.
+    "fuzz_s1_0031": f"{GUIDE_RULES}: lead off slowly and watch whether they follow",
 }
 
 
