@@ -22,7 +22,9 @@ world's clock, one at a time, in order) it does something else:
 A prompt heard while simply waiting behind a halted robot is answered with a small step
 toward it (``answer_step_m``): a person says "I'm here" with their feet, not more. The
 "I can't see you, step behind me" prompt (``lost``) is answered by stepping back to at
-least LOST_GAP_M behind the robot, on its track (and ends a ``close`` episode so).
+least LOST_GAP_M directly behind the robot, on its rear axis, where its camera looks
+(round a corner the route's own track may be out of sight), and ends a ``close``
+episode so.
 
 ``willing`` is what the fuzz's invariants read: the escortee would follow if led (False
 while hesitating, stopped and not yet answered, or never resuming).
@@ -212,6 +214,12 @@ class ReactiveEscortee:
         target_s = seen_s + seen_speed * p.reaction_time_s - gap
         tx, ty = self.route.offset_point(target_s, lane)
         _, _, h = self.route.point_at(target_s)
+        if self._dropping_back:
+            # Straight behind the robot (its heading: the route's where it stands).
+            _, _, rh = self.route.point_at(robot_s_m)
+            bx, by = robot_xy[0] - gap * math.cos(rh), robot_xy[1] - gap * math.sin(rh)
+            if self.venue.walkable_at(bx, by):
+                tx, ty, h = bx, by, rh
         # Feed-forward of the robot's speed (as seen) plus a pull toward the follow point.
         vx = seen_speed * math.cos(h) + FOLLOW_GAIN_PER_S * (tx - xy[0])
         vy = seen_speed * math.sin(h) + FOLLOW_GAIN_PER_S * (ty - xy[1])
