@@ -57,6 +57,9 @@ PARTS: tuple[tuple[int, ...], ...] = (
     (*range(P.BAG, P.BAG + 8), *P.HANDLE),
 )
 
+_PART_POINTS = np.concatenate([np.asarray(part) for part in PARTS])  # every part's points
+_PART_STARTS = np.cumsum([0, *(len(part) for part in PARTS[:-1])])  # where each begins
+
 # Cell centres in box-normalised coordinates, [GRID_V] and [GRID_U].
 _V = (np.arange(GRID_V) + 0.5) / GRID_V
 _U = (np.arange(GRID_U) + 0.5) / GRID_U
@@ -169,20 +172,16 @@ class GeometricLabeller:
         v = cam.fy_px * c[..., 1] / zs + cam.cy_px
         depth = centre[idx, 2]
         margin = (LIMB_MARGIN_M * cam.fx_px / depth)[:, None]  # [n, 1] pixels
+        # Each part's box: min / max over its points, all parts in one reduceat each.
+        up, vp = u[:, _PART_POINTS], v[:, _PART_POINTS]
         rects = np.stack(
             [
-                np.stack(
-                    [
-                        u[:, part].min(axis=1),
-                        v[:, part].min(axis=1),
-                        u[:, part].max(axis=1),
-                        v[:, part].max(axis=1),
-                    ],
-                    axis=1,
-                )
-                for part in PARTS
+                np.minimum.reduceat(up, _PART_STARTS, axis=1),
+                np.minimum.reduceat(vp, _PART_STARTS, axis=1),
+                np.maximum.reduceat(up, _PART_STARTS, axis=1),
+                np.maximum.reduceat(vp, _PART_STARTS, axis=1),
             ],
-            axis=1,
+            axis=2,
         )  # [n, R, 4]
         rects[..., 0] -= margin
         rects[..., 2] += margin

@@ -37,6 +37,9 @@ EXPECTED_TO_FAIL: dict[str, str] = {
     # reaction time, it reads "stopped" and halts again, ~1.3 s apart, for 250 s: the
     # escort times out with them in view, willing, 2.3 m behind.
     "fuzz_s1_0031": f"{GUIDE_RULES}: lead off slowly and watch whether they follow",
+    # Hospital, no episodes, 1.68 m gap: halted 28.7 s with the escortee waiting in view
+    # 1.5 m behind (the 28 s in a hospital corridor), then terminated.
+    "fuzz_s1_0130": f"{GUIDE_RULES}: lead off slowly after a halt when the escortee is close",
 }
 
 
