@@ -17,7 +17,6 @@ from escort_robot.sim.invariants import check
 from escort_robot.sim.scenario import load_scenario
 
 CASES = sorted((config_dir() / "scenarios" / "fuzz").glob("*.yaml"))
-GUIDE_RULES = "needs issue 29 item 3 (the guide rules on the other branch)"
 # file stem -> why it fails today (None: it must pass now)
 EXPECTED_TO_FAIL: dict[str, str] = {
     # Hospital, no episodes, reaction 1.25 s: the robot sets off from a halt, the
