@@ -14,7 +14,7 @@ from escort_robot.cli import main
 from escort_robot.sim.dataset_format import read_manifest, read_sequence
 from escort_robot.training.pseudo_label import IouTracker, LabelConfig, fuse_teachers, label_footage
 
-REAL_CLIP = Path(__file__).resolve().parents[1] / "data" / "real_intel_one_by_one"
+REAL_CLIP = Path(__file__).resolve().parents[1] / "footage" / "real_intel_one_by_one"
 
 
 def test_two_teachers_agreeing_is_a_person_one_alone_is_doubtful() -> None:
