@@ -225,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
         if server is not None:
             server.stop()
         if graph is not None:
-            graph.close()
+            graph.close(close_transport=True)  # its zenoh / DDS session ends with the run
         prompter.close()
     code = EXIT_FAULT if result.faulted else EXIT_OK
     if recorder is not None:  # the recording's line closes the run's summary

@@ -107,11 +107,15 @@ class RosGraphPublisher:
                 self._faults.clear()
             self._cond.notify()
 
-    def close(self) -> None:
+    def close(self, close_transport: bool = False) -> None:
+        """Stop publishing; ``close_transport``: close the transport too (its session and
+        callback threads, which would otherwise keep the process from exiting)."""
         with self._cond:
             self._closed = True
             self._cond.notify()
         self._thread.join(2.0)
+        if close_transport:
+            self._transport.close()
 
     # ---------------------------------------------------------- own thread side
 

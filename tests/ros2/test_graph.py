@@ -158,6 +158,14 @@ def test_run_with_ros2_publishes_and_refuses_an_unreachable_graph(
     finally:
         session.close()  # type: ignore[attr-defined]
     assert got["diagnostics"] and got["escort/mode"]
+    # The run closed its session: no thread of it is left to keep the process alive
+    # (a zenoh callback thread did, and `run --ros2` never exited after SIGTERM).
+    lingering = [
+        t.name
+        for t in threading.enumerate()
+        if t.is_alive() and not t.daemon and t is not threading.main_thread()
+    ]
+    assert lingering == []
     nobody = free_port()
     code = cli.main(
         [*base, "--ros2", f"ros2://?connect=tcp/127.0.0.1:{nobody}&connect_timeout_ms=200"]
