@@ -26,9 +26,12 @@ The graph's interface is the TensorFlow Object Detection API's: ``image_tensor``
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import cv2
 import numpy as np
 import torch
 
@@ -86,8 +89,6 @@ class PrimaryVote:
     """Which detector leads the fusion: the one whose boxes the escortee is matched on."""
 
     def __init__(self, spec: RealDetectorSpec) -> None:
-        from collections import deque
-
         self.spec = spec
         self._dense_only: deque[bool] = deque(maxlen=spec.vote_frames)
 
@@ -106,24 +107,28 @@ class PrimaryVote:
         return "dense" if dense >= self.spec.dense_lead_fraction else "real"
 
 
+def onnx_session(path: Path, threads: int | None) -> Any:
+    """An ONNX Runtime CPU session of ``path`` (``threads`` intra-op threads, None: ORT's
+    default); ValueError naming the file when it does not load."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    if threads is not None:
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+    try:
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own untyped errors
+        raise ValueError(f"{path}: not a loadable ONNX graph ({exc})") from exc
+
+
 class OnnxPersonDetector:
     """The fetched detector in ONNX Runtime: BGR frame -> person boxes (normalised xyxy)."""
 
     def __init__(self, path: Path, spec: RealDetectorSpec, threads: int | None = None) -> None:
-        import onnxruntime as ort
-
         self.spec = spec
         self.path = path
-        options = ort.SessionOptions()
-        if threads is not None:
-            options.intra_op_num_threads = threads
-            options.inter_op_num_threads = 1
-        try:
-            self.session = ort.InferenceSession(
-                str(path), options, providers=["CPUExecutionProvider"]
-            )
-        except Exception as exc:  # onnxruntime raises its own untyped errors
-            raise ValueError(f"{path}: not a loadable ONNX graph ({exc})") from exc
+        self.session = onnx_session(path, threads)
         names = {i.name for i in self.session.get_inputs()}
         if INPUT not in names:
             raise ValueError(f"{path}: no input {INPUT!r} (found {sorted(names)})")
@@ -137,8 +142,6 @@ class OnnxPersonDetector:
 
     def __call__(self, image_bgr: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """(boxes [N, 4] xyxy in [0, 1] of the frame, scores [N]), best first."""
-        import cv2
-
         h, w = image_bgr.shape[:2]
         scale = self.spec.input_max_side_px / max(h, w)
         if scale < 1.0:

@@ -11,12 +11,12 @@ frame, scores [N]) of persons only, best first.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 import torch
 
-from escort_robot.perception.real_detector import OnnxPersonDetector, RealDetectorSpec
+from escort_robot.perception.real_detector import OnnxPersonDetector, RealDetectorSpec, onnx_session
 from escort_robot.perception.supply import fetched_path, upstream
 
 CENTERNET_INPUT = "tower_0/images:0"
@@ -27,19 +27,6 @@ COCO_PERSON = 0  # the output's class column is the 0-based COCO-80 index
 
 class PersonDetector(Protocol):
     def __call__(self, image_bgr: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]: ...
-
-
-def _session(path: Path, threads: int | None) -> Any:
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    if threads is not None:
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-    try:
-        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # onnxruntime raises its own untyped errors
-        raise ValueError(f"{path}: not a loadable ONNX graph ({exc})") from exc
 
 
 class CenterNetPersonDetector:
@@ -74,7 +61,7 @@ class CenterNetPersonDetector:
         self.min_score = min_score
         self.nms_iou = nms_iou
         self.letterbox = letterbox  # False: stretch to 512x512 as the Human library does
-        self.session = _session(path, threads)
+        self.session = onnx_session(path, threads)
         inputs = {i.name: i for i in self.session.get_inputs()}
         outputs = {o.name for o in self.session.get_outputs()}
         if CENTERNET_INPUT not in inputs or CENTERNET_OUTPUT not in outputs:

@@ -113,7 +113,6 @@ class _Track:
     ident: int
     box: np.ndarray  # [4] pixels, last seen
     last_frame: int
-    frames: int = 1
 
 
 @dataclass
@@ -123,7 +122,6 @@ class IouTracker:
     config: LabelConfig
     tracks: list[_Track] = field(default_factory=list)
     next_id: int = 0
-    lengths: dict[int, int] = field(default_factory=dict)
 
     def step(self, frame: int, boxes_px: list[np.ndarray]) -> list[int]:
         live = [t for t in self.tracks if frame - t.last_frame <= self.config.max_track_gap_frames]
@@ -138,7 +136,7 @@ class IouTracker:
             for r, c in zip(rows, cols, strict=True):
                 if iou[r, c] >= self.config.track_iou:
                     t = live[c]
-                    t.box, t.last_frame, t.frames = boxes_px[r], frame, t.frames + 1
+                    t.box, t.last_frame = boxes_px[r], frame
                     ids[r] = t.ident
         for i, box in enumerate(boxes_px):
             if ids[i] < 0:
@@ -146,8 +144,6 @@ class IouTracker:
                 self.next_id += 1
                 self.tracks.append(t)
                 ids[i] = t.ident
-        for ident in ids:
-            self.lengths[ident] = self.lengths.get(ident, 0) + 1
         return ids
 
 
