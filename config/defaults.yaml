@@ -73,6 +73,10 @@ perception:
   precision: auto              # torch backend: auto | fp32 | bf16 autocast (auto: bf16 if native)
   real_detector: auto          # the fetched real-image detector beside the dense head:
                                # auto (when fetched) | on (required) | off
+  real_detector_every_frames: 2  # it starts on every 2nd frame; the frames between fuse its last
+                               # boxes (both on every frame miss 30 fps on 2 cores)
+  real_detector_pipelined: true  # its boxes join the next frame (one frame late) so it never
+                               # holds a frame up; false: each frame waits for its own
   threads: 1                   # torch / ORT / OpenCV threads; 1 is fastest end to end on 2
                                # cores beside the capture and control threads; null: all
   max_people: 20               # people per frame given person vectors (best scores first)

@@ -310,6 +310,19 @@ class PerceptionConfig(_Section):
         "(fetched by `escort-robot models fetch`): auto uses it when fetched (a warning "
         "when not), on refuses to start without it, off runs the synthetic-trained head alone",
     )
+    real_detector_every_frames: int = Field(
+        2,
+        ge=1,
+        le=10,
+        description="the real-image detector starts on every n-th frame; the frames between "
+        "fuse the boxes it found last (the dense head and the tracker carry the motion)",
+    )
+    real_detector_pipelined: bool = Field(
+        True,
+        description="the real-image detector runs beside the next frame's network and its "
+        "boxes join that frame, one frame late, so it never holds a frame up (the first "
+        "frame of an escort waits for its own); false: every frame waits for its own",
+    )
     threads: int | None = Field(
         1,
         ge=1,

@@ -85,6 +85,13 @@ def register(sub: Any) -> None:
         "AP50 (automatic on pseudo-labelled footage, whose labels are people only)",
     )
     p.add_argument("--every", type=int, default=1, help="--people: every Nth frame")
+    p.add_argument(
+        "--as-robot",
+        action="store_true",
+        help="--people: each sequence's frames in order through the robot's schedule (the "
+        "real-image detector every perception.real_detector_every_frames frames, its boxes "
+        "one frame late); default: both detectors on every frame (the detector itself)",
+    )
     p.set_defaults(func=run_eval)
 
 
@@ -160,11 +167,13 @@ def run_people_eval(args: argparse.Namespace) -> int:
 
     if args.every < 1:
         raise UsageError(f"--every {args.every}: must be >= 1")
+    if args.as_robot and args.every != 1:
+        raise UsageError(f"--as-robot takes every frame in order, not --every {args.every}")
     try:
         perception = EscortPerception.load(args.model, _pipeline_config(args))
 
         def detect(image: Any) -> Any:
-            found = perception.detect(image, min_score=AP_MIN_SCORE)
+            found = perception.detect(image, min_score=AP_MIN_SCORE, scheduled=args.as_robot)
             return found.boxes_px, found.scores
 
         result = evaluate_people(
@@ -174,12 +183,19 @@ def run_people_eval(args: argparse.Namespace) -> int:
             args.split,
             max_frames=args.max_frames,
             every=args.every,
+            start_sequence=perception.forget_frames,
             progress=(lambda it: tqdm(it, unit="frame", desc="eval")) if args.progress else None,
         )
     except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from exc
     result["model"] = str(args.model)
     result["real_detector"] = perception.uses_real_detector
+    result["schedule"] = (
+        f"as the robot runs: every {perception.config.real_detector_every_frames} frame(s), "
+        + ("pipelined" if perception.config.real_detector_pipelined else "own frame")
+        if args.as_robot
+        else "every frame, own frame"
+    )
     result["data"] = str(args.data)
     args.json_out.parent.mkdir(parents=True, exist_ok=True)
     args.json_out.write_text(json.dumps({"table": {"people": result}}, indent=2) + "\n")

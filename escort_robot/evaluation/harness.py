@@ -427,7 +427,7 @@ def run_split(
             image = load_frame(root, name, frame)
             truth = truth_of(frame)
             t0 = timer()
-            found = paper.detect(image, min_score=config.ap_min_score)
+            found = paper.detect(image, min_score=config.ap_min_score, scheduled=True)
             rec.time("network", timer() - t0)
             height = float(image.shape[0])
             hard = (truth.visible < SEEN_FRACTION) | (

@@ -66,9 +66,11 @@ def evaluate_people(
     max_frames: int | None = None,
     every: int = 1,
     progress: Callable[[Any], Any] | None = None,
+    start_sequence: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
     """The module docstring's metrics; ``detect``: BGR frame -> (boxes px [N, 4], scores
-    [N]) down to AP_MIN_SCORE."""
+    [N]) down to AP_MIN_SCORE; ``start_sequence`` is called before each sequence's first
+    frame (a detector that carries boxes from frame to frame forgets them)."""
     from escort_robot.sim.dataset_format import load_frame, read_manifest, read_sequence
 
     manifest = read_manifest(root)
@@ -86,7 +88,11 @@ def evaluate_people(
     per_sequence: dict[str, dict[str, int]] = {}
     times: list[float] = []
     iterable = progress(todo) if progress is not None else todo
+    current: str | None = None
     for name, frame in iterable:
+        if name != current and start_sequence is not None:
+            start_sequence()
+        current = name
         image = load_frame(root, name, frame)
         t0 = time.perf_counter()
         boxes, scores = detect(image)

@@ -132,6 +132,11 @@ class PipelineConfig:
     # head: "auto" uses it when it has been fetched (a warning once when not), "on"
     # requires it (an error naming the fetch command), "off" runs the dense head alone.
     real_detector: str = _SECTION.real_detector
+    # It starts on every n-th network pass; the passes between fuse the boxes it found last.
+    real_detector_every_frames: int = _SECTION.real_detector_every_frames
+    # Its boxes join the next pass (one frame late) so it never holds a frame up; the first
+    # pass after a reset waits for its own. False: every pass it starts on waits for it.
+    real_detector_pipelined: bool = _SECTION.real_detector_pipelined
 
     def __post_init__(self) -> None:
         if self.reid_threshold is not None and not (
@@ -150,6 +155,10 @@ class PipelineConfig:
             raise ValueError(
                 f"real_detector {self.real_detector!r}: choose one of "
                 f"{', '.join(REAL_DETECTOR_MODES)}"
+            )
+        if not 1 <= self.real_detector_every_frames <= 10:
+            raise ValueError(
+                f"real_detector_every_frames = {self.real_detector_every_frames}: must be in 1..10"
             )
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads = {self.threads}: must be >= 1")
@@ -423,6 +432,11 @@ class EscortPerception:
         # The real-image detector runs on its own thread beside the frame network (both
         # release the GIL in ONNX Runtime / torch), so a frame costs the slower of the two.
         self._beside: ThreadPoolExecutor | None = None
+        # The schedule (PipelineConfig.real_detector_*): passes since the reset, the run
+        # started on the last pass (pipelined) and the boxes of the last run that ended.
+        self._passes = 0
+        self._real_pending: Future[tuple[torch.Tensor, torch.Tensor]] | None = None
+        self._real_held: tuple[torch.Tensor, torch.Tensor] | None = None
         self.vote = PrimaryVote(parts.real_detector) if parts.real_detector else None
         if self.real_detector is not None:
             self._beside = ThreadPoolExecutor(1, thread_name_prefix="real-detector")
@@ -477,6 +491,16 @@ class EscortPerception:
         self._last_match_frame = None
         if self.vote is not None:
             self.vote.reset()
+        self.forget_frames()
+
+    def forget_frames(self) -> None:
+        """Drop the real-image detector's boxes of earlier frames (another sequence comes):
+        the next pass waits for its own."""
+        pending, self._real_pending = self._real_pending, None
+        if pending is not None:
+            pending.cancel()
+        self._real_held = None
+        self._passes = 0
 
     @property
     def primary_detector(self) -> str:
@@ -543,27 +567,66 @@ class EscortPerception:
         ``ego_speed_mps`` is the robot's forward speed when the frame was taken (odometry),
         needed when the action head takes it (:attr:`needs_ego_speed`)."""
         return self.observe(
-            self.detect(image_bgr), stamp_s, frame_index, predicted_box, ego_speed_mps
+            self.detect(image_bgr, scheduled=True),
+            stamp_s,
+            frame_index,
+            predicted_box,
+            ego_speed_mps,
         )
 
-    def detect(self, image_bgr: np.ndarray, min_score: float | None = None) -> FrameDetections:
-        """Steps 1-3: the network pass, the people in it and their person vectors."""
-        return self.people_in(self.network_pass(image_bgr), min_score)
+    def detect(
+        self, image_bgr: np.ndarray, min_score: float | None = None, scheduled: bool = False
+    ) -> FrameDetections:
+        """Steps 1-3: the network pass, the people in it and their person vectors.
 
-    def network_pass(self, image_bgr: np.ndarray) -> NetworkPass:
+        By default the real-image detector runs on this very frame, outside the robot's
+        schedule (a frame on its own: enrolment, `escort-robot detect`, per-frame
+        evaluation); ``scheduled`` follows the schedule as :meth:`process` does (a stream of
+        consecutive frames, as the robot sees them).
+        """
+        return self.people_in(self.network_pass(image_bgr, scheduled), min_score)
+
+    def network_pass(self, image_bgr: np.ndarray, scheduled: bool = True) -> NetworkPass:
         """Step 1 alone: resize and the per-frame network (the bulk of a frame's cost).
 
         It reads no per-escort state, so one thread may run it on frame k+1 while another
-        runs :meth:`finish` on frame k (the runtime's two-stage perception).
+        runs :meth:`finish` on frame k (the runtime's two-stage perception). With
+        ``scheduled`` (the robot's stream of frames) the real-image detector follows
+        PipelineConfig's real_detector_every_frames / real_detector_pipelined; without, it
+        runs on this frame and the schedule is left as it was.
         """
         t0 = self.timer()
         rgb01, scale = self._prepare(image_bgr)
-        beside: Future[tuple[torch.Tensor, torch.Tensor]] | None = None
-        if self.real_detector is not None and self._beside is not None:
-            beside = self._beside.submit(self.real_detector, image_bgr)
+        if self.real_detector is None or self._beside is None:
+            out, heat, ltrb = self._net(rgb01)
+            return NetworkPass(rgb01, scale, out, heat, ltrb, t0, None)
+        if not scheduled:
+            alone = self._beside.submit(self.real_detector, image_bgr)
+            out, heat, ltrb = self._net(rgb01)
+            return NetworkPass(rgb01, scale, out, heat, ltrb, t0, alone.result())
+        # The real-image detector on its own thread beside the frame network. Its schedule
+        # depends on the frame count alone, never on timing, so a replay fuses the same
+        # boxes into the same frames.
+        # The boxes it found last are held, not moved on at their velocity: moving them
+        # measured worse on real footage (docs/real-footage.md), the detector's jitter
+        # from run to run outweighing 1-2 frames of walking.
+        c = self.config
+        starts = self._passes % c.real_detector_every_frames == 0
+        self._passes += 1
+        earlier, self._real_pending = self._real_pending, None
+        own: Future[tuple[torch.Tensor, torch.Tensor]] | None = None
+        if starts:
+            run = self._beside.submit(self.real_detector, image_bgr)
+            if c.real_detector_pipelined and not (earlier is None and self._real_held is None):
+                self._real_pending = run
+            else:
+                own = run
         out, heat, ltrb = self._net(rgb01)
-        real = beside.result() if beside is not None else None
-        return NetworkPass(rgb01, scale, out, heat, ltrb, t0, real)
+        if earlier is not None:
+            self._real_held = earlier.result()
+        if own is not None:
+            self._real_held = own.result()
+        return NetworkPass(rgb01, scale, out, heat, ltrb, t0, self._real_held)
 
     def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""

@@ -170,3 +170,77 @@ def test_model_folder_round_trips_the_real_detector_and_rejects_bad_values(
     meta.write_text(json.dumps(data))
     with pytest.raises(CheckpointError, match="unknown keys"):
         read_model_dir(tmp_path / "m")
+
+
+class FrameTagger:
+    """A real-image detector that boxes one standing person whose score tells which frame
+    it saw (0.5 + the frame's first pixel / 1000), and counts its runs."""
+
+    def __init__(self) -> None:
+        self.seen: list[int] = []
+
+    def __call__(self, image_bgr: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        k = int(image_bgr[0, 0, 0])
+        self.seen.append(k)
+        return torch.tensor([[0.1, 0.1, 0.4, 0.9]]), torch.tensor([0.5 + k / 1000])
+
+
+def _frame(k: int) -> np.ndarray:
+    image = _image()
+    image[0, 0, 0] = k
+    return image
+
+
+def _tagged(config: PipelineConfig, fake_store) -> tuple[EscortPerception, FrameTagger]:
+    fake_store(BOXES, SCORES, CLASSES)
+    perception = _perception(config)
+    tagger = FrameTagger()
+    perception.real_detector = tagger  # type: ignore[assignment]
+    return perception, tagger
+
+
+def _seen_frame(found) -> int:
+    return round((float(found.scores[0]) - 0.5) * 1000)
+
+
+@pytest.mark.parametrize(
+    ("every", "pipelined", "runs", "used"),
+    [
+        # every frame, one frame late: frame k fuses what frame k-1 showed (the first its own)
+        (1, True, [0, 1, 2, 3, 4, 5], [0, 0, 1, 2, 3, 4]),
+        # every 2nd frame, one frame late: boxes 1-2 frames old
+        (2, True, [0, 2, 4], [0, 0, 0, 2, 2, 4]),
+        # every 2nd frame, each run waited for: its own frame, held over the next
+        (2, False, [0, 2, 4], [0, 0, 2, 2, 4, 4]),
+        (1, False, [0, 1, 2, 3, 4, 5], [0, 1, 2, 3, 4, 5]),
+    ],
+)
+def test_the_real_detector_runs_on_its_schedule_and_its_boxes_join_the_right_frames(
+    fake_store, every, pipelined, runs, used
+) -> None:
+    config = PipelineConfig(
+        real_detector="on", real_detector_every_frames=every, real_detector_pipelined=pipelined
+    )
+    perception, tagger = _tagged(config, fake_store)
+    got = [_seen_frame(perception.detect(_frame(k), scheduled=True)) for k in range(6)]
+    assert tagger.seen == runs
+    assert got == used
+
+
+def test_a_frame_on_its_own_and_a_reset_leave_no_boxes_of_other_frames(fake_store) -> None:
+    config = PipelineConfig(real_detector="on", real_detector_every_frames=2)
+    perception, tagger = _tagged(config, fake_store)
+    for k in range(3):
+        perception.process(_frame(k), k / 30, k)
+    # enrolment's frame (on its own) sees itself and does not disturb the robot's stream
+    assert _seen_frame(perception.detect(_frame(50))) == 50
+    assert _seen_frame(perception.detect(_frame(3), scheduled=True)) == 2
+    # a new escort (or sequence): the first frame waits for its own boxes
+    perception.reset()
+    assert _seen_frame(perception.detect(_frame(77), scheduled=True)) == 77
+    assert tagger.seen == [0, 2, 50, 77]
+
+
+def test_the_schedule_is_validated() -> None:
+    with pytest.raises(ValueError, match="real_detector_every_frames = 0"):
+        PipelineConfig(real_detector_every_frames=0)
