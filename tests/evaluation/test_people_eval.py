@@ -61,3 +61,41 @@ def test_eval_on_labelled_footage_reports_recall_and_false_boxes(tmp_path, fake_
     assert main([*args, "--json", str(tmp_path / "b.json")]) == 0
     people = json.loads((tmp_path / "b.json").read_text())["table"]["people"]
     assert people["recall"] == 0.0 and people["false_boxes_per_frame"] == 1.0
+
+
+def test_as_the_robot_runs_takes_every_frame_in_order_and_says_so(
+    tmp_path, fake_store, capsys
+) -> None:
+    data = _dataset(tmp_path / "ds")
+    args = ["eval", "--data", str(data), "--model", "escort_robot/models/default"]
+    args += ["--min-person-score", "0.99", "--as-robot"]
+    fake_store([[0.1, 0.1, 0.9, 0.3]], [0.995])
+    assert main([*args, "--json", str(tmp_path / "a.json")]) == 0
+    people = json.loads((tmp_path / "a.json").read_text())["table"]["people"]
+    assert people["recall"] == 1.0 and people["false_boxes_per_frame"] == 0.0
+    assert people["schedule"].startswith("as the robot runs: every 2 frame(s), pipelined")
+    # frames skipped are not the robot's stream: refused in one line
+    assert main([*args, "--every", "2", "--json", str(tmp_path / "b.json")]) == 2
+    assert "--as-robot takes every frame in order" in capsys.readouterr().err
+
+
+def test_each_sequence_starts_afresh(tmp_path) -> None:
+    from escort_robot.evaluation.people import evaluate_people
+
+    rng = np.random.default_rng(0)
+    frames = [(k, k / 10, rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)) for k in range(6)]
+
+    def teacher(image):
+        return torch.tensor([[0.1, 0.1, 0.3, 0.9]]), torch.tensor([0.95])
+
+    label_footage(
+        frames, {"t": teacher}, tmp_path, 10.0, LabelConfig(split="test", sequence_frames=3)
+    )
+    calls: list[str] = []
+
+    def detect(image):
+        calls.append("frame")
+        return torch.zeros(0, 4), torch.zeros(0)
+
+    evaluate_people(detect, 0.5, tmp_path, "test", start_sequence=lambda: calls.append("start"))
+    assert calls == ["start", "frame", "frame", "frame"] * 2
