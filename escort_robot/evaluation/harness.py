@@ -444,7 +444,12 @@ def run_split(
                 e = truth.escortee
                 if e is not None and truth.escortee_visible >= ENROL_MIN_VISIBLE:
                     box = BoxPx(*(float(v) for v in truth.boxes_px[e].tolist()))
-                    if run.enrol(people, box):
+                    # the labelled box is the operator's: each detector's boxes from its
+                    # own threshold (EscortPerception.enrol_min_score)
+                    candidates = (
+                        people if config.boxes == "truth" else found.above(paper.enrol_min_score)
+                    )
+                    if run.enrol(candidates, box):
                         enrolled_at = t
                 continue
             scored = t - enrolled_at >= run.warmup_frames

@@ -537,21 +537,43 @@ class EscortPerception:
         """The action head takes the robot's own speed: pass ``ego_speed_mps`` each frame."""
         return self.parts.action_features.use_ego
 
+    @property
+    def enrol_min_score(self) -> float:
+        """The score from which a box can be enrolled when the operator gives the box:
+        each detector's box from its own threshold. The fusion demotes a box only the
+        dense head found (heat h -> h * person_score / dense_only_score) while the real
+        detector leads; the operator's box says who the escortee is, so a dense-only box
+        on them counts from the dense head's own heat."""
+        spec = self.parts.real_detector
+        if self.real_detector is None or spec is None:
+            return self.person_score
+        return self.person_score * min(1.0, self.person_score / max(spec.dense_only_score, 1e-6))
+
     def enrol(self, image_bgr: np.ndarray, box: BoxPx | None = None) -> bool:
         """Add one reference view: the person overlapping ``box`` (input-frame pixels) most,
         or the largest person. Several calls average into one reference. False when
         nobody (or nobody overlapping ``box``) is found."""
-        return self.enrol_detections(self.detect(image_bgr), box) is not None
+        score = self.enrol_min_score if box is not None else None
+        return self.enrol_detections(self.detect(image_bgr, score), box) is not None
 
     def enrol_detections(self, found: FrameDetections, box: BoxPx | None = None) -> int | None:
         """:meth:`enrol` on a frame already through :meth:`detect`; returns the index of
-        the person enrolled (None: nobody)."""
+        the person enrolled (None: nobody).
+
+        With the real-image detector fused, the enrolled box also casts the first
+        ``vote_min`` votes of :class:`PrimaryVote`: an escortee whom only the dense head
+        sees (the synthetic world, or a scene the real detector is blind to) is followed
+        on the dense head's boxes from the first frame, instead of waiting for matches
+        that the real detector's lead would hold back."""
         given = None
         if box is not None:
             given = torch.tensor([box.x1_px, box.y1_px, box.x2_px, box.y2_px])
         index = choose_reference_person(found.boxes_px, given)
         if index is not None:
             self.gallery.enrol(self._embed(found.vectors[index : index + 1])[0])
+            if found.from_real is not None and self.vote is not None:
+                for _ in range(self.vote.spec.vote_min):
+                    self.vote.record(bool(found.from_real[index]))
         return index
 
     def process(

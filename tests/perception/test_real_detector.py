@@ -23,6 +23,7 @@ from escort_robot.perception.real_detector import (
 )
 from escort_robot.perception.supply import SOURCE_FILE, SupplyError, fetched_path
 from escort_robot.perception.yolos_spec import YolosSpec
+from escort_robot.types import BoxPx
 
 torch.set_num_threads(1)
 
@@ -244,3 +245,27 @@ def test_a_frame_on_its_own_and_a_reset_leave_no_boxes_of_other_frames(fake_stor
 def test_the_schedule_is_validated() -> None:
     with pytest.raises(ValueError, match="real_detector_every_frames = 0"):
         PipelineConfig(real_detector_every_frames=0)
+
+
+def test_an_escortee_only_the_dense_head_sees_is_enrolled_from_its_own_heat_and_leads(
+    fake_store,
+) -> None:
+    # the real detector sees someone else; the operator's box is on a dense-only person of
+    # heat sigmoid(0.5) = 0.62: under dense_only_score (0.7), above the dense threshold
+    fake_store([[0.1, 0.1, 0.9, 0.3]], [0.9])
+    cells = [(4, 9, 1.5, 0.5)]
+    alone = _perception(PipelineConfig(real_detector="off"), cells=cells).detect(_image())
+    assert alone.boxes_px.shape[0] == 1  # the dense head alone: one person
+    dense_box = alone.boxes_px[0]
+    perception = _perception(PipelineConfig(real_detector="on"), cells=cells)
+    found = perception.detect(_image())
+    assert found.boxes_px.shape[0] == 1  # fused: demoted under the threshold, not a person
+    assert not torch.allclose(found.boxes_px[0], dense_box)
+    assert perception.primary_detector == "real"
+    assert perception.enrol(_image(), BoxPx(*map(float, dense_box.tolist())))
+    # the enrolled box was the dense head's: it leads from the first frame
+    assert perception.primary_detector == "dense"
+    # without the operator's box, the strict threshold holds: the largest *person*
+    perception.reset()
+    assert perception.enrol(_image())
+    assert perception.primary_detector == "real"
