@@ -107,6 +107,16 @@ def bench_pipeline(
         "precision": precision,
         "layers": parts.backbone.spec.num_layers,
         "detection_tokens": parts.backbone.spec.num_detection_tokens,
+        # the fetched real-image detector fused on the robot's schedule, or None
+        "real_detector": (
+            {
+                "name": parts.real_detector.name,
+                "every_frames": perception.config.real_detector_every_frames,
+                "pipelined": perception.config.real_detector_pipelined,
+            }
+            if perception.uses_real_detector and parts.real_detector is not None
+            else None
+        ),
         "per_frame_reid": _stats_ms(reid),
         "per_window_action": _stats_ms(action) if action else None,
         "per_frame_total": _stats_ms(total),

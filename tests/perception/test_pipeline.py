@@ -403,6 +403,7 @@ def test_bench_pipeline_runs_reid_and_actions_on_four_people() -> None:
     assert result["people"] == PEOPLE
     assert result["per_window_action"] is not None and result["per_window_action"]["n"] == 3
     assert result["per_frame_total"]["p50_ms"] >= result["per_frame_reid"]["p50_ms"]
+    assert result["real_detector"] is None  # none fetched here: said so, not implied
     json.dumps(result, allow_nan=False)
 
 
