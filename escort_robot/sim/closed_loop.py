@@ -154,15 +154,7 @@ class _InlineExecutor:
 
 
 def mount_camera(cfg: Config) -> PinholeCamera:
-    m = cfg.robot.camera
-    return PinholeCamera(
-        width_px=m.width_px,
-        height_px=m.height_px,
-        hfov_deg=m.hfov_deg,
-        height_m=m.height_m,
-        pitch_deg=m.pitch_deg,
-        offset_x_m=m.offset_x_m,
-    )
+    return PinholeCamera.from_mount(cfg.robot.camera)
 
 
 def compose_pose(start: tuple[float, float, float], odom: Odometry) -> tuple[float, float, float]:

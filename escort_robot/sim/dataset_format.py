@@ -56,13 +56,14 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from escort_robot.sim.camera import PinholeCamera
+from escort_robot.sim.camera import Intrinsics, PinholeCamera
 from escort_robot.sim.labels import FrameLabels, PersonLabel
 from escort_robot.types import ACTION_NAMES, Action, BoxPx
 
@@ -194,7 +195,9 @@ class CameraRecord(BaseModel):
         )
 
     def to_camera(self) -> PinholeCamera:
-        return PinholeCamera(
+        """The recorded camera; a recorded intrinsic the field of view does not give
+        back was calibrated, and is kept."""
+        derived = PinholeCamera(
             self.width_px,
             self.height_px,
             self.hfov_deg,
@@ -202,6 +205,10 @@ class CameraRecord(BaseModel):
             self.pitch_deg,
             self.offset_x_m,
         )
+        recorded = (self.fx_px, self.fy_px, self.cx_px, self.cy_px)
+        resolved = (derived.fx_px, derived.fy_px, derived.cx_px, derived.cy_px)
+        calibrated = [r if r != d else None for r, d in zip(recorded, resolved, strict=True)]
+        return replace(derived, calibration=Intrinsics(*calibrated))
 
 
 class SequenceEntry(BaseModel):

@@ -61,6 +61,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from escort_robot.camera_model import PinholeCamera
 from escort_robot.config import CameraMount
 from escort_robot.types import BoxPx
 
@@ -131,18 +132,22 @@ class RearCamera:
 
     @classmethod
     def from_mount(cls, mount: CameraMount, box_bias: BoxBias | None = None) -> RearCamera:
-        # fx from the horizontal field of view: the image half-width subtends hfov/2.
-        fx = mount.fx_px or (0.5 * mount.width_px) / math.tan(math.radians(mount.hfov_deg) / 2.0)
+        return cls.from_camera(PinholeCamera.from_mount(mount), box_bias)
+
+    @classmethod
+    def from_camera(cls, camera: PinholeCamera, box_bias: BoxBias | None = None) -> RearCamera:
+        """The tracker's view of the one camera model (escort_robot/camera_model.py): its
+        intrinsics and mount, so that the sim's pixels and the tracker's agree."""
         return cls(
-            width_px=mount.width_px,
-            height_px=mount.height_px,
-            fx_px=fx,
-            fy_px=mount.fy_px or fx,  # square pixels unless told otherwise
-            cx_px=0.5 * mount.width_px if mount.cx_px is None else mount.cx_px,
-            cy_px=0.5 * mount.height_px if mount.cy_px is None else mount.cy_px,
-            height_m=mount.height_m,
-            pitch_rad=math.radians(mount.pitch_deg),
-            offset_x_m=mount.offset_x_m,
+            width_px=camera.width_px,
+            height_px=camera.height_px,
+            fx_px=camera.fx_px,
+            fy_px=camera.fy_px,
+            cx_px=camera.cx_px,
+            cy_px=camera.cy_px,
+            height_m=camera.height_m,
+            pitch_rad=camera.pitch_rad,
+            offset_x_m=camera.offset_x_m,
             box_bias=box_bias or BoxBias(),
         )
 
