@@ -10,7 +10,8 @@ from escort_robot.runtime.rt import set_realtime_priority
 from escort_robot.runtime.scripted_run import run_scripted
 from escort_robot.sim.scripted import Phase
 
-GOAL_TICK_P99_US = 1000.0
+# Issue 31: a tick with headroom inside a 10 ms period shared with perception's threads.
+GOAL_TICK_P99_US = 500.0
 GOAL_JITTER_P99_MS = 2.0
 
 
@@ -44,7 +45,7 @@ def bench_control(
         "goals": {
             "tick_p99_us": GOAL_TICK_P99_US,
             "jitter_p99_ms": GOAL_JITTER_P99_MS,
-            "tick_p99_met": summary["tick_p99_us"] < GOAL_TICK_P99_US,
+            "tick_p99_met": summary["tick_p99_us"] <= GOAL_TICK_P99_US,
             "jitter_p99_met": summary["jitter_p99_ms"] < GOAL_JITTER_P99_MS,
         },
     }

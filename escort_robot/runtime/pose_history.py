@@ -31,11 +31,11 @@ class PoseHistory:
         """Pose at ``stamp_s``, linearly interpolated; clamped to the ends of the history."""
         if not self._stamps:
             return None
-        stamps = list(self._stamps)
-        i = bisect.bisect_left(stamps, stamp_s)
+        # Bisect the deque itself: copying ~200 stamps to a list cost more than the search.
+        i = bisect.bisect_left(self._stamps, stamp_s)
         if i <= 0:
             return self._poses[0]
-        if i >= len(stamps):
+        if i >= len(self._stamps):
             return self._poses[-1]
         a, b = self._poses[i - 1], self._poses[i]
         w = (stamp_s - a.stamp_s) / (b.stamp_s - a.stamp_s)

@@ -35,7 +35,6 @@ from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from escort_robot.types import N_ACTIONS, Action
 
@@ -46,6 +45,9 @@ _NEG_TOL = 1e-6
 _SUM_TOL = 1e-6
 
 Probs = tuple[float, float, float]
+# The filters' arithmetic is on Python floats: it runs every frame, and numpy costs more
+# than the arithmetic on three numbers.
+Vector = list[float]
 UNIFORM: Probs = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
 
 
@@ -80,14 +82,14 @@ class _HysteresisFilter:
         self.reset()
 
     def reset(self) -> None:
-        self._belief: NDArray[np.float64] = np.full(N_ACTIONS, 1.0 / N_ACTIONS)
+        self._belief: Vector = [1.0 / N_ACTIONS] * N_ACTIONS
         self._action = Action.FOLLOWING  # the escort starts with the escortee following
         self._decided = False  # the first real evidence sets the action without hysteresis
 
     @property
     def probs(self) -> Probs:
         b = self._belief
-        return float(b[0]), float(b[1]), float(b[2])
+        return b[0], b[1], b[2]
 
     @property
     def action(self) -> Action:
@@ -106,29 +108,34 @@ class _HysteresisFilter:
             self._decide()
         return self.probs
 
-    def _step(self, obs: NDArray[np.float64] | None, frames: float) -> NDArray[np.float64]:
+    def _step(self, obs: Vector | None, frames: float) -> Vector:
         raise NotImplementedError
 
-    def _clean(self, probs: Sequence[float]) -> NDArray[np.float64] | None:
-        try:
-            p = np.asarray(probs, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
+    def _clean(self, probs: Sequence[float]) -> Vector | None:
+        values: list[float]
+        if type(probs) is tuple and all(type(v) is float for v in probs):
+            values = list(probs)  # the network's output: no numpy needed
+        else:
+            try:
+                values = np.asarray(probs, dtype=float).reshape(-1).tolist()
+            except (TypeError, ValueError):
+                self.rejected_inputs += 1
+                return None
+        if len(values) != N_ACTIONS or not all(math.isfinite(v) and v >= -_NEG_TOL for v in values):
             self.rejected_inputs += 1
             return None
-        if p.shape != (N_ACTIONS,) or not np.all(np.isfinite(p)) or np.any(p < -_NEG_TOL):
-            self.rejected_inputs += 1
-            return None
-        p = np.clip(p, 0.0, None)
-        total = float(p.sum())
+        values = [max(v, 0.0) for v in values]
+        total = sum(values)
         if not total > 0.0:
             self.rejected_inputs += 1
             return None
         if abs(total - 1.0) > _SUM_TOL:
             self.renormalised_inputs += 1
-        return p / total
+        return [v / total for v in values]
 
     def _decide(self) -> None:
-        best = Action(int(np.argmax(self._belief)))
+        b = self._belief
+        best = Action(max(range(N_ACTIONS), key=b.__getitem__))  # the first of equals
         if not self._decided:
             self._action, self._decided = best, True
         elif best != self._action:
@@ -159,15 +166,16 @@ class HmmActionFilter(_HysteresisFilter):
         self._lambda = (3.0 * stay_probability - 1.0) / 2.0  # second eigenvalue of T
         super().__init__(hysteresis)
 
-    def _step(self, obs: NDArray[np.float64] | None, frames: float) -> NDArray[np.float64]:
+    def _step(self, obs: Vector | None, frames: float) -> Vector:
         third = 1.0 / N_ACTIONS
-        prior = third + self._lambda**frames * (self._belief - third)  # (3,) = Tⁿᵀ belief
+        decay = self._lambda**frames
+        prior = [third + decay * (b - third) for b in self._belief]  # Tⁿᵀ belief
         if obs is None:
             return prior
         # The very first frame counts in full whatever its dt (there is nothing to double-count).
         weight = self.evidence_exponent * (min(frames, 1.0) if self._decided else 1.0)
-        likelihood = np.maximum(obs, self.likelihood_floor) ** weight  # (3,)
-        return prior * likelihood
+        floor = self.likelihood_floor
+        return [p * max(o, floor) ** weight for p, o in zip(prior, obs, strict=True)]
 
 
 class EmaActionFilter(_HysteresisFilter):
@@ -179,20 +187,19 @@ class EmaActionFilter(_HysteresisFilter):
         self.alpha = alpha
         super().__init__(hysteresis)
 
-    def _step(self, obs: NDArray[np.float64] | None, frames: float) -> NDArray[np.float64]:
+    def _step(self, obs: Vector | None, frames: float) -> Vector:
         if obs is None:
             return self._belief
         if not self._decided:
             return obs  # start from the first real frame, not from uniform
         a = 1.0 - (1.0 - self.alpha) ** min(frames, 1.0)
-        return (1.0 - a) * self._belief + a * obs
+        return [(1.0 - a) * b + a * o for b, o in zip(self._belief, obs, strict=True)]
 
 
-def _as_distribution(v: NDArray[np.float64], fallback: NDArray[np.float64]) -> NDArray[np.float64]:
+def _as_distribution(v: Vector, fallback: Vector) -> Vector:
     """Clip to >= 0 and normalise; keep ``fallback`` if that is impossible (never NaN)."""
-    v = np.where(np.isfinite(v), v, 0.0)
-    v = np.clip(v, 0.0, None)
-    total = float(v.sum())
+    values = [max(x, 0.0) if math.isfinite(x) else 0.0 for x in v]
+    total = sum(values)
     if not (total > 0.0 and math.isfinite(total)):
-        return fallback.copy()
-    return np.asarray(v / total, dtype=float)
+        return list(fallback)
+    return [x / total for x in values]

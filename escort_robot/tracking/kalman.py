@@ -20,12 +20,28 @@ Gating uses the innovation's squared Mahalanobis distance computed *before* upda
 A track whose position 1-sigma (largest eigen-axis) exceeds ``max_position_sigma_m``
 is lost: the next measurement re-initialises it instead of being gated against a
 stale state.
+
+Cost. The filterpy filter is the estimator: every frame's predict and update run on
+it. The control loop asks for the state at *now* every tick (100 Hz) without stepping
+the filter; for that it needs only the position, the velocity and the position block
+of P at now, which the block form of F P Fᵀ + Q gives in closed form from the
+posterior's 4 + 16 numbers (P = [[A, B], [Bᵀ, C]] in 2 x 2 blocks):
+
+    p' = p + dt v,   v' = v,   A' = A + dt (B + Bᵀ) + dt² C + q dt³/3 I
+
+(:func:`predict_position`, equal to filterpy's predict to rounding; tests/tracking).
+Numpy costs about a microsecond an operation on these tiny arrays, so this runs on
+Python floats, as do the gate (a 2 x 2 inverse) and the worst-axis sigma (the larger
+eigenvalue of a symmetric 2 x 2). F(dt) and Q(dt) for the filter's own predict are
+cached per dt: frames arrive at a few distinct intervals.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -46,6 +62,27 @@ class MeasureResult:
     initialised: bool  # a new track started from this measurement
 
 
+class PositionPrediction(NamedTuple):
+    """The track at one instant: position, velocity, and the position block of P."""
+
+    x_m: float
+    y_m: float
+    vx_mps: float
+    vy_mps: float
+    var_x_m2: float  # P[0, 0]
+    cov_xy_m2: float  # P[1, 0] (= P[0, 1])
+    var_y_m2: float  # P[1, 1]
+
+    @property
+    def sigma_m(self) -> float:
+        """1-sigma along the worst position axis."""
+        return _worst_axis_sigma(self.var_x_m2, self.cov_xy_m2, self.var_y_m2)
+
+
+# A posterior as Python floats: [px, py, vx, vy] and the rows of P (4 x 4).
+Moments = tuple[list[float], list[list[float]]]
+
+
 def transition(dt_s: float) -> Array:
     """F(dt), shape (4, 4)."""
     f = np.eye(4)
@@ -56,8 +93,20 @@ def transition(dt_s: float) -> Array:
 def process_noise(dt_s: float, accel_noise_mps2: float) -> Array:
     """Q(dt) of the continuous white-acceleration model, shape (4, 4)."""
     q = accel_noise_mps2 * accel_noise_mps2
-    i2 = np.eye(2)
-    return q * np.block([[dt_s**3 / 3.0 * i2, dt_s**2 / 2.0 * i2], [dt_s**2 / 2.0 * i2, dt_s * i2]])
+    m = np.zeros((4, 4))
+    m[0, 0] = m[1, 1] = q * (dt_s**3 / 3.0)
+    m[0, 2] = m[2, 0] = m[1, 3] = m[3, 1] = q * (dt_s**2 / 2.0)
+    m[2, 2] = m[3, 3] = q * dt_s
+    return m
+
+
+@functools.lru_cache(maxsize=256)
+def _transition_and_noise(dt_s: float, accel_noise_mps2: float) -> tuple[Array, Array]:
+    """(F(dt), Q(dt)), read-only: shared by every predict with this dt (module docstring)."""
+    f, q = transition(dt_s), process_noise(dt_s, accel_noise_mps2)
+    f.setflags(write=False)
+    q.setflags(write=False)
+    return f, q
 
 
 class PositionFilter:
@@ -80,10 +129,10 @@ class PositionFilter:
         self.gate_threshold = float(chi2.ppf(gate_probability, df=2))
         self.max_position_sigma_m = max_position_sigma_m
         self.initial_speed_sigma_mps = initial_speed_sigma_mps
-        self._kf = KalmanFilter(dim_x=4, dim_z=2)
-        self._kf.H = np.hstack([np.eye(2), np.zeros((2, 2))])
+        self._kf = _new_filter()
         self._t_s = 0.0
         self._initialised = False
+        self._moments: Moments | None = None  # the filter's x and P as floats, once read
 
     @classmethod
     def from_config(cls, tracking: TrackingConfig) -> PositionFilter:
@@ -128,8 +177,16 @@ class PositionFilter:
         return self.covariance[:2, :2]
 
     @property
+    def moments(self) -> Moments:
+        """The filter's x and P as Python floats (shared: do not modify them)."""
+        if self._moments is None:  # read once after each filter step
+            self._moments = (self._kf.x.ravel().tolist(), self._kf.P.tolist())
+        return self._moments
+
+    @property
     def position_sigma_m(self) -> float:
-        return position_sigma(self.position_covariance)
+        p = self.moments[1]
+        return _worst_axis_sigma(p[0][0], p[1][0], p[1][1])
 
     @property
     def alive(self) -> bool:
@@ -139,6 +196,11 @@ class PositionFilter:
     def predicted(self, t_s: float) -> tuple[Array, Array]:
         """(x (4,), P (4, 4)) predicted to ``t_s`` without touching the filter."""
         return predict(self.state, self.covariance, t_s - self._t_s, self.accel_noise_mps2)
+
+    def predicted_position(self, t_s: float) -> PositionPrediction:
+        """What :meth:`predicted` says of position and velocity at ``t_s``, in closed
+        form on floats (module docstring): the control loop's per-tick query."""
+        return predict_position(self.moments, t_s - self._t_s, self.accel_noise_mps2)
 
     # ------------------------------------------------------------------ filter steps
 
@@ -152,6 +214,7 @@ class PositionFilter:
         self._kf.P = p
         self._t_s = float(t_s)
         self._initialised = True
+        self._moments = None
 
     def predict_to(self, t_s: float) -> None:
         """Advance the state to ``t_s``; an older time (out-of-order input) is a no-op."""
@@ -160,17 +223,29 @@ class PositionFilter:
         dt = t_s - self._t_s
         if dt <= 0.0:
             return
-        self._kf.predict(F=transition(dt), Q=process_noise(dt, self.accel_noise_mps2))
+        f, q = _transition_and_noise(dt, self.accel_noise_mps2)
+        self._kf.predict(F=f, Q=q)
         self._t_s = float(t_s)
+        self._moments = None
 
     def gate(self, z_world: Array, r: Array) -> tuple[float, bool]:
         """(d², accepted) of a measurement against the current prior; no state change."""
         if not self._initialised:
             raise RuntimeError("PositionFilter.gate before initialise")
-        h = self._kf.H
-        y = _column(z_world) - h @ self._kf.x  # (2, 1)
-        s = h @ self._kf.P @ h.T + _check_cov(r)  # (2, 2)
-        d2 = float((y.T @ np.linalg.solve(s, y)).item())
+        return self._gate(_column(z_world), _check_cov(r))
+
+    def _gate(self, z: Array, r: Array) -> tuple[float, bool]:
+        """:meth:`gate` of a checked z (2, 1) and R (2, 2), on floats: with
+        y = z - H x and S = P_pos + R, d² = yᵀ S⁻¹ y = (s11 y0² - 2 s10 y0 y1 + s00 y1²) / det S."""
+        x, p = self.moments
+        (z0,), (z1,) = z.tolist()
+        (r00, r01), (r10, r11) = r.tolist()
+        y0, y1 = z0 - x[0], z1 - x[1]
+        s00, s01, s10, s11 = p[0][0] + r00, p[0][1] + r01, p[1][0] + r10, p[1][1] + r11
+        det = s00 * s11 - s01 * s10
+        d2 = (
+            (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det if det > 0.0 else math.inf
+        )
         if not math.isfinite(d2):
             return math.inf, False
         return d2, d2 <= self.gate_threshold
@@ -179,56 +254,104 @@ class PositionFilter:
         if not self._initialised:
             raise RuntimeError("PositionFilter.update before initialise")
         self._kf.update(_column(z_world), R=_check_cov(r))
+        self._moments = None
 
     def miss(self) -> None:
         """A frame without a usable measurement: the posterior is the prior."""
         if self._initialised:
-            self._kf.update(None)
+            self._kf.update(None)  # x and P unchanged: the moments still hold
 
     def measure(self, t_s: float, z_world: Array, r: Array) -> MeasureResult:
         """Predict to ``t_s``, then (re-)initialise, or gate and update / miss."""
+        z, r = _column(z_world), _check_cov(r)  # checked once for the steps below
         if self._initialised:
             self.predict_to(t_s)
         if not self.alive:
-            self.initialise(z_world, r, max(t_s, self._t_s) if self._initialised else t_s)
+            self.initialise(z, r, max(t_s, self._t_s) if self._initialised else t_s)
             return MeasureResult(accepted=True, mahalanobis_sq=0.0, initialised=True)
-        d2, ok = self.gate(z_world, r)
+        d2, ok = self._gate(z, r)
         if ok:
-            self.update(z_world, r)
+            self._kf.update(z, R=r)
+            self._moments = None
         else:
             self.miss()
         return MeasureResult(accepted=ok, mahalanobis_sq=d2, initialised=False)
 
     def reset(self) -> None:
-        self._kf = KalmanFilter(dim_x=4, dim_z=2)
-        self._kf.H = np.hstack([np.eye(2), np.zeros((2, 2))])
+        self._kf = _new_filter()
         self._t_s = 0.0
         self._initialised = False
+        self._moments = None
+
+
+def _new_filter() -> KalmanFilter:
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.H = np.hstack([np.eye(2), np.zeros((2, 2))])
+    kf.inv = _inverse_2x2  # filterpy's documented hook for the inverse of S in update()
+    return kf
+
+
+def _inverse_2x2(s: Array) -> Array:
+    """S⁻¹ of the (2, 2) innovation covariance: [[d, -b], [-c, a]] / (ad - bc). Calling
+    np.linalg.inv on a 2 x 2 costs ~10x this; a singular S raises as np.linalg.inv does."""
+    (a, b), (c, d) = s.tolist()
+    det = a * d - b * c
+    if det == 0.0 or not math.isfinite(det):
+        return np.asarray(np.linalg.inv(s), dtype=np.float64)
+    return np.array([[d / det, -b / det], [-c / det, a / det]])
 
 
 def predict(x: Array, p: Array, dt_s: float, accel_noise_mps2: float) -> tuple[Array, Array]:
     """Pure prediction: (F x (4,), F P Fᵀ + Q (4, 4)); a negative dt counts as 0."""
     dt = max(dt_s, 0.0)
-    f = transition(dt)
-    return f @ np.asarray(x, dtype=float).reshape(4), f @ p @ f.T + process_noise(
-        dt, accel_noise_mps2
+    f, q = _transition_and_noise(dt, accel_noise_mps2)
+    return f @ np.asarray(x, dtype=float).reshape(4), f @ p @ f.T + q
+
+
+def predict_position(moments: Moments, dt_s: float, accel_noise_mps2: float) -> PositionPrediction:
+    """Position, velocity and position covariance of :func:`predict` (module docstring:
+    p' = p + dt v, A' = A + dt (B + Bᵀ) + dt² C + q dt³/3 I); a negative dt counts as 0."""
+    (px, py, vx, vy), p = moments
+    dt = max(dt_s, 0.0)
+    dt2 = dt * dt
+    qdt3 = accel_noise_mps2 * accel_noise_mps2 * (dt2 * dt / 3.0)
+    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
+    return PositionPrediction(
+        px + dt * vx,
+        py + dt * vy,
+        vx,
+        vy,
+        p0[0] + dt * (p0[2] + p2[0]) + dt2 * p2[2] + qdt3,
+        p1[0] + dt * (p1[2] + p3[0]) + dt2 * p3[2],
+        p1[1] + dt * (p1[3] + p3[1]) + dt2 * p3[3] + qdt3,
     )
 
 
 def position_sigma(p_pos: Array) -> float:
     """1-sigma along the worst axis of a (2, 2) position covariance."""
-    return math.sqrt(max(float(np.linalg.eigvalsh(p_pos)[-1]), 0.0))
+    (a, _), (b, c) = np.asarray(p_pos, dtype=float).tolist()
+    return _worst_axis_sigma(a, b, c)
+
+
+def _worst_axis_sigma(a: float, b: float, c: float) -> float:
+    """√λ_max of the symmetric [[a, b], [b, c]]: λ_max = (a + c)/2 + √(((a - c)/2)² + b²)."""
+    return math.sqrt(max(0.5 * (a + c) + math.hypot(0.5 * (a - c), b), 0.0))
+
+
+# The checks below test floats with math.isfinite: cheaper than np.isfinite on 2 to 4
+# numbers, and they run every frame.
 
 
 def _column(z: Array) -> Array:
     z = np.asarray(z, dtype=float).reshape(2, 1)
-    if not np.all(np.isfinite(z)):
-        raise ValueError(f"measurement must be finite, got {z.ravel().tolist()}")
+    a, b = z.ravel().tolist()
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"measurement must be finite, got {[a, b]}")
     return z
 
 
 def _check_cov(r: Array) -> Array:
     r = np.asarray(r, dtype=float)
-    if r.shape != (2, 2) or not np.all(np.isfinite(r)):
+    if r.shape != (2, 2) or not all(math.isfinite(v) for v in r.ravel().tolist()):
         raise ValueError(f"measurement covariance must be a finite (2, 2) array, got {r!r}")
     return r

@@ -62,7 +62,7 @@ from escort_robot.tracking.action_filter import (
     HmmActionFilter,
 )
 from escort_robot.tracking.geometry import BoxBias, GeometryError, RearCamera
-from escort_robot.tracking.kalman import PositionFilter, position_sigma, predict
+from escort_robot.tracking.kalman import PositionFilter, PositionPrediction, predict_position
 from escort_robot.types import BoxPx, Estimate, Observation, Odometry
 
 Array = NDArray[np.float64]
@@ -85,14 +85,9 @@ def make_action_filter(tracking: TrackingConfig) -> ActionFilter:
     return EmaActionFilter(tracking.action_ema_alpha, tracking.action_hysteresis)
 
 
-def _rotation(angle_rad: float) -> Array:
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return np.array([[c, -s], [s, c]])
-
-
 def _check_pose(pose: Odometry) -> None:
-    values = (pose.x_m, pose.y_m, pose.yaw_rad, pose.linear_mps)
-    if not all(math.isfinite(v) for v in values):
+    fin = math.isfinite  # every frame and tick: no generator
+    if not (fin(pose.x_m) and fin(pose.y_m) and fin(pose.yaw_rad) and fin(pose.linear_mps)):
         raise ValueError(f"odometry pose must be finite, got {pose}")
 
 
@@ -121,7 +116,10 @@ class SubjectTracker:
         self._filter.reset()
         self._actions.reset()
         self._last_accept_s: float | None = None
-        self._last_posterior: tuple[float, Array, Array] | None = None  # (t, x, P) then
+        # The last accepted posterior, (t, its moments), and where coasting from it
+        # crosses the loss threshold (found once per posterior: _position_when_lost).
+        self._last_posterior: tuple[float, tuple[list[float], list[list[float]]]] | None = None
+        self._lost_at: tuple[float, float] | None = None
         self._last_action_s: float | None = None
         self.rejected_measurements = 0  # gated out since the last accepted one
         self.unusable_boxes = 0  # boxes geometry could not turn into a position
@@ -171,7 +169,8 @@ class SubjectTracker:
         self.rejected_measurements = 0
         self._last_accept_s = obs.stamp_s
         f = self._filter
-        self._last_posterior = (f.time_s, f.state, f.covariance)
+        self._last_posterior = (f.time_s, f.moments)
+        self._lost_at = None
         if obs.subject is not None:
             self._learn_height(obs.subject.box)
         return True
@@ -255,36 +254,52 @@ class SubjectTracker:
         rng = math.hypot(ray_x, ray_y)
         sigma_r = max(self.tracking.range_noise_fraction * rng, sigma_hint_m)
         sigma_l = self.tracking.lateral_noise_m
-        rot = _rotation(pose.yaw_rad + math.atan2(ray_y, ray_x))
-        r_world = rot @ np.diag([sigma_r**2, sigma_l**2]) @ rot.T
-        z_world = np.array([pose.x_m, pose.y_m]) + _rotation(pose.yaw_rad) @ np.array([x_r, y_r])
+        # R = Rot(a) Diag(σ_r², σ_l²) Rot(a)ᵀ with a = yaw + ray angle, written out (on
+        # floats: numpy costs more than the arithmetic on a 2 x 2).
+        a = pose.yaw_rad + math.atan2(ray_y, ray_x)
+        ca, sa = math.cos(a), math.sin(a)
+        vr, vl = sigma_r * sigma_r, sigma_l * sigma_l
+        r_xy = ca * sa * (vr - vl)
+        r_world = np.array(
+            [[ca * ca * vr + sa * sa * vl, r_xy], [r_xy, sa * sa * vr + ca * ca * vl]]
+        )
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        z_world = np.array([pose.x_m + c * x_r - s * y_r, pose.y_m + s * x_r + c * y_r])
         return z_world, r_world
 
     # ------------------------------------------------------------------ per tick
 
-    def _position_when_lost(self, now_s: float) -> Array:
+    def _position_when_lost(self, now_s: float) -> tuple[float, float]:
         """Predicted position at the instant the coasting 1-sigma crossed the loss threshold.
 
         Coasting from the last accepted posterior is deterministic and its sigma grows
         monotonically, so bisection finds that instant; freezing there keeps the reported
-        gap continuous instead of extrapolating forever.
+        gap continuous instead of extrapolating forever. The instant depends on the
+        posterior alone, so it is found once per posterior (to 2⁻⁴⁰ of the first bracket).
         """
+        if self._lost_at is not None:
+            return self._lost_at
         assert self._last_posterior is not None
-        t0, x0, p0 = self._last_posterior
+        t0, moments = self._last_posterior
         q = self.tracking.accel_noise_mps2
+        lost_sigma = self.tracking.max_position_sigma_m
         lo, hi = t0, max(now_s, t0)
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            _, p = predict(x0, p0, mid - t0, q)
-            if position_sigma(p[:2, :2]) <= self.tracking.max_position_sigma_m:
+            if predict_position(moments, mid - t0, q).sigma_m <= lost_sigma:
                 lo = mid
             else:
                 hi = mid
-        x, _ = predict(x0, p0, lo - t0, q)
-        return x[:2]
+        at = predict_position(moments, lo - t0, q)
+        self._lost_at = (at.x_m, at.y_m)
+        return self._lost_at
 
     def estimate(self, now_s: float, pose: Odometry) -> Estimate:
-        """The escortee at ``now_s`` in the robot frame of ``pose`` (the pose at now_s)."""
+        """The escortee at ``now_s`` in the robot frame of ``pose`` (the pose at now_s).
+
+        Runs every control tick: on floats, from the filter's closed-form prediction
+        (kalman.py), without stepping or copying the filter.
+        """
         _check_pose(pose)
         if not math.isfinite(now_s):
             raise ValueError(f"now_s must be finite, got {now_s}")
@@ -307,25 +322,26 @@ class SubjectTracker:
                 gap_sigma_m=lost_sigma,
                 rejected_measurements=self.rejected_measurements,
             )
-        x, p = self._filter.predicted(now_s)
-        sigma = position_sigma(p[:2, :2])
+        pred = self._filter.predicted_position(now_s)
+        sigma = pred.sigma_m
         alive = sigma <= lost_sigma
-        if alive:
-            pos, vel, p_pos = x[:2], x[2:], p[:2, :2]
-        else:  # lost: where the track was when it was lost, standing still
-            pos, vel, p_pos = (
-                self._position_when_lost(now_s),
-                np.zeros(2),
-                np.eye(2) * lost_sigma**2,
-            )
-        base = np.array([pose.x_m, pose.y_m])
-        rel_world = pos - base
-        x_r, y_r = _rotation(-pose.yaw_rad) @ rel_world
+        if not alive:  # lost: where the track was when it was lost, standing still
+            px, py = self._position_when_lost(now_s)
+            pred = PositionPrediction(px, py, 0.0, 0.0, lost_sigma**2, 0.0, lost_sigma**2)
+        # The escortee relative to the base, in the world and in the robot frame
+        # (rotated by -yaw); u is the unit vector base -> escortee.
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        rel_x, rel_y = pred.x_m - pose.x_m, pred.y_m - pose.y_m
+        x_r, y_r = c * rel_x + s * rel_y, -s * rel_x + c * rel_y
         gap = math.hypot(x_r, y_r)
-        u = rel_world / gap if gap > 1e-9 else np.zeros(2)
-        base_vel = pose.linear_mps * np.array([math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)])
-        gap_rate = float(u @ (vel - base_vel))
-        gap_sigma = math.sqrt(max(float(u @ p_pos @ u), 0.0)) if gap > 1e-9 else sigma
+        ux, uy = (rel_x / gap, rel_y / gap) if gap > 1e-9 else (0.0, 0.0)
+        v = pose.linear_mps
+        gap_rate = ux * (pred.vx_mps - v * c) + uy * (pred.vy_mps - v * s)
+        if gap > 1e-9:  # uᵀ P_pos u
+            var = ux * ux * pred.var_x_m2 + 2.0 * ux * uy * pred.cov_xy_m2 + uy * uy * pred.var_y_m2
+            gap_sigma = math.sqrt(max(var, 0.0))
+        else:
+            gap_sigma = sigma
         confidence = min(max(1.0 - sigma / lost_sigma, 0.0), 1.0) if alive else 0.0
         return Estimate(
             stamp_s=now_s,
@@ -333,8 +349,8 @@ class SubjectTracker:
             gap_m=gap,
             bearing_rad=math.atan2(y_r, -x_r),
             gap_rate_mps=gap_rate,
-            x_m=float(x_r),
-            y_m=float(y_r),
+            x_m=x_r,
+            y_m=y_r,
             action_probs=probs,
             action=action,
             measurement_age_s=age,
