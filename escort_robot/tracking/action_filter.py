@@ -45,8 +45,8 @@ _NEG_TOL = 1e-6
 _SUM_TOL = 1e-6
 
 Probs = tuple[float, float, float]
-# The filters' arithmetic is on Python floats: it runs every frame, and numpy costs more
-# than the arithmetic on three numbers.
+# The filters' arithmetic is on Python floats, written out for the three actions: it runs
+# every frame, and numpy (or a loop) costs more than the arithmetic on three numbers.
 Vector = list[float]
 UNIFORM: Probs = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
 
@@ -112,34 +112,43 @@ class _HysteresisFilter:
         raise NotImplementedError
 
     def _clean(self, probs: Sequence[float]) -> Vector | None:
-        values: list[float]
+        values: Sequence[float]
         if type(probs) is tuple and all(type(v) is float for v in probs):
-            values = list(probs)  # the network's output: no numpy needed
+            values = probs  # the network's output: no numpy needed
         else:
             try:
                 values = np.asarray(probs, dtype=float).reshape(-1).tolist()
             except (TypeError, ValueError):
                 self.rejected_inputs += 1
                 return None
-        if len(values) != N_ACTIONS or not all(math.isfinite(v) and v >= -_NEG_TOL for v in values):
+        if len(values) != N_ACTIONS:
             self.rejected_inputs += 1
             return None
-        values = [max(v, 0.0) for v in values]
-        total = sum(values)
+        p0, p1, p2 = values
+        fin = math.isfinite
+        if not (fin(p0) and fin(p1) and fin(p2)) or min(p0, p1, p2) < -_NEG_TOL:
+            self.rejected_inputs += 1
+            return None
+        p0, p1, p2 = max(p0, 0.0), max(p1, 0.0), max(p2, 0.0)
+        total = p0 + p1 + p2
         if not total > 0.0:
             self.rejected_inputs += 1
             return None
         if abs(total - 1.0) > _SUM_TOL:
             self.renormalised_inputs += 1
-        return [v / total for v in values]
+        return [p0 / total, p1 / total, p2 / total]
 
     def _decide(self) -> None:
         b = self._belief
-        best = Action(max(range(N_ACTIONS), key=b.__getitem__))  # the first of equals
+        best = Action.FOLLOWING  # argmax, the first of equals
+        if b[1] > b[best]:
+            best = Action.LAGGING
+        if b[2] > b[best]:
+            best = Action.STOPPING
         if not self._decided:
             self._action, self._decided = best, True
         elif best != self._action:
-            lead = self._belief[best] - self._belief[self._action]
+            lead = b[best] - b[self._action]
             if lead >= self.hysteresis:
                 self._action = best
 
@@ -169,13 +178,20 @@ class HmmActionFilter(_HysteresisFilter):
     def _step(self, obs: Vector | None, frames: float) -> Vector:
         third = 1.0 / N_ACTIONS
         decay = self._lambda**frames
-        prior = [third + decay * (b - third) for b in self._belief]  # Tⁿᵀ belief
+        b0, b1, b2 = self._belief
+        # Tⁿᵀ belief
+        p0, p1, p2 = (
+            third + decay * (b0 - third),
+            third + decay * (b1 - third),
+            third + decay * (b2 - third),
+        )
         if obs is None:
-            return prior
+            return [p0, p1, p2]
         # The very first frame counts in full whatever its dt (there is nothing to double-count).
-        weight = self.evidence_exponent * (min(frames, 1.0) if self._decided else 1.0)
-        floor = self.likelihood_floor
-        return [p * max(o, floor) ** weight for p, o in zip(prior, obs, strict=True)]
+        w = self.evidence_exponent * (min(frames, 1.0) if self._decided else 1.0)
+        f = self.likelihood_floor
+        o0, o1, o2 = obs
+        return [p0 * max(o0, f) ** w, p1 * max(o1, f) ** w, p2 * max(o2, f) ** w]
 
 
 class EmaActionFilter(_HysteresisFilter):
@@ -193,13 +209,18 @@ class EmaActionFilter(_HysteresisFilter):
         if not self._decided:
             return obs  # start from the first real frame, not from uniform
         a = 1.0 - (1.0 - self.alpha) ** min(frames, 1.0)
-        return [(1.0 - a) * b + a * o for b, o in zip(self._belief, obs, strict=True)]
+        (b0, b1, b2), (o0, o1, o2) = self._belief, obs
+        return [(1.0 - a) * b0 + a * o0, (1.0 - a) * b1 + a * o1, (1.0 - a) * b2 + a * o2]
 
 
 def _as_distribution(v: Vector, fallback: Vector) -> Vector:
     """Clip to >= 0 and normalise; keep ``fallback`` if that is impossible (never NaN)."""
-    values = [max(x, 0.0) if math.isfinite(x) else 0.0 for x in v]
-    total = sum(values)
-    if not (total > 0.0 and math.isfinite(total)):
+    fin = math.isfinite
+    v0, v1, v2 = v
+    v0 = max(v0, 0.0) if fin(v0) else 0.0
+    v1 = max(v1, 0.0) if fin(v1) else 0.0
+    v2 = max(v2, 0.0) if fin(v2) else 0.0
+    total = v0 + v1 + v2
+    if not (total > 0.0 and fin(total)):
         return list(fallback)
-    return [x / total for x in values]
+    return [v0 / total, v1 / total, v2 / total]

@@ -352,6 +352,7 @@ def _column(z: Array) -> Array:
 
 def _check_cov(r: Array) -> Array:
     r = np.asarray(r, dtype=float)
-    if r.shape != (2, 2) or not all(math.isfinite(v) for v in r.ravel().tolist()):
+    fin = math.isfinite
+    if r.shape != (2, 2) or not all(fin(a) and fin(b) for a, b in r.tolist()):
         raise ValueError(f"measurement covariance must be a finite (2, 2) array, got {r!r}")
     return r
