@@ -235,8 +235,8 @@ class PositionFilter:
         return self._gate(_column(z_world), _check_cov(r))
 
     def _gate(self, z: Array, r: Array) -> tuple[float, bool]:
-        """:meth:`gate` of a checked z (2, 1) and R (2, 2), on floats: with
-        y = z - H x and S = P_pos + R, d² = yᵀ S⁻¹ y = (s11 y0² - 2 s10 y0 y1 + s00 y1²) / det S."""
+        """:meth:`gate` of a checked z (2, 1) and R (2, 2), on floats: with y = z - H x
+        and S = P_pos + R, d² = yᵀ S⁻¹ y = (s11 y0² - (s01 + s10) y0 y1 + s00 y1²) / det S."""
         x, p = self.moments
         (z0,), (z1,) = z.tolist()
         (r00, r01), (r10, r11) = r.tolist()

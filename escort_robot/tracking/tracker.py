@@ -62,7 +62,12 @@ from escort_robot.tracking.action_filter import (
     HmmActionFilter,
 )
 from escort_robot.tracking.geometry import BoxBias, GeometryError, RearCamera
-from escort_robot.tracking.kalman import PositionFilter, PositionPrediction, predict_position
+from escort_robot.tracking.kalman import (
+    Moments,
+    PositionFilter,
+    PositionPrediction,
+    predict_position,
+)
 from escort_robot.types import BoxPx, Estimate, Observation, Odometry
 
 Array = NDArray[np.float64]
@@ -118,7 +123,7 @@ class SubjectTracker:
         self._last_accept_s: float | None = None
         # The last accepted posterior, (t, its moments), and where coasting from it
         # crosses the loss threshold (found once per posterior: _position_when_lost).
-        self._last_posterior: tuple[float, tuple[list[float], list[list[float]]]] | None = None
+        self._last_posterior: tuple[float, Moments] | None = None
         self._lost_at: tuple[float, float] | None = None
         self._last_action_s: float | None = None
         self.rejected_measurements = 0  # gated out since the last accepted one
