@@ -35,7 +35,6 @@ from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from escort_robot.types import N_ACTIONS, Action
 
@@ -46,6 +45,9 @@ _NEG_TOL = 1e-6
 _SUM_TOL = 1e-6
 
 Probs = tuple[float, float, float]
+# The filters' arithmetic is on Python floats, written out for the three actions: it runs
+# every frame, and numpy (or a loop) costs more than the arithmetic on three numbers.
+Vector = list[float]
 UNIFORM: Probs = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
 
 
@@ -80,14 +82,14 @@ class _HysteresisFilter:
         self.reset()
 
     def reset(self) -> None:
-        self._belief: NDArray[np.float64] = np.full(N_ACTIONS, 1.0 / N_ACTIONS)
+        self._belief: Vector = [1.0 / N_ACTIONS] * N_ACTIONS
         self._action = Action.FOLLOWING  # the escort starts with the escortee following
         self._decided = False  # the first real evidence sets the action without hysteresis
 
     @property
     def probs(self) -> Probs:
         b = self._belief
-        return float(b[0]), float(b[1]), float(b[2])
+        return b[0], b[1], b[2]
 
     @property
     def action(self) -> Action:
@@ -106,33 +108,47 @@ class _HysteresisFilter:
             self._decide()
         return self.probs
 
-    def _step(self, obs: NDArray[np.float64] | None, frames: float) -> NDArray[np.float64]:
+    def _step(self, obs: Vector | None, frames: float) -> Vector:
         raise NotImplementedError
 
-    def _clean(self, probs: Sequence[float]) -> NDArray[np.float64] | None:
-        try:
-            p = np.asarray(probs, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
+    def _clean(self, probs: Sequence[float]) -> Vector | None:
+        values: Sequence[float]
+        if type(probs) is tuple and all(type(v) is float for v in probs):
+            values = probs  # the network's output: no numpy needed
+        else:
+            try:
+                values = np.asarray(probs, dtype=float).reshape(-1).tolist()
+            except (TypeError, ValueError):
+                self.rejected_inputs += 1
+                return None
+        if len(values) != N_ACTIONS:
             self.rejected_inputs += 1
             return None
-        if p.shape != (N_ACTIONS,) or not np.all(np.isfinite(p)) or np.any(p < -_NEG_TOL):
+        p0, p1, p2 = values
+        fin = math.isfinite
+        if not (fin(p0) and fin(p1) and fin(p2)) or min(p0, p1, p2) < -_NEG_TOL:
             self.rejected_inputs += 1
             return None
-        p = np.clip(p, 0.0, None)
-        total = float(p.sum())
+        p0, p1, p2 = max(p0, 0.0), max(p1, 0.0), max(p2, 0.0)
+        total = p0 + p1 + p2
         if not total > 0.0:
             self.rejected_inputs += 1
             return None
         if abs(total - 1.0) > _SUM_TOL:
             self.renormalised_inputs += 1
-        return p / total
+        return [p0 / total, p1 / total, p2 / total]
 
     def _decide(self) -> None:
-        best = Action(int(np.argmax(self._belief)))
+        b = self._belief
+        best = Action.FOLLOWING  # argmax, the first of equals
+        if b[1] > b[best]:
+            best = Action.LAGGING
+        if b[2] > b[best]:
+            best = Action.STOPPING
         if not self._decided:
             self._action, self._decided = best, True
         elif best != self._action:
-            lead = self._belief[best] - self._belief[self._action]
+            lead = b[best] - b[self._action]
             if lead >= self.hysteresis:
                 self._action = best
 
@@ -159,15 +175,23 @@ class HmmActionFilter(_HysteresisFilter):
         self._lambda = (3.0 * stay_probability - 1.0) / 2.0  # second eigenvalue of T
         super().__init__(hysteresis)
 
-    def _step(self, obs: NDArray[np.float64] | None, frames: float) -> NDArray[np.float64]:
+    def _step(self, obs: Vector | None, frames: float) -> Vector:
         third = 1.0 / N_ACTIONS
-        prior = third + self._lambda**frames * (self._belief - third)  # (3,) = Tⁿᵀ belief
+        decay = self._lambda**frames
+        b0, b1, b2 = self._belief
+        # Tⁿᵀ belief
+        p0, p1, p2 = (
+            third + decay * (b0 - third),
+            third + decay * (b1 - third),
+            third + decay * (b2 - third),
+        )
         if obs is None:
-            return prior
+            return [p0, p1, p2]
         # The very first frame counts in full whatever its dt (there is nothing to double-count).
-        weight = self.evidence_exponent * (min(frames, 1.0) if self._decided else 1.0)
-        likelihood = np.maximum(obs, self.likelihood_floor) ** weight  # (3,)
-        return prior * likelihood
+        w = self.evidence_exponent * (min(frames, 1.0) if self._decided else 1.0)
+        f = self.likelihood_floor
+        o0, o1, o2 = obs
+        return [p0 * max(o0, f) ** w, p1 * max(o1, f) ** w, p2 * max(o2, f) ** w]
 
 
 class EmaActionFilter(_HysteresisFilter):
@@ -179,20 +203,24 @@ class EmaActionFilter(_HysteresisFilter):
         self.alpha = alpha
         super().__init__(hysteresis)
 
-    def _step(self, obs: NDArray[np.float64] | None, frames: float) -> NDArray[np.float64]:
+    def _step(self, obs: Vector | None, frames: float) -> Vector:
         if obs is None:
             return self._belief
         if not self._decided:
             return obs  # start from the first real frame, not from uniform
         a = 1.0 - (1.0 - self.alpha) ** min(frames, 1.0)
-        return (1.0 - a) * self._belief + a * obs
+        (b0, b1, b2), (o0, o1, o2) = self._belief, obs
+        return [(1.0 - a) * b0 + a * o0, (1.0 - a) * b1 + a * o1, (1.0 - a) * b2 + a * o2]
 
 
-def _as_distribution(v: NDArray[np.float64], fallback: NDArray[np.float64]) -> NDArray[np.float64]:
+def _as_distribution(v: Vector, fallback: Vector) -> Vector:
     """Clip to >= 0 and normalise; keep ``fallback`` if that is impossible (never NaN)."""
-    v = np.where(np.isfinite(v), v, 0.0)
-    v = np.clip(v, 0.0, None)
-    total = float(v.sum())
-    if not (total > 0.0 and math.isfinite(total)):
-        return fallback.copy()
-    return np.asarray(v / total, dtype=float)
+    fin = math.isfinite
+    v0, v1, v2 = v
+    v0 = max(v0, 0.0) if fin(v0) else 0.0
+    v1 = max(v1, 0.0) if fin(v1) else 0.0
+    v2 = max(v2, 0.0) if fin(v2) else 0.0
+    total = v0 + v1 + v2
+    if not (total > 0.0 and fin(total)):
+        return list(fallback)
+    return [v0 / total, v1 / total, v2 / total]
