@@ -121,8 +121,8 @@ def run(args: argparse.Namespace) -> int:
     )
     from escort_robot.hardware.errors import DeviceConfigError
     from escort_robot.recording import Recorder, RecordingError
-    from escort_robot.runtime.control_stack import ControlStack
     from escort_robot.runtime.realtime import Runtime, RuntimeOptions, StartError, stop_on_signals
+    from escort_robot.runtime.stack_factory import build_control_stack
 
     if args.record_ros2 and args.record is None:
         raise UsageError("--record-ros2 needs --record FILE")
@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--max-frames must be at least 1")
     if not 0 <= args.rt_priority <= 99:
         raise UsageError("--rt-priority must be in 0..99")
-    heading = _heading(args.route)
+    route = _route(args.route)
     try:
         cfg = load_config(venue=args.venue, robot=args.robot)
     except ConfigError as exc:
@@ -176,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--record {args.record}: cannot write: {recorder.error}")
 
     prompter = open_prompter(args.prompter)
-    stack = ControlStack(cfg, driver, clock, heading, prompter)
+    stack = build_control_stack(cfg, driver, clock, route=route, prompter=prompter)
     graph = None
     if args.ros2 is not None:
         graph = _ros2_graph(args.ros2, cfg, camera, driver, clock)
@@ -320,18 +320,22 @@ def _perception(args: argparse.Namespace, cfg: Config) -> FramePerception | None
     return loaded
 
 
-def _heading(route: str | None) -> Any:
-    from escort_robot.motion import ExternalHeading, PurePursuit
+def _route(route: str | None) -> list[tuple[float, float]] | None:
+    """``--route 'X,Y X,Y ...'`` as waypoints (None: no steering until a navigation stack
+    supplies it)."""
+    from escort_robot.motion import PurePursuit
 
     if route is None:
-        return ExternalHeading()  # no steering until a navigation stack supplies it
+        return None
     try:
         points = [tuple(float(v) for v in item.split(",")) for item in route.split()]
         if any(len(p) != 2 for p in points):
             raise ValueError("each waypoint is X,Y")
-        return PurePursuit([(p[0], p[1]) for p in points])
+        waypoints = [(p[0], p[1]) for p in points]
+        PurePursuit(waypoints)  # the follower's own checks (enough points, finite), now
     except ValueError as exc:
         raise UsageError(f"--route {route!r}: {exc}; expected 'X,Y X,Y ...' in metres") from None
+    return waypoints
 
 
 def _with_robot_format(text: str, mount: CameraMount) -> Spec:

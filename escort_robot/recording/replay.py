@@ -35,13 +35,12 @@ from escort_robot.hardware import (
     DriverError,
     HardwareError,
     MotorDriver,
-    RecordingPrompter,
 )
 from escort_robot.hardware import errors as hw_errors
 from escort_robot.recording.reader import Recording, RecordingReadError, read_recording
 from escort_robot.recording.schema import TickInfo, to_json
 from escort_robot.records import TickRecord
-from escort_robot.runtime.control_stack import ControlStack
+from escort_robot.runtime.stack_factory import build_control_stack
 from escort_robot.types import (
     MOVING_MODES,
     Decision,
@@ -318,7 +317,7 @@ def _replay(recording: Recording | str | Path, cfg: Config | None, atol_mps: flo
     clock = FakeClock(ticks[0].stamp_s)
     driver = ReplayDriver(clock)
     heading = ReplayHeading()
-    stack = ControlStack(cfg, driver, clock, heading, RecordingPrompter())
+    stack = build_control_stack(cfg, driver, clock, heading=heading)
     at_goal_fallback = _inferred_at_goal(ticks)
     reported = sorted(rec.reported_faults, key=lambda f: f.stamp_s)
     next_reported = 0

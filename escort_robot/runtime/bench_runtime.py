@@ -27,10 +27,9 @@ import numpy as np
 from escort_robot.clock import MonotonicClock
 from escort_robot.config import CameraMount
 from escort_robot.config_load import load_config
-from escort_robot.hardware import LogPrompter, MockBase, MockBaseConfig, open_camera
-from escort_robot.motion import ExternalHeading
-from escort_robot.runtime.control_stack import ControlStack
+from escort_robot.hardware import LogPrompter, open_camera
 from escort_robot.runtime.realtime import Runtime, RuntimeOptions
+from escort_robot.runtime.stack_factory import build_control_stack, mock_base
 from escort_robot.tracking.geometry import RearCamera
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
@@ -187,8 +186,7 @@ def bench_runtime(
     probe = camera.read()  # the intrinsics must be for the frames' size
     overrides = {"robot": {"camera": {"width_px": probe.width_px, "height_px": probe.height_px}}}
     cfg = load_config(venue, robot, overrides=overrides)
-    base = MockBase(MockBaseConfig.from_robot(cfg.robot), clock)
-    stack = ControlStack(cfg, base, clock, ExternalHeading(), LogPrompter())
+    stack = build_control_stack(cfg, mock_base(cfg, clock), clock, prompter=LogPrompter())
     perception: Any
     if model is None:
         perception = StandInPerception(

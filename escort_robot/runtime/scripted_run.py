@@ -17,10 +17,10 @@ from escort_robot.clock import Clock, FakeClock
 from escort_robot.config import Config
 from escort_robot.config_load import load_config
 from escort_robot.hardware import MockBase, MockBaseConfig, RecordingPrompter
-from escort_robot.motion import PurePursuit
 from escort_robot.records import TickRecord
 from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
+from escort_robot.runtime.stack_factory import build_control_stack
 from escort_robot.sim.scripted import Phase, ScriptedSubject, ScriptNoise
 from escort_robot.types import Mode, OperatorCommand
 
@@ -95,7 +95,7 @@ def run_scripted(
         range_offset_m=cfg.tracking.range_offset_m,
     )
     prompter = RecordingPrompter()
-    stack = ControlStack(cfg, base, clock, PurePursuit(list(route)), prompter)
+    stack = build_control_stack(cfg, base, clock, route=route, prompter=prompter)
     loop = ControlLoop(stack, clock, cfg.control.rate_hz, measure=measure)
     run = ScriptedRun(cfg, stack, base, subject, prompter, loop)
     frame_period_s = 1.0 / cfg.robot.camera.fps

@@ -26,12 +26,11 @@ import numpy as np
 from escort_robot.clock import FakeClock
 from escort_robot.config import Config
 from escort_robot.config_load import load_config
-from escort_robot.hardware import MockBase, MockBaseConfig, RecordingPrompter
-from escort_robot.motion import PurePursuit
+from escort_robot.hardware import RecordingPrompter
 from escort_robot.recording.writer import Recorder
 from escort_robot.records import TickRecord
-from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
+from escort_robot.runtime.stack_factory import build_control_stack, mock_base
 from escort_robot.sim.camera import PinholeCamera
 from escort_robot.sim.crowd import CrowdSpec
 from escort_robot.sim.escortee_behaviour import BehaviourParams, Episode
@@ -281,13 +280,11 @@ def run_scenario(
     latency_s = scenario.perception.latency_s
 
     clock = FakeClock()
-    base = MockBase(MockBaseConfig.from_robot(cfg.robot), clock)
-    base.connect()
+    base = mock_base(cfg, clock, connect=True)
     start_pose = world.robot_start_pose
-    route = route_in_odom(world.route.dense_xy, start_pose)
-    heading = PurePursuit(route, arrival_radius_m=cfg.escort.arrival_radius_m)
     prompter = RecordingPrompter()
-    stack = ControlStack(cfg, base, clock, heading, prompter)
+    route = route_in_odom(world.route.dense_xy, start_pose)
+    stack = build_control_stack(cfg, base, clock, route=route, prompter=prompter)
     run = SimRun(scenario, cfg, escortee_identity=scenario.escortee.identity)
     rng = np.random.default_rng(scenario.seed)
     frame_period_s = 1.0 / cfg.robot.camera.fps

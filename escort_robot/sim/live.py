@@ -16,11 +16,10 @@ import numpy as np
 
 from escort_robot.clock import MonotonicClock
 from escort_robot.config_load import load_config
-from escort_robot.hardware import MockBase, MockBaseConfig, Prompter, RecordingPrompter
-from escort_robot.motion import PurePursuit
+from escort_robot.hardware import Prompter
 from escort_robot.operator import LatestFrame, OperatorServer
-from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
+from escort_robot.runtime.stack_factory import build_control_stack, mock_base
 from escort_robot.sim.closed_loop import build_world, compose_pose, mount_camera, route_in_odom
 from escort_robot.sim.oracle import Oracle
 from escort_robot.sim.render import Renderer
@@ -47,15 +46,14 @@ class LiveSim:
         self.box_scale = render_wh[0] / camera.width_px  # oracle boxes are in camera pixels
         self.renderer = Renderer(camera.scaled(*render_wh), self.world.venue)
         self.oracle = Oracle(scenario.perception, scale=1.0 / self.box_scale, seed=scenario.seed)
-        self.base = MockBase(MockBaseConfig.from_robot(self.cfg.robot), self.clock)
-        self.base.connect()
+        self.base = mock_base(self.cfg, self.clock, connect=True)
         self.start_pose = self.world.robot_start_pose
-        heading = PurePursuit(
-            route_in_odom(self.world.route.dense_xy, self.start_pose),
-            arrival_radius_m=self.cfg.escort.arrival_radius_m,
-        )
-        self.stack = ControlStack(
-            self.cfg, self.base, self.clock, heading, prompter or RecordingPrompter()
+        self.stack = build_control_stack(
+            self.cfg,
+            self.base,
+            self.clock,
+            route=route_in_odom(self.world.route.dense_xy, self.start_pose),
+            prompter=prompter,
         )
         self.loop = ControlLoop(self.stack, self.clock, self.cfg.control.rate_hz)
         self.frames = LatestFrame(width_px=render_wh[0])
