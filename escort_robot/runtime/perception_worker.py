@@ -11,6 +11,12 @@ hands it on, newest-wins again, to the perception thread, which finishes the fra
 order: on two cores the network of frame k+1 runs while frame k is finished. On an
 AVX2 EPYC (int8 ONNX, 1 thread each) the shipped depth-4 model's network pass is ~20 ms
 and the rest of a frame ~8 ms (depth 6: ~31 ms of ~42 ms, and frames queued behind it).
+
+The simulator steps the same worker on its fake clock instead of running its thread:
+:meth:`PerceptionWorker.prepare` (enrol, the tracker's predicted box, the base's speed
+at capture: it reads the control stack, so it runs between ticks) then
+:meth:`PerceptionWorker.complete` (perception and the hand-off to ``outbox``; it reads
+no control state, so it may run on another thread while the world moves on).
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 from escort_robot.hardware import Frame
@@ -28,6 +34,20 @@ from escort_robot.runtime.perception_port import FramePerception, StagedPercepti
 from escort_robot.types import BoxPx, Observation, OperatorCommand
 
 log = logging.getLogger("escort_robot.runtime")
+
+
+@dataclass(frozen=True)
+class PerceptionJob:
+    """A frame and what perception is told about it, taken when it was prepared."""
+
+    frame: Frame
+    predicted_box: BoxPx | None  # where the tracker expected the escortee (camera pixels)
+    ego_speed_mps: float  # the base's forward speed at capture (odometry)
+    net: Any = None  # the network pass, with two stages
+
+
+def _nothing(reason: str) -> None:
+    """No stop to request: whoever steps the worker decides when it ends."""
 
 
 class PerceptionWorker:
@@ -40,12 +60,15 @@ class PerceptionWorker:
         frames: Latest[Frame],
         *,
         start: Literal["auto", "operator", "never"],
-        max_frames: int | None,
-        halt: threading.Event,
-        stop: threading.Event,
-        request_stop: Callable[[str], None],
+        max_frames: int | None = None,
+        halt: threading.Event | None = None,
+        stop: threading.Event | None = None,
+        request_stop: Callable[[str], None] = _nothing,
         stages: int = 1,
+        outbox: Callable[[Observation], None] | None = None,
     ) -> None:
+        """``outbox``: where each Observation goes (default: the stack's mailbox; the
+        simulator holds them back for the scenario's latency)."""
         self._staged: StagedPerception | None = None  # set: two stages
         if stages == 2:
             if not isinstance(perception, StagedPerception):
@@ -63,13 +86,15 @@ class PerceptionWorker:
         self.clock = stack.clock
         self.start = start
         self.max_frames = max_frames
-        self._halt = halt  # set: the thread must end
-        self._stop = stop  # set: a stop was requested, no more perception
+        self._halt = halt or threading.Event()  # set: the thread must end
+        self._stop = stop or threading.Event()  # set: a stop was requested, no more perception
+        self._outbox = outbox or stack.submit
         self._request_stop = request_stop
         self._lock = threading.RLock()
         self._perceived = 0
         self._stamps_s: tuple[float, float] | None = None  # first and last frame perceived
         self._enrolled = False
+        self._enrolments = 0  # references captured
         self._arm_requested = False  # arm() called; the perception thread takes it
         self._armed_until_s: float | None = None  # enrolling until enrolled or this time
 
@@ -85,6 +110,12 @@ class PerceptionWorker:
         with self._lock:
             first_last = self._stamps_s
             return self._perceived, None if first_last is None else first_last[1] - first_last[0]
+
+    @property
+    def enrolments(self) -> int:
+        """References captured so far (one per escort started)."""
+        with self._lock:
+            return self._enrolments
 
     def arm(self) -> None:
         """Enrol the escortee from the next frames (a new escort)."""
@@ -141,11 +172,22 @@ class PerceptionWorker:
             self._network_done.set()
 
     def _perceive(self, frame: Frame, net: Any = None) -> None:
+        self.complete(self.prepare(frame, net))
+
+    def prepare(self, frame: Frame, net: Any = None) -> PerceptionJob:
+        """Enrol when the start policy asks, then take what perception is told about the
+        frame from the control stack (its predicted box, the base's speed at capture)."""
         self._enrol(frame)
         predicted, ego = self._predicted_box(), self.stack.speed_at(frame.stamp_s)
+        return PerceptionJob(frame, predicted, ego, net)
+
+    def complete(self, job: PerceptionJob) -> Observation:
+        """Perception on the prepared frame, stamped with its latency and handed to the
+        outbox; returns the Observation handed on."""
+        frame, predicted, ego = job.frame, job.predicted_box, job.ego_speed_mps
         if self._staged is not None:
             obs = self._staged.finish(
-                net, frame.stamp_s, frame.index, predicted_box=predicted, ego_speed_mps=ego
+                job.net, frame.stamp_s, frame.index, predicted_box=predicted, ego_speed_mps=ego
             )
         else:
             obs = self.perception.process(
@@ -153,7 +195,8 @@ class PerceptionWorker:
             )
         if not isinstance(obs, Observation):
             raise TypeError(f"process() returned {type(obs).__name__}, not an Observation")
-        self.stack.submit(replace(obs, latency_s=self.clock.now_s() - frame.stamp_s))
+        obs = replace(obs, latency_s=self.clock.now_s() - frame.stamp_s)
+        self._outbox(obs)
         with self._lock:
             self._perceived += 1
             first = frame.stamp_s if self._stamps_s is None else self._stamps_s[0]
@@ -161,6 +204,7 @@ class PerceptionWorker:
             done = self.max_frames is not None and self._perceived >= self.max_frames
         if done:
             self._request_stop(f"{self.max_frames} frames processed")
+        return obs
 
     def _enrol(self, frame: Frame) -> None:
         """Capture the escortee's reference when the start policy asks for it."""
@@ -179,6 +223,7 @@ class PerceptionWorker:
             return
         with self._lock:
             self._enrolled, self._armed_until_s = True, None
+            self._enrolments += 1
         self.stack.set_reference_captured(True)
         if auto:
             self.stack.operator(OperatorCommand.START)

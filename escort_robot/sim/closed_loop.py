@@ -1,12 +1,16 @@
 """The closed-loop simulator: the whole controller drives the mocked base through the
 rendered world, and the base's motion moves the camera for the next frame.
 
-Frames are rendered at the camera rate; perception (the oracle, or the network) turns
-each into an Observation that reaches the controller after its latency; the control
-loop runs at its own fixed rate on a fake clock, so a run is deterministic and much
-faster than real time. An oracle scenario with ``perception.labels_from: geometry``
-takes its labels from the world's geometry (sim.geometric_labels) and renders pixels
-only for what needs them (a video, a recording).
+The simulated camera (sim.sim_camera) takes a frame at the camera rate, with its labels
+beside it; the robot's own perception worker (runtime.perception_worker), stepped on
+the fake clock, enrols and turns each frame into an Observation with the robot's
+perception interface (the oracle reads the labels, the network the pixels), exactly as
+``run`` does; what it hands on reaches the controller after the scenario's latency.
+The control loop runs at its own fixed rate on the same clock, so a run is
+deterministic and much faster than real time. An oracle scenario with
+``perception.labels_from: geometry`` takes its labels from the world's geometry
+(sim.geometric_labels) and renders pixels only for what needs them (a video, a
+recording).
 
 An escortee with a ``behaviour`` (sim.escortee_behaviour) hears the robot's prompts.
 """
@@ -19,17 +23,18 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from typing import Protocol
 
 import numpy as np
 
 from escort_robot.clock import FakeClock
 from escort_robot.config import Config
 from escort_robot.config_load import load_config
-from escort_robot.hardware import RecordingPrompter
+from escort_robot.hardware import Frame, RecordingPrompter
 from escort_robot.recording.writer import Recorder
 from escort_robot.records import TickRecord
 from escort_robot.runtime.loop import ControlLoop
+from escort_robot.runtime.mailbox import Latest
+from escort_robot.runtime.perception_worker import PerceptionJob, PerceptionWorker
 from escort_robot.runtime.stack_factory import build_control_stack, mock_base
 from escort_robot.sim.camera import PinholeCamera
 from escort_robot.sim.crowd import CrowdSpec
@@ -37,60 +42,19 @@ from escort_robot.sim.escortee_behaviour import BehaviourParams, Episode
 from escort_robot.sim.geometric_labels import GeometricLabeller
 from escort_robot.sim.identity import IDENTITY_SPLITS
 from escort_robot.sim.labels import FrameLabels
-from escort_robot.sim.oracle import Oracle
+from escort_robot.sim.oracle import Oracle, OracleFramePerception
 from escort_robot.sim.render import Renderer
 from escort_robot.sim.route import Route
 from escort_robot.sim.scenario import Scenario, reseeded
+from escort_robot.sim.sim_camera import LabelledPerception, SimCamera, compose_pose
 from escort_robot.sim.venue import Venue
 from escort_robot.sim.world import EscortScript, Segment, World
-from escort_robot.types import BoxPx, Mode, Observation, Odometry, OperatorCommand
+from escort_robot.types import Mode, Observation, OperatorCommand
 
 FINAL_MODES = frozenset({Mode.ARRIVED, Mode.TERMINATED, Mode.FAULT})
 SETTLE_S = 0.5  # after the outcome, tick until stopped and this long more (the brake shows)
 SETTLE_MAX_S = 10.0
 ORACLE_RENDER_WH = (320, 180)
-NO_PIXELS = np.zeros((0, 0, 3), np.uint8)  # what the oracle is handed when none are rendered
-
-
-class FramePerception(Protocol):
-    """Turns one rendered frame into an observation (oracle or network)."""
-
-    def observe_frame(
-        self,
-        image_bgr: np.ndarray,
-        labels: FrameLabels,
-        stamp_s: float,
-        frame_index: int,
-        ego_speed_mps: float = 0.0,
-        predicted_box: BoxPx | None = None,
-    ) -> Observation:
-        """``ego_speed_mps``: the base's forward speed at capture, from its odometry;
-        ``predicted_box``: where the tracker expects the escortee (camera pixels)."""
-        ...
-
-    def enrol(self, image_bgr: np.ndarray, labels: FrameLabels) -> bool:
-        """Capture the escortee's reference; True when captured."""
-        ...
-
-
-class OracleFramePerception:
-    def __init__(self, oracle: Oracle) -> None:
-        self.oracle = oracle
-
-    def observe_frame(
-        self,
-        image_bgr: np.ndarray,
-        labels: FrameLabels,
-        stamp_s: float,
-        frame_index: int,
-        ego_speed_mps: float = 0.0,
-        predicted_box: BoxPx | None = None,
-    ) -> Observation:
-        return self.oracle.observe(labels, stamp_s, frame_index)
-
-    def enrol(self, image_bgr: np.ndarray, labels: FrameLabels) -> bool:
-        e = labels.escortee
-        return e is not None and e.box is not None
 
 
 @dataclass(frozen=True)
@@ -103,19 +67,11 @@ class FrameRecord:
 
 
 @dataclass
-class _CameraState:
-    next_frame_s: float = 0.0
-    frame: int = 0
-    enrolled: bool = False
-
-
-@dataclass
 class _Perceiving:
     """A frame handed to the perception worker, and what its record needs."""
 
     future: Future[Observation]
-    capture_s: float
-    image: np.ndarray
+    frame: Frame
     labels: FrameLabels
     last_tick: TickRecord | None
 
@@ -140,10 +96,12 @@ class _InlineExecutor:
     """Runs each submitted call at once (perception from geometry is cheaper than a
     thread hand-off); the same interface as the worker, and the same results."""
 
-    def submit(self, fn: Callable[..., Observation], *args: object) -> Future[Observation]:
+    def submit(
+        self, fn: Callable[[PerceptionJob], Observation], job: PerceptionJob
+    ) -> Future[Observation]:
         future: Future[Observation] = Future()
         try:
-            future.set_result(fn(*args))
+            future.set_result(fn(job))
         except Exception as exc:  # re-raised by result(), as from the worker
             future.set_exception(exc)
         return future
@@ -162,13 +120,6 @@ def mount_camera(cfg: Config) -> PinholeCamera:
         pitch_deg=m.pitch_deg,
         offset_x_m=m.offset_x_m,
     )
-
-
-def compose_pose(start: tuple[float, float, float], odom: Odometry) -> tuple[float, float, float]:
-    """World pose of the base: the start pose followed by the odometry pose."""
-    x0, y0, yaw0 = start
-    c, s = math.cos(yaw0), math.sin(yaw0)
-    return (x0 + c * odom.x_m - s * odom.y_m, y0 + s * odom.x_m + c * odom.y_m, yaw0 + odom.yaw_rad)
 
 
 def route_in_odom(
@@ -249,7 +200,7 @@ def build_world(scenario: Scenario) -> World:
 def run_scenario(
     scenario: Scenario,
     venue: str | None = None,
-    perception: FramePerception | None = None,
+    perception: LabelledPerception | None = None,
     render_wh: tuple[int, int] = ORACLE_RENDER_WH,
     on_frame: Callable[[np.ndarray, FrameRecord, TickRecord | None], None] | None = None,
     seed: int | None = None,
@@ -257,7 +208,9 @@ def run_scenario(
     listeners: Sequence[Callable[[TickRecord], None]] = (),
 ) -> SimRun:
     """Run one scenario to its outcome (or its duration) and return everything recorded.
-    ``seed``: run it :func:`reseeded` (the crowd too, as `sim --seed` and `--seeds`)."""
+    ``perception``: the robot's perception interface on the simulated camera (default:
+    the oracle). ``seed``: run it :func:`reseeded` (the crowd too, as `sim --seed` and
+    `--seeds`)."""
     if seed is not None:
         scenario = reseeded(scenario, seed)
     cfg = load_config(venue or scenario.venue, scenario.robot)
@@ -286,10 +239,27 @@ def run_scenario(
     route = route_in_odom(world.route.dense_xy, start_pose)
     stack = build_control_stack(cfg, base, clock, route=route, prompter=prompter)
     run = SimRun(scenario, cfg, escortee_identity=scenario.escortee.identity)
-    rng = np.random.default_rng(scenario.seed)
+    camera_rng = np.random.default_rng(scenario.seed)
+    sim_camera = SimCamera(world, base, start_pose, renderer, geometric, camera_rng)
+    perception.use_labels(sim_camera.labels)
     frame_period_s = 1.0 / cfg.robot.camera.fps
-    in_flight: deque[Observation] = deque()  # captured, not yet delivered (latency)
-    camera_state = _CameraState()
+    next_frame_s = [0.0]
+    in_flight: deque[Observation] = deque()  # perceived, not yet delivered (latency)
+
+    def published(obs: Observation) -> Observation:
+        return replace(obs, latency_s=latency_s)  # the simulated capture -> observation
+
+    # The robot's perception worker, stepped here: armed at START as the operator does
+    # (the reference is captured on the first frame that shows the escortee), its
+    # Observations held back for the scenario's latency before the controller sees them.
+    perceiver = PerceptionWorker(
+        stack,
+        perception,
+        Latest(),
+        start="operator",
+        outbox=lambda obs: in_flight.append(published(obs)),
+    )
+    perceiver.arm()
     if recorder is not None:
         recorder.record_config(cfg, clock.now_s())
         recorder.attach(stack)
@@ -297,8 +267,9 @@ def run_scenario(
     # Perception of frame k runs on a worker thread while the world moves on and frame
     # k+1 renders: its observation is not due before capture + latency, and when that is
     # at least a frame period nothing rendered before then depends on it. Each frame is
-    # perceived with the inputs taken at its capture, in order, so the run is the same
-    # as one done strictly in turn (which is what a shorter latency gets).
+    # prepared (enrolment, the predicted box, the base's speed) at its capture, between
+    # ticks, and perceived in order, so the run is the same as one done strictly in turn
+    # (which is what a shorter latency gets).
     overlap = latency_s >= frame_period_s - 1e-9
     worker: ThreadPoolExecutor | _InlineExecutor = ThreadPoolExecutor(
         max_workers=1, thread_name_prefix="sim-perception"
@@ -309,50 +280,28 @@ def run_scenario(
 
     def resolve() -> None:
         p = pending.popleft()
-        obs = p.future.result()  # re-raises what perception raised
-        in_flight.append(obs)
+        obs = published(p.future.result())  # re-raises what perception raised
         # Kept for the whole run: without the pixel owners (they scored the frame).
-        record = FrameRecord(p.capture_s, replace(p.labels, owners=None), obs)
+        record = FrameRecord(p.frame.stamp_s, replace(p.labels, owners=None), obs)
         run.frames.append(record)
         if on_frame is not None:
-            on_frame(p.image, record, p.last_tick)
+            on_frame(p.frame.image, record, p.last_tick)
 
     def before_tick(t_s: float) -> None:
-        # The camera at its own rate: render, perceive, and hand on after the latency.
-        cs = camera_state
-        while t_s >= cs.next_frame_s - 1e-9:
-            capture_s = cs.next_frame_s
-            odom = base.true_odometry()
-            pose = compose_pose(start_pose, odom)
-            dt = capture_s - world.t_s
-            if dt > 1e-9:
-                world.step(dt, pose, odom.linear_mps)
-            if geometric is None:
-                assert renderer is not None
-                image, labels = renderer.render(world, pose, odom.linear_mps, rng)
-            else:
-                labels = geometric.labels(world, pose)
-                image = NO_PIXELS
-                if renderer is not None:  # a video or a recording: the same course, with pixels
-                    image, _ = renderer.render(world, pose, odom.linear_mps, rng)
+        # The camera at its own rate: capture, perceive, and hand on after the latency.
+        while t_s >= next_frame_s[0] - 1e-9:
+            frame, labels = sim_camera.capture(next_frame_s[0])
             while pending:
                 resolve()
-            cs.frame += 1
-            if not cs.enrolled:
-                cs.enrolled = perception.enrol(image, labels)
-                stack.set_reference_captured(cs.enrolled)
-            speed = stack.speed_at(capture_s)  # what the robot's own odometry says
-            predicted = stack.predicted_subject_box()  # as the runtime's perception thread
-            future = worker.submit(
-                perception.observe_frame, image, labels, capture_s, cs.frame, speed, predicted
-            )
-            pending.append(_Perceiving(future, capture_s, image, labels, stack.last_record))
+            job = perceiver.prepare(frame)
+            future = worker.submit(perceiver.complete, job)
+            pending.append(_Perceiving(future, frame, labels, stack.last_record))
             if recorder is not None:
-                recorder.record_frame(image, capture_s)
+                recorder.record_frame(frame.image, frame.stamp_s)
             if not overlap:
                 resolve()
-            cs.next_frame_s = capture_s + frame_period_s
-        while pending and pending[0].capture_s + latency_s <= t_s + 1e-9:
+            next_frame_s[0] = frame.stamp_s + frame_period_s
+        while pending and pending[0].frame.stamp_s + latency_s <= t_s + 1e-9:
             resolve()
         while in_flight and in_flight[0].stamp_s + latency_s <= t_s + 1e-9:
             stack.submit(in_flight.popleft())
@@ -388,9 +337,9 @@ def run_scenario(
         loop.run(duration_s=scenario.duration_s, until=done)
         while pending:
             resolve()  # the last frame, captured but not yet due
+        stack.shutdown()
     finally:
         worker.shutdown(wait=True, cancel_futures=True)
-    stack.shutdown()
     run.prompts = list(prompter.records)
     t = 0.0
     for seg in scenario.escortee.script:

@@ -1,29 +1,51 @@
 """The simulator in real time, with the operator view: staff press Start on the page.
 
-The control loop runs on the monotonic clock in one thread, a camera thread renders
-the venue at ``camera_fps`` through the oracle perception, and the operator server a
-third; START (from the page) arms the reference capture on the next frame in which
-the escortee is visible. Used by ``escort-robot sim --live`` and the browser test.
+The robot's own runtime (runtime.realtime) runs it: its control, camera and perception
+threads on the monotonic clock, the camera being the simulated one (sim.sim_camera) at
+``camera_fps``, perception the oracle reading that camera's labels. START (from the
+page) arms the runtime's reference capture on the next frame in which the escortee is
+visible, as on the robot. Used by ``escort-robot sim --live`` and the browser test.
 """
 
 from __future__ import annotations
 
-import threading
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from escort_robot.clock import MonotonicClock
 from escort_robot.config_load import load_config
-from escort_robot.hardware import Prompter
+from escort_robot.hardware import CameraError, Prompter
 from escort_robot.operator import LatestFrame, OperatorServer
-from escort_robot.runtime.loop import ControlLoop
+from escort_robot.runtime.realtime import Runtime, RuntimeOptions
 from escort_robot.runtime.stack_factory import build_control_stack, mock_base
-from escort_robot.sim.closed_loop import build_world, compose_pose, mount_camera, route_in_odom
-from escort_robot.sim.oracle import Oracle
+from escort_robot.sim.closed_loop import build_world, mount_camera, route_in_odom
+from escort_robot.sim.oracle import Oracle, OracleFramePerception
 from escort_robot.sim.render import Renderer
 from escort_robot.sim.scenario import Scenario
+from escort_robot.sim.sim_camera import LiveSimCamera, SimCamera
+from escort_robot.types import Fault, Observation
+
+# A render late on a busy machine is the simulator's, not a frozen camera: the watchdog
+# waits this long (or three sim frames) before it faults the controller.
+CAMERA_STALL_S = 2.0
+
+
+class _SurfacedCamera(LiveSimCamera):
+    """A failed render is kept for the caller and read as one bad frame."""
+
+    def __init__(self, errors: list[BaseException], *args: Any) -> None:
+        super().__init__(*args)
+        self.errors = errors
+
+    def read(self) -> Any:
+        try:
+            return super().read()
+        except CameraError:
+            raise
+        except Exception as exc:  # surfaced to the caller, not lost in the camera thread
+            self.errors.append(exc)
+            raise CameraError(f"simulated frame failed: {type(exc).__name__}: {exc}") from exc
 
 
 class LiveSim:
@@ -44,8 +66,6 @@ class LiveSim:
         self.render_wh = render_wh
         self.camera_fps = camera_fps
         self.box_scale = render_wh[0] / camera.width_px  # oracle boxes are in camera pixels
-        self.renderer = Renderer(camera.scaled(*render_wh), self.world.venue)
-        self.oracle = Oracle(scenario.perception, scale=1.0 / self.box_scale, seed=scenario.seed)
         self.base = mock_base(self.cfg, self.clock, connect=True)
         self.start_pose = self.world.robot_start_pose
         self.stack = build_control_stack(
@@ -55,72 +75,52 @@ class LiveSim:
             route=route_in_odom(self.world.route.dense_xy, self.start_pose),
             prompter=prompter,
         )
-        self.loop = ControlLoop(self.stack, self.clock, self.cfg.control.rate_hz)
+        self.errors: list[BaseException] = []
+        renderer = Renderer(camera.scaled(*render_wh), self.world.venue)
+        sim_camera = SimCamera(self.world, self.base, self.start_pose, renderer)
+        oracle = Oracle(scenario.perception, scale=1.0 / self.box_scale, seed=scenario.seed)
         self.frames = LatestFrame(width_px=render_wh[0])
+        self.runtime = Runtime(
+            self.stack,
+            _SurfacedCamera(self.errors, sim_camera, self.clock, camera_fps),
+            OracleFramePerception(oracle, sim_camera.labels),
+            options=RuntimeOptions(
+                start="operator",
+                check_frame_size=False,  # rendered smaller; the oracle scales its boxes
+                camera_stall_s=max(CAMERA_STALL_S, 3.0 / camera_fps),
+            ),
+            frame_sink=self._show,
+        )
+        self.stack.fault_listeners.append(self._on_fault)
         self.server = OperatorServer(
             self.stack, self.cfg.operator, frame_source=self.frames.jpeg, on_start=self.arm_enrol
         )
-        self.errors: list[BaseException] = []
-        self.enrolments = 0
-        self._enrol = threading.Event()
-        self._stop = threading.Event()
-        self._threads = [
-            threading.Thread(target=self._guard(self.loop.run), name="control", daemon=True),
-            threading.Thread(target=self._guard(self._camera), name="camera", daemon=True),
-        ]
+
+    @property
+    def enrolments(self) -> int:
+        """References captured (one per Start that found the escortee)."""
+        return self.runtime.perception_worker.enrolments
 
     def arm_enrol(self) -> None:
         """The START hook: drop the old reference, capture the escortee on the next frame."""
-        self.stack.set_reference_captured(False)
-        self._enrol.set()
+        self.runtime.arm_enrolment()
 
-    def _guard(self, fn: Callable[[], Any]) -> Callable[[], None]:
-        def run() -> None:
-            try:
-                fn()
-            except BaseException as exc:  # surfaced to the caller, not lost in a thread
-                self.errors.append(exc)
-                self.stack.report_fault("simulator", f"{type(exc).__name__}: {exc}")
+    def _show(self, image: np.ndarray, obs: Observation | None) -> None:
+        self.frames.put(image, obs, box_scale=self.box_scale)
 
-        return run
-
-    def _camera(self) -> None:
-        rng = np.random.default_rng(0)
-        period_s = 1.0 / self.camera_fps
-        last_s = next_s = self.clock.now_s()
-        frame = 0
-        while not self._stop.is_set():
-            self.clock.sleep_until(next_s)
-            now = self.clock.now_s()
-            odom = self.base.true_odometry()
-            pose = compose_pose(self.start_pose, odom)
-            if now > last_s:
-                self.world.step(now - last_s, pose, odom.linear_mps)
-            last_s = now
-            image, labels = self.renderer.render(self.world, pose, odom.linear_mps, rng)
-            frame += 1
-            esc = labels.escortee
-            if self._enrol.is_set() and esc is not None and esc.box is not None:
-                self._enrol.clear()
-                self.enrolments += 1
-                self.stack.set_reference_captured(True)
-            obs = self.oracle.observe(labels, now, frame)
-            self.stack.submit(obs)
-            self.frames.put(image, obs, box_scale=self.box_scale)
-            next_s = max(next_s + period_s, self.clock.now_s())  # late: skip, never burst
+    def _on_fault(self, fault: Fault) -> None:
+        if fault.source == "perception":  # a bug in the simulator's perception: surfaced
+            self.errors.append(RuntimeError(f"{fault.source}: {fault.message}"))
 
     def start(self) -> None:
-        for t in self._threads:
-            t.start()
+        self.runtime.start()
         self.server.start()
 
     def stop(self) -> None:
         self.server.stop()
-        self._stop.set()
-        self.loop.stop()
-        for t in self._threads:
-            t.join(timeout=5.0)
-        self.stack.shutdown()
+        result = self.runtime.close()
+        if result.crashed is not None:
+            self.errors.append(RuntimeError(f"control loop crashed: {result.crashed}"))
 
     def __enter__(self) -> LiveSim:
         self.start()

@@ -17,6 +17,7 @@ import numpy as np
 
 from escort_robot.perception.pipeline import EscortPerception
 from escort_robot.sim.labels import FrameLabels
+from escort_robot.sim.sim_camera import LabelBook
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
 CAMERA_WIDTH_PX = 1280.0  # robot camera frame the tracker works in (config default)
@@ -122,29 +123,47 @@ def _scaled(box: BoxPx, s: float) -> BoxPx:
 
 
 class NetworkFramePerception:
+    """EscortE on the simulated camera's frames, behind the robot's perception interface.
+
+    It sees pixels only; the camera's labels (``use_labels``) give the escortee's box
+    for the reference (the operator pointing) and each detection's identity, for scoring.
+    """
+
     def __init__(self, perception: EscortPerception, camera_width_px: float = CAMERA_WIDTH_PX):
         self.perception = perception
         self.camera_width_px = camera_width_px
+        self.book: LabelBook | None = None
 
     @classmethod
     def load(cls, model_dir: Path | str) -> NetworkFramePerception:
         return cls(EscortPerception.load(model_dir))
 
-    def enrol(self, image_bgr: np.ndarray, labels: FrameLabels) -> bool:
-        esc = labels.escortee
-        if esc is None or esc.box is None:
-            return False
-        return bool(self.perception.enrol(image_bgr, esc.box))
+    def use_labels(self, book: LabelBook) -> None:
+        self.book = book
 
-    def observe_frame(
+    def _book(self) -> LabelBook:
+        if self.book is None:
+            raise RuntimeError("the simulator's network perception needs the camera's labels")
+        return self.book
+
+    def enrol(self, image_bgr: np.ndarray, box: BoxPx | None = None) -> bool:
+        """The reference from the escortee's true box (``box``: in render pixels)."""
+        if box is None:
+            esc = self._book().of(image_bgr).escortee
+            if esc is None or esc.box is None:
+                return False
+            box = esc.box
+        return bool(self.perception.enrol(image_bgr, box))
+
+    def process(
         self,
         image_bgr: np.ndarray,
-        labels: FrameLabels,
         stamp_s: float,
         frame_index: int,
-        ego_speed_mps: float = 0.0,
         predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
     ) -> Observation:
+        labels = self._book().of(image_bgr)
         scale = self.camera_width_px / image_bgr.shape[1]
         predicted = _scaled(predicted_box, 1.0 / scale) if predicted_box is not None else None
         obs = self.perception.process(

@@ -13,6 +13,7 @@ import numpy as np
 from escort_robot.sim.identity import is_lookalike
 from escort_robot.sim.labels import FrameLabels, PersonLabel
 from escort_robot.sim.scenario import OraclePerception
+from escort_robot.sim.sim_camera import LabelBook
 from escort_robot.types import N_ACTIONS, BoxPx, Observation, PersonDetection
 
 
@@ -73,3 +74,35 @@ class Oracle:
             action_probs=probs,
             latency_s=spec.latency_s,
         )
+
+
+class OracleFramePerception:
+    """The oracle behind the robot's perception interface (``enrol`` / ``process``): it
+    reads each frame's labels from the simulated camera's book, not the pixels."""
+
+    def __init__(self, oracle: Oracle, book: LabelBook | None = None) -> None:
+        self.oracle = oracle
+        self.book = book
+
+    def use_labels(self, book: LabelBook) -> None:
+        self.book = book
+
+    def _book(self) -> LabelBook:
+        if self.book is None:
+            raise RuntimeError("the oracle reads a simulated camera's labels: none given")
+        return self.book
+
+    def enrol(self, image_bgr: np.ndarray, box: BoxPx | None = None) -> bool:
+        """The reference is taken on the first frame that shows the escortee."""
+        e = self._book().of(image_bgr).escortee
+        return e is not None and e.box is not None
+
+    def process(
+        self,
+        image_bgr: np.ndarray,
+        stamp_s: float,
+        frame_index: int,
+        predicted_box: BoxPx | None = None,
+        ego_speed_mps: float | None = None,
+    ) -> Observation:
+        return self.oracle.observe(self._book().of(image_bgr), stamp_s, frame_index)
