@@ -48,6 +48,7 @@ from escort_robot.sim.route import Route
 from escort_robot.sim.scenario import Scenario, reseeded
 from escort_robot.sim.sim_camera import LabelledPerception, SimCamera, compose_pose
 from escort_robot.sim.venue import Venue
+from escort_robot.sim.wiring import SimWiring
 from escort_robot.sim.world import EscortScript, Segment, World
 from escort_robot.types import Mode, Observation, OperatorCommand
 
@@ -206,11 +207,13 @@ def run_scenario(
     seed: int | None = None,
     recorder: Recorder | None = None,
     listeners: Sequence[Callable[[TickRecord], None]] = (),
+    wiring: SimWiring | None = None,
 ) -> SimRun:
     """Run one scenario to its outcome (or its duration) and return everything recorded.
     ``perception``: the robot's perception interface on the simulated camera (default:
     the oracle). ``seed``: run it :func:`reseeded` (the crowd too, as `sim --seed` and
-    `--seeds`)."""
+    `--seeds`). ``wiring``: a transport between the robot's devices and the world
+    (default: none, the stack drives the world's mock base)."""
     if seed is not None:
         scenario = reseeded(scenario, seed)
     cfg = load_config(venue or scenario.venue, scenario.robot)
@@ -223,7 +226,8 @@ def run_scenario(
         if perception is None and scenario.perception.labels_from == "geometry"
         else None
     )
-    pixels_needed = geometric is None or on_frame is not None or recorder is not None
+    wants_pixels = on_frame is not None or recorder is not None or wiring is not None
+    pixels_needed = geometric is None or wants_pixels  # a wire carries pixels
     renderer = Renderer(render_cam, world.venue) if pixels_needed else None
     if perception is None:
         oracle = Oracle(
@@ -237,7 +241,10 @@ def run_scenario(
     start_pose = world.robot_start_pose
     prompter = RecordingPrompter()
     route = route_in_odom(world.route.dense_xy, start_pose)
-    stack = build_control_stack(cfg, base, clock, route=route, prompter=prompter)
+    driver = base if wiring is None else wiring.connect(base, clock)
+    stack = build_control_stack(cfg, driver, clock, route=route, prompter=prompter)
+    if wiring is not None:
+        stack.listeners.append(wiring.after_tick)  # first: before anyone reads the base
     run = SimRun(scenario, cfg, escortee_identity=scenario.escortee.identity)
     camera_rng = np.random.default_rng(scenario.seed)
     sim_camera = SimCamera(world, base, start_pose, renderer, geometric, camera_rng)
@@ -291,6 +298,8 @@ def run_scenario(
         # The camera at its own rate: capture, perceive, and hand on after the latency.
         while t_s >= next_frame_s[0] - 1e-9:
             frame, labels = sim_camera.capture(next_frame_s[0])
+            if wiring is not None:
+                frame = wiring.frame(frame)
             while pending:
                 resolve()
             job = perceiver.prepare(frame)
@@ -305,6 +314,8 @@ def run_scenario(
             resolve()
         while in_flight and in_flight[0].stamp_s + latency_s <= t_s + 1e-9:
             stack.submit(in_flight.popleft())
+        if wiring is not None:
+            wiring.before_tick(t_s)
 
     def on_tick(record: TickRecord) -> None:
         run.ticks.append(record)
@@ -340,6 +351,8 @@ def run_scenario(
         stack.shutdown()
     finally:
         worker.shutdown(wait=True, cancel_futures=True)
+        if wiring is not None:
+            wiring.close()
     run.prompts = list(prompter.records)
     t = 0.0
     for seg in scenario.escortee.script:
