@@ -275,10 +275,10 @@ def test_a_sim_escort_through_ros2_base_and_camera_ends_as_on_the_mock(tmp_path:
     mock_sent = [(t.command.twist.linear_mps, t.command.twist.angular_radps) for t in on_mock.ticks]
     assert np.allclose(sent, mock_sent, atol=1e-6)
     assert on_wire.true_gap_m == pytest.approx(on_mock.true_gap_m, abs=1e-5)
-    # The zenoh sessions are closed: no thread of theirs keeps the process alive.
-    lingering = [
-        t.name
-        for t in threading.enumerate()
-        if t.is_alive() and not t.daemon and t is not threading.main_thread()
-    ]
-    assert lingering == []
+    # The zenoh sessions are closed: no thread of theirs keeps the process alive. (A
+    # callback thread of a closed session may take a moment to end; one of a session
+    # left open never does, and hung pytest at exit.)
+    others = [t for t in threading.enumerate() if not t.daemon and t is not threading.main_thread()]
+    for t in others:
+        t.join(timeout=2.0)
+    assert [t.name for t in others if t.is_alive()] == []
