@@ -16,7 +16,10 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
 - "held for X s": the condition was true on every tick since a tick at ``t_c`` and
   ``stamp_s - t_c >= X``. The count restarts whenever a transition is taken (except
   escorting ⇄ slowing), so a stop is only counted once the escort is under way.
-- stop: escortee seen and smoothed P(stopping) >= ``stop_detection.probability``.
+- stop: escortee seen and smoothed P(stopping) >= ``stop_detection.probability``; held
+  ``stop_detection.hold_s`` counted from the end of the start grace at the earliest (a
+  person standing behind a robot that sets off takes their reaction time to walk, and the
+  action head a moment more to see it: a stop seen meanwhile is not counted).
 - left behind: escortee seen at a gap >= ``halt_gap_m``; held for ``stop_detection.hold_s``
   while slowing it halts like a stop (same start grace), whatever the action head says;
   that halt resumes only once they are moving and nearer than ``lag_gap_m``.
@@ -31,15 +34,19 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
 - leading off (``lead_off``, ``lead_off_blind``, ``reacquired_lagging``; the rules of a
   human guide): halted, the robot does not wait for the escortee to move first. After
   each prompt (one lead-off per prompt) and ``lead_off.delay_s`` for them to react,
-  an escortee seen within ``follow_gap_m`` whose gap is not growing faster than
-  ``lead_off.max_gap_rate_mps``, or one unseen but last measured within
-  ``lead_off.blind_gap_m`` (close behind, below or beside the camera's view), is led
-  off: the robot creeps at ``min_creep_speed_mps`` in "slowing" and watches for
+  an escortee seen within ``lag_gap_m`` (anywhere the robot would still lead them)
+  whose gap is not growing faster than ``lead_off.max_gap_rate_mps``, or one unseen but
+  last measured within ``lead_off.blind_gap_m`` (below or beside the camera's view, or
+  hidden behind someone: walking on brings them back into view), is led off: the robot
+  walks at ``lead_off.speed_mps`` in "slowing" (fast enough for a follower to be seen
+  walking: under ~0.2 m/s a person reads as standing) and watches for
   ``lead_off.watch_s``, during which neither a stop nor a loss halts it. They follow:
   the ordinary ``following`` rule takes it to escorting. At the end of the watch an
-  escortee not seen walking halts it again (``not_following``) *within the same halt*:
-  the prompt count, the prompt times and the termination deadline go on from the halt
-  that led off, so leading off never postpones the end of an escort nobody follows.
+  escortee neither seen walking nor keeping up (seen, the gap growing at under half the
+  lead-off speed: someone standing lets it grow at the robot's speed) halts it again
+  (``not_following``) *within the same halt*: the prompt count, the prompt times and
+  the termination deadline go on from the halt that led off, so leading off never
+  postpones the end of an escort nobody follows.
 - A halt because the subject was not seen ends as soon as the tracker reports them
   again (its ``reacquire_frames`` is the confirmation): within ``follow_gap_m`` it sets
   off (``reacquired``), farther (but within ``halt_gap_m``) it leads off.
@@ -126,6 +133,11 @@ def _check_config(cfg: EscortConfig) -> None:
     if not cfg.min_creep_speed_mps < cfg.cruise_speed_mps:
         problems.append(
             f"escort.min_creep_speed_mps ({cfg.min_creep_speed_mps}) must be below "
+            f"cruise_speed_mps ({cfg.cruise_speed_mps})"
+        )
+    if not cfg.lead_off.speed_mps < cfg.cruise_speed_mps:
+        problems.append(
+            f"escort.lead_off.speed_mps ({cfg.lead_off.speed_mps}) must be below "
             f"cruise_speed_mps ({cfg.cruise_speed_mps})"
         )
     if not cfg.slowdown.exit_margin_m < cfg.follow_gap_m:
@@ -265,7 +277,7 @@ class EscortStateMachine:
         watching = until_s is not None and t < until_s - _EPS_S
         over = until_s is not None and not watching
         if over and not inp.at_goal and inp.operator is not OperatorCommand.CANCEL:
-            if self._moving_since_s is None:  # stopped, unseen or undecided
+            if self._moving_since_s is None and not self._keeping_up(subj):
                 state = f"standing at {subj.gap_m:.1f} m" if subj.seen else "not seen"
                 reason = f"escortee did not follow: {state}"
                 self._enter(Mode.HALTED, Trigger.NOT_FOLLOWING, reason, t, subj)
@@ -277,15 +289,11 @@ class EscortStateMachine:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
         elif not watching and self._held(self._unseen_since_s, cfg.unseen_grace_s, t):
             self._enter(Mode.HALTED, Trigger.UNSEEN, "subject not seen", t, subj)
-        elif (
-            self._held(self._stop_since_s, cfg.stop_detection.hold_s, t)
-            and t >= self._stop_grace_until_s - _EPS_S
-        ):
+        elif self._held_after_grace(self._stop_since_s, t):
             self._enter(Mode.HALTED, Trigger.STOPPED, "escortee stopped", t, subj)
         elif (
             self._mode is Mode.SLOWING  # a gap past halt_gap_m has already made it slow
-            and self._held(self._behind_since_s, cfg.stop_detection.hold_s, t)
-            and t >= self._stop_grace_until_s - _EPS_S
+            and self._held_after_grace(self._behind_since_s, t)
         ):
             reason = f"escortee left behind: gap {subj.gap_m:.1f} m"
             self._enter(Mode.HALTED, Trigger.LEFT_BEHIND, reason, t, subj)
@@ -320,7 +328,7 @@ class EscortStateMachine:
             if subj.gap_m <= cfg.follow_gap_m:
                 self._enter(Mode.ESCORTING, Trigger.REACQUIRED, reason, t, subj)
             else:
-                reason += f", leading off at {cfg.min_creep_speed_mps:.2f} m/s"
+                reason += f", leading off at {cfg.lead_off.speed_mps:.2f} m/s"
                 self._enter(Mode.SLOWING, Trigger.REACQUIRED_LAGGING, reason, t, subj)
             return
         prompts_deadline_s = self._halt_t0_s + cfg.prompt.max_prompts * cfg.prompt.interval_s
@@ -352,10 +360,10 @@ class EscortStateMachine:
             return
         if t < self._last_prompt_s + lead.delay_s - _EPS_S:
             return
-        creep = f"creep {cfg.min_creep_speed_mps:.2f} m/s"
+        creep = f"walk {lead.speed_mps:.2f} m/s"
         if subj.seen:
-            if subj.gap_m <= cfg.follow_gap_m and subj.gap_rate_mps <= lead.max_gap_rate_mps:
-                reason = f"leading off: escortee close ({subj.gap_m:.1f} m), {creep}"
+            if subj.gap_m <= cfg.lag_gap_m and subj.gap_rate_mps <= lead.max_gap_rate_mps:
+                reason = f"leading off: escortee near ({subj.gap_m:.1f} m), {creep}"
                 self._enter(Mode.SLOWING, Trigger.LEAD_OFF, reason, t, subj)
         elif self._last_seen_gap_m <= lead.blind_gap_m:
             reason = (
@@ -370,6 +378,20 @@ class EscortStateMachine:
         """Halted as left behind, and still beyond the lag gap: walking is not enough to
         resume (the robot would set off, leave them behind again and halt: a loop)."""
         return self._halt_trigger is Trigger.LEFT_BEHIND and subj.gap_m >= self._cfg.lag_gap_m
+
+    def _keeping_up(self, subj: _Subject) -> bool:
+        """Seen, and the gap growing at under half the lead-off speed: they walk after
+        the robot, whatever the action head (still remembering them standing) says."""
+        return subj.seen and subj.gap_rate_mps <= 0.5 * self._cfg.lead_off.speed_mps
+
+    def _held_after_grace(self, since_s: float | None, t: float) -> bool:
+        """A halt condition held ``stop_detection.hold_s``, counted from the end of the
+        start grace at the earliest: what was seen during the grace (the escortee's
+        reaction time as the robot sets off) does not count towards the hold."""
+        if since_s is None:
+            return False
+        since_s = max(since_s, self._stop_grace_until_s)
+        return self._held(since_s, self._cfg.stop_detection.hold_s, t)
 
     def _lagging(self, subj: _Subject) -> bool:
         return subj.action is Action.LAGGING or subj.gap_m > self._cfg.follow_gap_m
@@ -480,9 +502,9 @@ class EscortStateMachine:
             target_mps = cfg.cruise_speed_mps
             reason = "cruising" + self._moving_note(subj, t)
         elif mode is Mode.SLOWING and self._lead_off_until_s is not None:
-            target_mps = cfg.min_creep_speed_mps
+            target_mps = cfg.lead_off.speed_mps
             left_s = max(self._lead_off_until_s - t, 0.0)
-            reason = f"leading off: creep {target_mps:.2f} m/s, watching the escortee"
+            reason = f"leading off: {target_mps:.2f} m/s, watching the escortee"
             reason += f" ({left_s:.1f} s)" if left_s > 0.0 else ""
         elif mode is Mode.SLOWING:
             target_mps = slowdown_speed(subj.gap_m, cfg)

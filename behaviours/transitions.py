@@ -77,8 +77,8 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.ESCORTING,
         _M.HALTED,
         _T.STOPPED,
-        "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s` "
-        "(not before `stop_detection.start_grace_s` after setting off or re-acquiring)",
+        "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s`, counted "
+        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest",
     ),
     Rule(_M.ESCORTING, _M.HALTED, _T.UNSEEN, "escortee not seen for `unseen_grace_s`"),
     Rule(_M.ESCORTING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),
@@ -94,8 +94,8 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.SLOWING,
         _M.HALTED,
         _T.STOPPED,
-        "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s` "
-        "(not before `stop_detection.start_grace_s` after setting off or re-acquiring)",
+        "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s`, counted "
+        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest",
     ),
     Rule(
         _M.SLOWING,
@@ -114,7 +114,8 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.SLOWING,
         _M.HALTED,
         _T.NOT_FOLLOWING,
-        "led off `lead_off.watch_s` ago and the escortee is not seen walking: halt again; "
+        "led off `lead_off.watch_s` ago and the escortee is neither seen walking nor keeping "
+        "up (seen, gap rate < half `lead_off.speed_mps`): halt again; "
         "the halt's prompts and deadline go on where they were",
     ),
     Rule(_M.SLOWING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),
@@ -144,15 +145,15 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.SLOWING,
         _T.REACQUIRED_LAGGING,
         "halted because unseen: seen again beyond `follow_gap_m` but within `halt_gap_m`, "
-        "at once: creep at `min_creep_speed_mps` and watch them follow, as on `lead_off`",
+        "at once: walk at `lead_off.speed_mps` and watch them follow, as on `lead_off`",
     ),
     Rule(
         _M.HALTED,
         _M.SLOWING,
         _T.LEAD_OFF,
-        "seen within `follow_gap_m`, gap rate <= `lead_off.max_gap_rate_mps`, "
-        "`lead_off.delay_s` after a prompt (one lead-off per prompt): creep at "
-        "`min_creep_speed_mps` and watch for `lead_off.watch_s` (stop and loss do not halt "
+        "seen within `lag_gap_m`, gap rate <= `lead_off.max_gap_rate_mps`, "
+        "`lead_off.delay_s` after a prompt (one lead-off per prompt): walk at "
+        "`lead_off.speed_mps` and watch for `lead_off.watch_s` (stop and loss do not halt "
         "meanwhile; following ends it in `following`)",
     ),
     Rule(
@@ -160,7 +161,8 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.SLOWING,
         _T.LEAD_OFF_BLIND,
         "not seen, last measured within `lead_off.blind_gap_m` (waiting below or beside "
-        "the view), `lead_off.delay_s` after a prompt: creep and watch as on `lead_off`",
+        "the view, or hidden behind someone), `lead_off.delay_s` after a prompt: walk and "
+        "watch as on `lead_off`",
     ),
     Rule(
         _M.HALTED,

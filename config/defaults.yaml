@@ -31,9 +31,10 @@ escort:
     lost_delay_s: 1.5          # halted because unseen: first prompt this late (a brief miss says nothing)
   lead_off:                    # halted: lead off first, as a guide does (README transition table)
     delay_s: 1.5               # after each prompt, this long for the escortee to move first
-    watch_s: 3.0               # creep (min_creep_speed_mps) this long, watching them follow
-    max_gap_rate_mps: 0.3      # seen within follow_gap_m, gap growing slower: not walking away
-    blind_gap_m: 1.3           # unseen, last measured this close: waiting below/beside the view
+    speed_mps: 0.35            # lead off this fast: a follower visibly walks (under ~0.2 m/s reads as standing)
+    watch_s: 3.0               # lead off this long, watching them follow (walking, or keeping up)
+    max_gap_rate_mps: 0.3      # seen within lag_gap_m, gap growing slower: not walking away
+    blind_gap_m: 3.0           # unseen, last measured this close: hidden below, beside or behind something
   lost_timeout_s: 20.0         # subject unseen this long: terminate
   unseen_grace_s: 0.5          # subject unseen this long while moving: halt and prompt
   acquire_timeout_s: 15.0      # no subject found after start: terminate

@@ -112,7 +112,17 @@ class PromptConfig(_Section):
 class LeadOffConfig(_Section):
     """How the halted robot leads off first, as a human guide does (README table rows
     ``lead_off``, ``lead_off_blind``, ``not_following``): a prompt, a moment to react,
-    then a creep at ``min_creep_speed_mps`` while it watches whether the escortee comes."""
+    then a slow walk at ``speed_mps`` while it watches whether the escortee comes."""
+
+    speed_mps: float = Field(
+        0.35,
+        gt=0.0,
+        le=1.0,
+        description="lead off (and set off after a re-acquisition beyond follow_gap_m) at "
+        "this speed: a person following slower than ~0.2 m/s reads as standing (the "
+        "paper's rule: stationary under 0.15 m/s), so a follower must visibly walk; "
+        "below cruise_speed_mps",
+    )
 
     delay_s: float = Field(
         1.5,
@@ -125,23 +135,24 @@ class LeadOffConfig(_Section):
         3.0,
         gt=0.0,
         le=30.0,
-        description="creep this long watching: a stop or a loss does not halt meanwhile; "
-        "after it, an escortee still stopped or unseen halts the robot again",
+        description="lead off this long watching: a stop or a loss does not halt meanwhile; "
+        "after it, an escortee neither seen walking nor keeping up halts the robot again",
     )
     max_gap_rate_mps: float = Field(
         0.3,
         ge=0.0,
         le=2.0,
-        description="seen within follow_gap_m and the gap growing no faster than this: "
-        "close and not walking away, so the robot may lead off",
+        description="seen within lag_gap_m and the gap growing no faster than this: "
+        "near and not walking away, so the robot may lead off",
     )
     blind_gap_m: float = Field(
-        1.3,
+        3.0,
         ge=0.0,
         le=5.0,
         description="halted because unseen, last measured this close: the escortee is "
-        "probably waiting below or beside the camera's view, so the robot leads off too "
-        "(0: never)",
+        "probably waiting below or beside the camera's view, or hidden behind someone, so "
+        "the robot leads off too and they come into view following it (a lead-off never "
+        "postpones the halt's end; 0: never)",
     )
 
 

@@ -288,6 +288,12 @@ def cross_field_issues(cfg: Config, prov: Mapping[str, str], fallback: str) -> l
             e.min_creep_speed_mps,
             f"must be below escort.cruise_speed_mps ({e.cruise_speed_mps})",
         )
+    if not e.lead_off.speed_mps < e.cruise_speed_mps:
+        bad(
+            "escort.lead_off.speed_mps",
+            e.lead_off.speed_mps,
+            f"must be below escort.cruise_speed_mps ({e.cruise_speed_mps})",
+        )
     if e.slowdown.exit_margin_m >= e.follow_gap_m:
         bad("escort.slowdown.exit_margin_m", e.slowdown.exit_margin_m, "must be below follow_gap_m")
     sd = e.stop_detection

@@ -15,6 +15,7 @@ import pytest
 from escort_robot.behaviours import EscortStateMachine
 from escort_robot.config import EscortConfig
 from escort_robot.config_load import load_config
+from escort_robot.sim.labels import action_for
 from escort_robot.types import Action, BehaviourInput, Decision, Estimate, Mode, OperatorCommand
 
 RATE_HZ = 50
@@ -27,7 +28,8 @@ _PROBS = {
     Action.STOPPING: (0.05, 0.05, 0.9),
 }
 
-Spec = Callable[[float], Estimate | None]
+# (t_s, the robot's commanded speed) -> what the tracker reports.
+Spec = Callable[[float, float], Estimate | None]
 
 
 def est(
@@ -36,17 +38,20 @@ def est(
     *,
     gap_rate_mps: float = 0.0,
     last_measured_s: float | None = None,
+    still: bool = False,
 ) -> Spec:
-    """What the tracker reports: seen now, or (``last_measured_s``) unseen since then."""
+    """What the tracker reports: seen now, or (``last_measured_s``) unseen since then.
+    ``still``: the escortee stands, so the gap grows at the robot's speed (plus
+    ``gap_rate_mps``), as the tracker's gap rate says of someone left standing."""
 
-    def spec(t: float) -> Estimate:
+    def spec(t: float, robot_mps: float) -> Estimate:
         age_s = 0.0 if last_measured_s is None else t - last_measured_s
         return Estimate(
             stamp_s=t,
             seen=last_measured_s is None,
             gap_m=gap_m,
             bearing_rad=0.0,
-            gap_rate_mps=gap_rate_mps,
+            gap_rate_mps=gap_rate_mps + (robot_mps if still else 0.0),
             x_m=-gap_m,
             y_m=0.0,
             action_probs=_PROBS[action],
@@ -59,7 +64,7 @@ def est(
 
 
 def standing(gap_m: float, **kw: float) -> Spec:
-    return est(gap_m, Action.STOPPING, **kw)
+    return est(gap_m, Action.STOPPING, still=True, **kw)
 
 
 def following(gap_m: float) -> Spec:
@@ -79,8 +84,12 @@ class Rig:
 
     def tick(self, spec: Spec, operator: OperatorCommand | None = None) -> Decision:
         self.k += 1
+        robot_mps = self.decisions[-1].target_linear_mps if self.decisions else 0.0
         inp = BehaviourInput(
-            stamp_s=self.t, estimate=spec(self.t), reference_captured=True, operator=operator
+            stamp_s=self.t,
+            estimate=spec(self.t, robot_mps),
+            reference_captured=True,
+            operator=operator,
         )
         dec = self.sm.step(inp)
         self.decisions.append(dec)
@@ -100,7 +109,7 @@ class Rig:
 def escorting(venue: str | None = None, gap_m: float = 1.2) -> Rig:
     """Under way: acquired, past the start grace, escortee following ``gap_m`` behind."""
     rig = Rig(load_config(venue).escort)
-    rig.tick(lambda t: None, operator=OperatorCommand.START)
+    rig.tick(lambda t, v: None, operator=OperatorCommand.START)
     assert rig.until(following(gap_m)).mode is Mode.ESCORTING
     rig.run(following(gap_m), rig.cfg.stop_detection.start_grace_s + 0.5)
     assert rig.sm.mode is Mode.ESCORTING
@@ -121,7 +130,7 @@ def test_a_halted_robot_leads_off_and_an_escortee_who_waits_for_it_is_escorted(
     venue: str | None,
 ) -> None:
     """The deadlock: the escortee waits for the robot, the robot waits for the escortee.
-    After the halt's prompt and a moment to react, the robot creeps off; the escortee
+    After the halt's prompt and a moment to react, the robot leads off; the escortee
     steps up behind it and the escort goes on at cruise speed."""
     rig = halted_for_a_stop(venue)
     cfg = rig.cfg
@@ -132,8 +141,8 @@ def test_a_halted_robot_leads_off_and_an_escortee_who_waits_for_it_is_escorted(
     lead = rig.tick(standing(1.2))
     assert lead.transition is not None and lead.mode is Mode.SLOWING
     assert lead.stamp_s == pytest.approx(t_halt + cfg.lead_off.delay_s, abs=1e-9)
-    assert lead.target_linear_mps == cfg.min_creep_speed_mps > 0.0
-    assert lead.reason.startswith("leading off: creep")
+    assert lead.target_linear_mps == cfg.lead_off.speed_mps > 0.0
+    assert lead.reason.startswith("leading off:")
     # They stand a moment longer (reaction), then follow; no halt meanwhile.
     creeping = rig.run(standing(1.2), 1.0)
     assert all(d.mode is Mode.SLOWING and d.target_linear_mps > 0.0 for d in creeping)
@@ -189,7 +198,7 @@ def test_a_stop_or_a_loss_while_leading_off_does_not_halt_before_the_watch_ends(
     lost = standing(1.2, last_measured_s=rig.t)
     watched = rig.run(lost, cfg.lead_off.watch_s - 2 * DT_S)
     assert all(d.mode is Mode.SLOWING for d in watched)
-    assert all(d.target_linear_mps == cfg.min_creep_speed_mps for d in watched)
+    assert all(d.target_linear_mps == cfg.lead_off.speed_mps for d in watched)
     halt = rig.until(lost)
     assert halt.mode is Mode.HALTED and halt.transition is not None
     assert halt.transition.reason == "escortee did not follow: not seen"
@@ -208,12 +217,15 @@ def test_a_not_seen_halt_ends_on_the_first_tick_the_escortee_is_seen_again(
     rig = escorting("hospital", gap_m=1.6)
     last_s = rig.t
     assert rig.until(standing(1.6, last_measured_s=last_s)).mode is Mode.HALTED
-    rig.run(standing(1.6, last_measured_s=last_s), 4.0)
+    cfg = rig.cfg  # unseen, short of the blind lead-off (lost prompt, then its delay)
+    rig.run(
+        standing(1.6, last_measured_s=last_s), cfg.prompt.lost_delay_s + cfg.lead_off.delay_s - 0.5
+    )
     assert rig.sm.mode is Mode.HALTED
     back = rig.tick(standing(gap_m))
     assert back.mode is mode and back.target_linear_mps > 0.0
     if mode is Mode.SLOWING:
-        assert back.target_linear_mps == rig.cfg.min_creep_speed_mps  # leading off
+        assert back.target_linear_mps == rig.cfg.lead_off.speed_mps  # leading off
     # Standing far away, past the halt gap, is still waited for.
     rig = escorting("hospital", gap_m=1.6)
     last_s = rig.t
@@ -239,7 +251,7 @@ def test_an_escortee_waiting_close_behind_out_of_view_is_never_halted_for_a_prom
     halt = rig.until(out_of_view)
     assert halt.mode is Mode.HALTED
     lead = rig.until(out_of_view)
-    assert lead.mode is Mode.SLOWING and lead.target_linear_mps == cfg.min_creep_speed_mps
+    assert lead.mode is Mode.SLOWING and lead.target_linear_mps == cfg.lead_off.speed_mps
     assert lead.transition is not None and "out of view" in lead.transition.reason
     assert lead.stamp_s - halt.stamp_s < cfg.prompt.interval_s
     assert rig.until(following(1.3)).mode is Mode.ESCORTING
@@ -248,8 +260,80 @@ def test_an_escortee_waiting_close_behind_out_of_view_is_never_halted_for_a_prom
 
 def test_an_escortee_lost_far_away_is_not_led_off_blind() -> None:
     rig = escorting(gap_m=1.8)
+    far_m = rig.cfg.lead_off.blind_gap_m + 0.3
+    rig.run(following(far_m), 0.2)  # last measured beyond the blind gap
     last_s = rig.t
-    gone = standing(1.8, last_measured_s=last_s)
+    gone = standing(far_m, last_measured_s=last_s)
     assert rig.until(gone).mode is Mode.HALTED
     decs = rig.run(gone, rig.cfg.prompt.interval_s)
     assert all(d.mode is Mode.HALTED and d.target_linear_mps == 0.0 for d in decs)
+
+
+# ---------------------------------------------- e. led off so that following shows
+
+
+@pytest.mark.parametrize("venue", VENUES)
+def test_the_lead_off_is_fast_enough_for_a_follower_to_be_seen_walking(venue: str | None) -> None:
+    """Fuzz 0067 (hospital): the robot crept off at 0.15 m/s, the escortee followed at
+    that pace, which the paper's rule (and the action head) reads as standing: "did not
+    follow", halted, and terminated with them 2 m behind. A follower of the lead-off walks
+    at a speed that is not standing."""
+    cfg = load_config(venue).escort
+    assert cfg.lead_off.speed_mps < cfg.cruise_speed_mps
+    # Even a follower still a quarter short of its pace reads as walking.
+    assert action_for(1.5, 0.75 * cfg.lead_off.speed_mps) is not Action.STOPPING
+    rig = halted_for_a_stop(venue)
+    lead = rig.until(standing(1.2))
+    assert lead.mode is Mode.SLOWING and lead.target_linear_mps == cfg.lead_off.speed_mps
+
+
+@pytest.mark.parametrize("venue", VENUES)
+def test_an_escortee_waiting_beyond_the_follow_gap_is_led_off_too(venue: str | None) -> None:
+    """Fuzz 0183 (hospital, preferred gap 2.3 m, follow gap 1.8 m): halted with the
+    escortee standing 2.2 m behind, the robot waited for them and they for it until it
+    gave up. Anyone it would still lead (within lag_gap_m) is led off."""
+    cfg = load_config(venue).escort
+    gap_m = 0.5 * (cfg.follow_gap_m + cfg.lag_gap_m)
+    rig = halted_for_a_stop(venue)  # then they step back, and stand
+    lead = rig.until(standing(gap_m))
+    assert lead.mode is Mode.SLOWING and lead.transition is not None
+    assert "leading off" in lead.transition.reason
+    rig.run(standing(gap_m), 1.0)
+    walking = rig.run(est(gap_m, Action.LAGGING), 10.0)  # they follow at their gap
+    assert all(d.mode is Mode.SLOWING and d.target_linear_mps > 0.0 for d in walking)
+
+
+def test_an_escortee_keeping_up_is_not_halted_while_the_action_head_still_says_stopping() -> None:
+    """The escortee follows the lead-off at its pace (the gap does not grow) but the action
+    head, remembering them standing, still says "stopping" when the watch ends: they are
+    following, and the robot walks on."""
+    rig = halted_for_a_stop("hospital")
+    cfg = rig.cfg
+    lead = rig.until(standing(1.5))
+    assert lead.mode is Mode.SLOWING
+    keeping_up = est(1.5, Action.STOPPING)  # gap rate 0 while the robot walks
+    decs = rig.run(keeping_up, cfg.lead_off.watch_s + 0.2)
+    assert all(d.mode is Mode.SLOWING and d.target_linear_mps > 0.0 for d in decs)
+    # Left standing instead, the same watch ends in a halt.
+    rig = halted_for_a_stop("hospital")
+    rig.until(standing(1.5))
+    halt = rig.until(standing(1.5))
+    assert halt.mode is Mode.HALTED and halt.transition is not None
+    assert "did not follow" in halt.transition.reason
+
+
+def test_an_escortee_hidden_behind_someone_is_led_off_blind() -> None:
+    """Fuzz 0014 (hospital): the escortee, 1.9 m behind, stood hidden behind a standing
+    person for the whole halt; the robot waited three prompts and gave up. Last measured
+    within lead_off.blind_gap_m, they are led off blind, and come into view following."""
+    rig = escorting("hospital", gap_m=1.6)
+    cfg = rig.cfg
+    rig.run(following(2.2), 0.5)
+    last_s = rig.t
+    hidden = standing(2.2, last_measured_s=last_s)
+    assert rig.until(hidden).mode is Mode.HALTED
+    lead = rig.until(hidden)
+    assert lead.mode is Mode.SLOWING and lead.transition is not None
+    assert "out of view" in lead.transition.reason
+    assert lead.stamp_s - last_s < cfg.prompt.interval_s
+    assert rig.until(following(1.3)).mode is Mode.ESCORTING

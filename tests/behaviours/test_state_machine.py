@@ -12,6 +12,7 @@ import math
 import random
 import re
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import pytest
@@ -19,7 +20,7 @@ import pytest
 import escort_robot.behaviours.state_machine as sm_module
 from escort_robot.behaviours import TRANSITIONS, EscortStateMachine, UndeclaredTransitionError
 from escort_robot.behaviours.transitions import DECLARED, Trigger
-from escort_robot.config import EscortConfig, PromptConfig, StopDetectionConfig
+from escort_robot.config import EscortConfig, LeadOffConfig, PromptConfig, StopDetectionConfig
 from escort_robot.config_load import load_config
 from escort_robot.types import (
     MOVING_MODES,
@@ -112,8 +113,13 @@ class Rig:
 
     def tick(self, spec: Spec = nothing, *, captured: bool = True, **kw: Any) -> Decision:
         self.k += 1
+        estimate = spec(self.t)
+        if estimate is not None and estimate.seen and estimate.action is Action.STOPPING:
+            # Someone standing: the gap grows at the robot's speed (the tracker's gap rate).
+            robot_mps = self.decisions[-1].target_linear_mps if self.decisions else 0.0
+            estimate = replace(estimate, gap_rate_mps=estimate.gap_rate_mps + robot_mps)
         dec = self.sm.step(
-            BehaviourInput(stamp_s=self.t, estimate=spec(self.t), reference_captured=captured, **kw)
+            BehaviourInput(stamp_s=self.t, estimate=estimate, reference_captured=captured, **kw)
         )
         assert dec.mode is self.sm.mode
         self.decisions.append(dec)
@@ -158,7 +164,12 @@ def drive_to(mode: Mode, cfg: EscortConfig | None = None) -> Rig:
 
 
 def _lost_cfg() -> EscortConfig:
-    return EscortConfig(lost_timeout_s=5.0, prompt=PromptConfig(interval_s=2.0, max_prompts=5))
+    # No blind lead-off: the halt's first transition is the loss's timeout.
+    return EscortConfig(
+        lost_timeout_s=5.0,
+        prompt=PromptConfig(interval_s=2.0, max_prompts=5),
+        lead_off=LeadOffConfig(blind_gap_m=0.0),
+    )
 
 
 def _unseen_now(rig: Rig) -> Decision:
@@ -172,9 +183,9 @@ def _reacquire(rig: Rig) -> Decision:
     return rig.until(stopped(1.5))
 
 
-# Standing beyond every venue's follow gap (1.8-2.0 m) but within its halt gap: the robot
-# does not lead off (that is for an escortee close behind it), so a halt stays a halt.
-FAR_M = 2.5
+# Standing beyond every venue's lag gap (3.0-4.0 m): the robot does not lead off (that is
+# for an escortee it would still lead), so a halt stays a halt.
+FAR_M = 4.2
 
 
 def _lead_off(rig: Rig) -> Decision:
@@ -272,9 +283,9 @@ CASES: dict[tuple[Mode, Mode, Trigger], Case] = {
     (M.HALTED, M.SLOWING, T.REACQUIRED_LAGGING): (
         None,
         _reacquire_far,
-        "seen again: gap 2.8 m, leading off at 0.25 m/s",
+        "seen again: gap 2.8 m, leading off at 0.35 m/s",
     ),
-    (M.HALTED, M.SLOWING, T.LEAD_OFF): (None, _lead_off, "leading off: escortee close (1.5 m)"),
+    (M.HALTED, M.SLOWING, T.LEAD_OFF): (None, _lead_off, "leading off: escortee near (1.5 m)"),
     (M.HALTED, M.SLOWING, T.LEAD_OFF_BLIND): (
         None,
         _lead_off_blind,
@@ -440,8 +451,13 @@ def test_termination_tick_is_exact_when_the_loop_sums_its_period(start_s: float)
 
 
 def test_lost_timeout_counts_from_the_last_measurement_not_from_the_halt() -> None:
-    # Prompts would only give up after 30 s, so the lost timeout (20 s) decides.
-    cfg = EscortConfig(lost_timeout_s=20.0, prompt=PromptConfig(interval_s=6.0, max_prompts=5))
+    # Prompts would only give up after 30 s, so the lost timeout (20 s) decides (no blind
+    # lead-off: the halt's first transition is the end).
+    cfg = EscortConfig(
+        lost_timeout_s=20.0,
+        prompt=PromptConfig(interval_s=6.0, max_prompts=5),
+        lead_off=LeadOffConfig(blind_gap_m=0.0),
+    )
     rig = drive_to(Mode.ESCORTING, cfg)
     last_s = rig.t
     # The tracker keeps calling it "seen" for 0.3 s (max perception age), then not.
@@ -530,6 +546,7 @@ def test_lagging_action_alone_starts_slowing_and_speed_follows_the_law() -> None
 
 def test_stop_must_hold_before_halting() -> None:
     rig = drive_to(Mode.ESCORTING)
+    rig.run(following(), rig.cfg.stop_detection.start_grace_s)  # under way
     hold_s = rig.cfg.stop_detection.hold_s
     for _ in range(3):
         decs = rig.run(stopped(), hold_s - 2 * DT_S)
@@ -544,7 +561,8 @@ def test_stop_must_hold_before_halting() -> None:
 
 
 def test_stop_is_counted_from_the_start_of_the_escort() -> None:
-    """An escortee standing still at START gets the start grace after the robot sets off."""
+    """An escortee standing still at START gets the start grace after the robot sets off,
+    and the stop's hold only counts from its end."""
     rig = drive_to(Mode.ACQUIRING)
     rig.run(stopped(), 3.0, captured=False)
     dec = rig.until(stopped())
@@ -554,7 +572,26 @@ def test_stop_is_counted_from_the_start_of_the_escort() -> None:
     assert halt.mode is Mode.HALTED
     sd = rig.cfg.stop_detection
     assert sd.start_grace_s > sd.hold_s
-    assert halt.stamp_s == pytest.approx(start_s + sd.start_grace_s, abs=1e-9)
+    assert halt.stamp_s == pytest.approx(start_s + sd.start_grace_s + sd.hold_s, abs=1e-9)
+
+
+@pytest.mark.parametrize("venue", [None, "airport", "hospital", "mall"])
+def test_a_stop_seen_during_the_start_grace_does_not_count_towards_the_hold(
+    venue: str | None,
+) -> None:
+    """Fuzz 0014 (hospital, reaction 1.25 s): the robot sets off, the escortee standing
+    behind it takes their reaction time (and the action head a moment more) to be seen
+    walking. Seen walking within hold_s after the grace, they are never halted for; the
+    old rule counted the stop from the set-off and halted on the grace's last tick."""
+    cfg = load_config(venue).escort
+    sd = cfg.stop_detection
+    rig = drive_to(Mode.ACQUIRING, cfg)
+    assert rig.until(stopped()).mode is Mode.ESCORTING
+    set_off_s = rig.t
+    standing = rig.run(stopped(), sd.start_grace_s + sd.hold_s - 3 * DT_S)
+    walking = rig.run(following(), 5.0)
+    assert all(d.mode is Mode.ESCORTING for d in standing + walking)
+    assert rig.t - set_off_s > sd.start_grace_s + sd.hold_s
 
 
 def test_setting_off_again_after_a_reacquisition_gets_the_start_grace() -> None:
@@ -568,7 +605,7 @@ def test_setting_off_again_after_a_reacquisition_gets_the_start_grace() -> None:
     halt = rig.until(stopped(1.5))
     assert halt.mode is Mode.HALTED and "stopped" in halt.reason
     sd = rig.cfg.stop_detection
-    assert halt.stamp_s == pytest.approx(set_off_s + sd.start_grace_s, abs=DT_S + 1e-9)
+    assert halt.stamp_s == pytest.approx(set_off_s + sd.start_grace_s + sd.hold_s, abs=DT_S + 1e-9)
 
 
 def test_an_escortee_left_behind_is_waited_for_until_they_close_in() -> None:

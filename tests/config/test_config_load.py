@@ -75,6 +75,11 @@ BAD_VENUES: list[tuple[Any, str, str]] = [
     ),
     ({"escort": {"cruise_speed_mps": 1.9}}, "escort.cruise_speed_mps", "velocity limit"),
     (
+        {"escort": {"cruise_speed_mps": 0.6, "lead_off": {"speed_mps": 0.7}}},
+        "escort.lead_off.speed_mps",
+        "below escort.cruise_speed_mps",
+    ),
+    (
         {"escort": {"prompt": {"interval_s": 30.0}, "lost_timeout_s": 20.0}},
         "escort.prompt.interval_s",
         "shorter than",
