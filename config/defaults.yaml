@@ -46,10 +46,11 @@ escort:
 tracking:
   person_height_m: 1.7         # assumed height for range-from-box
   range_offset_m: 0.19         # box range (near side) -> body centre; measured: docs/tracking.md
-  box_top_inset_fraction: 0.0  # the detector's box top this fraction of the person's image
-                               # height below the head (0: the oracle's; docs/tracking.md)
-  box_bottom_inset_fraction: 0.0  # ... its bottom this fraction above the feet
-  box_width_m: 0.47            # its box width of a walking adult cut at head and feet
+  # The detector's box calibration; null: the model folder's box_calibration.json (measured,
+  # docs/tracking.md), else the ideal detector's (0, 0, 0.47 m: the oracle's).
+  box_top_inset_fraction: null  # its box top this fraction of the person's image height below the head
+  box_bottom_inset_fraction: null  # ... its bottom this fraction above the feet
+  box_width_m: null            # its box width of a walking adult cut at head and feet
   accel_noise_mps2: 1.5
   range_noise_fraction: 0.06
   lateral_noise_m: 0.08

@@ -219,26 +219,30 @@ class TrackingConfig(_Section):
         le=0.5,
         description="the body's centre lies this far beyond the range a box gives",
     )
-    box_top_inset_fraction: float = Field(
-        0.0,
+    # The detector's box calibration (tracking/calibration.py): None takes the model
+    # folder's measured box_calibration.json, and without one the ideal detector's.
+    box_top_inset_fraction: float | None = Field(
+        None,
         ge=0.0,
         lt=0.4,
         description="the detector's box top lies this fraction of the person's image height "
-        "below their head (0: on it, as the oracle's; measured per detector: docs/tracking.md)",
+        "below their head (None: the model's measured calibration, else 0, on it, as the "
+        "oracle's; docs/tracking.md)",
     )
-    box_bottom_inset_fraction: float = Field(
-        0.0,
+    box_bottom_inset_fraction: float | None = Field(
+        None,
         ge=0.0,
         lt=0.4,
         description="the detector's box bottom lies this fraction of the person's image "
-        "height above their feet (0: on them; docs/tracking.md)",
+        "height above their feet (None: the model's calibration, else 0; docs/tracking.md)",
     )
-    box_width_m: float = Field(
-        0.47,
+    box_width_m: float | None = Field(
+        None,
         ge=0.1,
         le=1.5,
         description="the detector's box width of a walking adult cut at head and feet (the "
-        "range of a close escortee; 0.47 m for rendered boxes, docs/tracking.md)",
+        "range of a close escortee; None: the model's calibration, else 0.47 m, rendered "
+        "boxes; docs/tracking.md)",
     )
     accel_noise_mps2: float = Field(
         1.5, gt=0.0, le=20.0, description="white-acceleration process noise (std)"

@@ -137,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
         issues = "; ".join(exc.lines(limit=5))
         log.error("refusing to start: configuration invalid: %s", issues)
         return EXIT_USAGE
+    box_calibration = _box_calibration(args)  # before the model: a bad file fails fast
     perception = _perception(args, cfg)
     if perception is None:
         return EXIT_MODEL
@@ -176,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--record {args.record}: cannot write: {recorder.error}")
 
     prompter = open_prompter(args.prompter)
-    stack = ControlStack(cfg, driver, clock, heading, prompter)
+    stack = ControlStack(cfg, driver, clock, heading, prompter, box_calibration)
     graph = None
     if args.ros2 is not None:
         graph = _ros2_graph(args.ros2, cfg, camera, driver, clock)
@@ -318,6 +319,19 @@ def _perception(args: argparse.Namespace, cfg: Config) -> FramePerception | None
         log.debug("model load traceback", exc_info=True)
         return None
     return loaded
+
+
+def _box_calibration(args: argparse.Namespace) -> Any:
+    """The model folder's measured box calibration (None: scripted, or none there)."""
+    from escort_robot.shipped import resolve_model
+    from escort_robot.tracking.calibration import BoxCalibrationError, read_box_calibration
+
+    if args.perception == "scripted":
+        return None
+    try:
+        return read_box_calibration(resolve_model(args.model))
+    except BoxCalibrationError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _heading(route: str | None) -> Any:

@@ -23,6 +23,7 @@ from escort_robot.records import TickRecord
 from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.pose_history import PoseHistory
 from escort_robot.safety import SafetyLayer
+from escort_robot.tracking.calibration import BoxCalibration
 from escort_robot.tracking.geometry import GeometryError
 from escort_robot.tracking.tracker import SubjectTracker
 from escort_robot.types import (
@@ -67,7 +68,11 @@ class ControlStack:
         clock: Clock,
         heading: HeadingSource,
         prompter: Prompter,
+        box_calibration: BoxCalibration | None = None,
     ) -> None:
+        """``box_calibration``: the perception model's measured box calibration (its
+        folder's box_calibration.json), used where the configuration leaves the
+        ``tracking.box_*`` keys unset."""
         self.cfg = cfg
         self.driver = driver
         self.clock = clock
@@ -76,7 +81,7 @@ class ControlStack:
         period_s = cfg.control_period_s
         limits = cfg.effective_limits()
         self.tracker = SubjectTracker(
-            cfg.tracking, cfg.robot.camera, cfg.control.max_perception_age_s
+            cfg.tracking, cfg.robot.camera, cfg.control.max_perception_age_s, box_calibration
         )
         self.behaviour = EscortStateMachine(cfg.escort)
         self.profiler = SpeedProfiler(limits, period_s, cfg.control.odometry_resync_mps)
@@ -120,10 +125,12 @@ class ControlStack:
         est = None if last is None else last.estimate
         if est is None or not est.seen or not self.reference_captured:
             return None
-        camera, tracking = self.tracker.camera, self.cfg.tracking
+        tracker = self.tracker
+        camera = tracker.camera
         try:  # a box shows the near side, range_offset_m short of the centre
+            # The escortee's own height once learned (the tracker ranges with it too).
             box = camera.project_person(
-                est.x_m, est.y_m, tracking.person_height_m, tracking.range_offset_m
+                est.x_m, est.y_m, tracker.person_height_m, self.cfg.tracking.range_offset_m
             )
         except GeometryError:
             return None

@@ -287,7 +287,9 @@ def run_scenario(
     route = route_in_odom(world.route.dense_xy, start_pose)
     heading = PurePursuit(route, arrival_radius_m=cfg.escort.arrival_radius_m)
     prompter = RecordingPrompter()
-    stack = ControlStack(cfg, base, clock, heading, prompter)
+    # The network's measured box calibration (its model folder's), as on the robot.
+    calibration = getattr(perception, "box_calibration", None)
+    stack = ControlStack(cfg, base, clock, heading, prompter, calibration)
     run = SimRun(scenario, cfg, escortee_identity=scenario.escortee.identity)
     rng = np.random.default_rng(scenario.seed)
     frame_period_s = 1.0 / cfg.robot.camera.fps

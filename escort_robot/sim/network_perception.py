@@ -17,6 +17,11 @@ import numpy as np
 
 from escort_robot.perception.pipeline import EscortPerception
 from escort_robot.sim.labels import FrameLabels
+from escort_robot.tracking.calibration import (
+    BoxCalibration,
+    BoxCalibrationError,
+    read_box_calibration,
+)
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
 CAMERA_WIDTH_PX = 1280.0  # robot camera frame the tracker works in (config default)
@@ -122,13 +127,23 @@ def _scaled(box: BoxPx, s: float) -> BoxPx:
 
 
 class NetworkFramePerception:
-    def __init__(self, perception: EscortPerception, camera_width_px: float = CAMERA_WIDTH_PX):
+    def __init__(
+        self,
+        perception: EscortPerception,
+        camera_width_px: float = CAMERA_WIDTH_PX,
+        box_calibration: BoxCalibration | None = None,
+    ):
         self.perception = perception
         self.camera_width_px = camera_width_px
+        # The model folder's measured box calibration: the closed loop's tracker ranges
+        # with it (where the configuration leaves tracking.box_* unset), as the robot's.
+        self.box_calibration = box_calibration
 
     @classmethod
     def load(cls, model_dir: Path | str) -> NetworkFramePerception:
-        return cls(EscortPerception.load(model_dir))
+        return cls(
+            EscortPerception.load(model_dir), box_calibration=read_box_calibration(model_dir)
+        )
 
     def enrol(self, image_bgr: np.ndarray, labels: FrameLabels) -> bool:
         esc = labels.escortee
@@ -196,6 +211,10 @@ def load_network_perception(model: Path | None, venue: str | None = None) -> Net
     except ConfigError as exc:
         raise NetworkPerceptionError(f"bad configuration:\n  {exc}") from None
     try:
-        return NetworkFramePerception(EscortPerception.load(folder, settings))
+        return NetworkFramePerception(
+            EscortPerception.load(folder, settings), box_calibration=read_box_calibration(folder)
+        )
+    except BoxCalibrationError as exc:
+        raise NetworkPerceptionError(str(exc)) from None
     except (CheckpointError, ValueError, OSError) as exc:
         raise NetworkPerceptionError(f"--model {folder}: cannot load the model: {exc}") from None

@@ -20,12 +20,13 @@ away, where the escortee's own boxes were then gated out (the demo, 640×360, tr
 docs/tracking.md).
 
 Range (geometry.py). The camera model carries the detector's box bias (the
-``tracking.box_*`` keys: where its box edges lie against head and feet, its box width of
-a close person), and the escortee's own height is learned at acquisition: the median
-height of the first ``HEIGHT_LEARN_BOXES`` accepted boxes with head and feet well inside
-the image (the floor range times the box's angular height, :meth:`RearCamera.height_from_box`),
-so that the head-row range of a box cut at the feet, and the height range fused with the
-floor range, are this person's rather than an average adult's. Until then, and after
+``tracking.box_*`` keys, or the model folder's measured calibration, calibration.py:
+where its box edges lie against head and feet, its box width of a close person), and
+the escortee's own height is learned at acquisition: the median height of the first
+``HEIGHT_LEARN_BOXES`` accepted boxes with head and feet well inside the image (the
+floor range times the box's angular height, :meth:`RearCamera.height_from_box`), so that
+the head-row range of a box cut at the feet, and the height range fused with the floor
+range, are this person's rather than an average adult's. Until then, and after
 :meth:`reset`, ``tracking.person_height_m``.
 
 Measurement noise, robot frame: range std σ_r = max(range_noise_fraction · range,
@@ -61,7 +62,8 @@ from escort_robot.tracking.action_filter import (
     EmaActionFilter,
     HmmActionFilter,
 )
-from escort_robot.tracking.geometry import BoxBias, GeometryError, RearCamera
+from escort_robot.tracking.calibration import BoxCalibration, box_bias
+from escort_robot.tracking.geometry import GeometryError, RearCamera
 from escort_robot.tracking.kalman import PositionFilter, position_sigma, predict
 from escort_robot.types import BoxPx, Estimate, Observation, Odometry
 
@@ -100,17 +102,17 @@ class SubjectTracker:
     """Kalman filter on the escortee's world position plus the action filter."""
 
     def __init__(
-        self, tracking: TrackingConfig, camera: CameraMount, max_perception_age_s: float
+        self,
+        tracking: TrackingConfig,
+        camera: CameraMount,
+        max_perception_age_s: float,
+        box_calibration: BoxCalibration | None = None,
     ) -> None:
         if not max_perception_age_s > 0.0:
             raise ValueError(f"max_perception_age_s must be > 0, got {max_perception_age_s}")
         self.tracking = tracking
-        bias = BoxBias(
-            tracking.box_top_inset_fraction,
-            tracking.box_bottom_inset_fraction,
-            tracking.box_width_m,
-        )
-        self.camera = RearCamera.from_mount(camera, bias)
+        # The configuration's tracking.box_* keys, else the model's measured calibration.
+        self.camera = RearCamera.from_mount(camera, box_bias(tracking, box_calibration))
         self.max_perception_age_s = max_perception_age_s
         self._filter = PositionFilter.from_config(tracking)
         self._actions = make_action_filter(tracking)

@@ -316,6 +316,20 @@ def test_refuses_to_start_without_a_model(
     assert len(err) == 1 and "no --model given" in err[0] and "--perception scripted" in err[0]
 
 
+def test_refuses_to_start_with_a_model_whose_box_calibration_is_bad(
+    tmp_path: Path, run_command: None, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The model folder's box_calibration.json ranges every box: a bad one is bad input
+    (exit 2, one line naming the file), not a model that silently ranges long."""
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "box_calibration.json").write_text('{"format": "escort-robot-box-calibration"}')
+    args = ["run", "--camera", CAMERA, "--base", "mock://", "--model", str(model)]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "box_calibration.json" in err[0] and "format_version" in err[0]
+
+
 @pytest.mark.parametrize(
     ("camera", "code", "message"),
     [
