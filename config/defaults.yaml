@@ -12,6 +12,7 @@ escort:
   follow_gap_m: 2.0            # paper: following when the gap is under 2 m
   lag_gap_m: 3.5               # creep speed reached at this gap
   halt_gap_m: 4.0              # this far behind (for stop_detection.hold_s): halt and prompt
+  min_gap_m: 0.5               # the escortee never nearer than this (the fuzz's min_gap invariant)
   slowdown:
     law: linear                # linear | quadratic | sqrt (see escort_robot/config.py)
     exit_margin_m: 0.3         # hysteresis for leaving "slowing"

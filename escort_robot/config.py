@@ -184,6 +184,14 @@ class EscortConfig(_Section):
         "whatever the action head says (a creeping robot only gets this far ahead of "
         "someone slower than its creep speed)",
     )
+    min_gap_m: float = Field(
+        0.5,
+        gt=0.0,
+        le=3.0,
+        description="the escortee is never to be nearer than this (base centre to person): "
+        "the venue's minimum gap, which the fuzz's min_gap invariant checks; below "
+        "follow_gap_m - slowdown.exit_margin_m",
+    )
     slowdown: SlowdownConfig = SlowdownConfig()
     stop_detection: StopDetectionConfig = StopDetectionConfig()
     prompt: PromptConfig = PromptConfig()

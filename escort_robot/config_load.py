@@ -294,6 +294,14 @@ def cross_field_issues(cfg: Config, prov: Mapping[str, str], fallback: str) -> l
             e.lead_off.speed_mps,
             f"must be below escort.cruise_speed_mps ({e.cruise_speed_mps})",
         )
+    if not e.min_gap_m < e.follow_gap_m - e.slowdown.exit_margin_m:
+        bad(
+            "escort.min_gap_m",
+            e.min_gap_m,
+            f"must be below escort.follow_gap_m - slowdown.exit_margin_m "
+            f"({e.follow_gap_m - e.slowdown.exit_margin_m:g} m): an escortee following at "
+            "the gap the robot cruises for would be too near",
+        )
     if e.slowdown.exit_margin_m >= e.follow_gap_m:
         bad("escort.slowdown.exit_margin_m", e.slowdown.exit_margin_m, "must be below follow_gap_m")
     sd = e.stop_detection

@@ -7,7 +7,7 @@ first broke and how:
 
 - ``no_giving_up``: the escort never ends terminated or timed out while the escortee is
   in view, willing and within ``escort.lag_gap_m``;
-- ``min_gap``: the true gap never falls below the venue's minimum (MIN_GAP_M);
+- ``min_gap``: the true gap never falls below the venue's minimum (``escort.min_gap_m``);
 - ``resumes_when_moving``: the robot is escorting (or slowing) again within
   RESUME_WITHIN_S of the escortee being in view, willing, walking (MOVING_MPS) and
   within the lag gap (the oracle's bound: perception is not to blame);
@@ -37,7 +37,6 @@ from escort_robot.config import Config
 from escort_robot.sim.closed_loop import FINAL_MODES, SimRun
 from escort_robot.types import MOVING_MODES, Mode
 
-MIN_GAP_M = 0.5  # the shipped scenarios' min_gap_m; no venue config key holds one yet
 RESUME_WITHIN_S = 2.0  # with the oracle
 MOVING_MPS = 0.3  # an escortee walking, not shifting their weight
 LIMIT_SLACK = 1.02  # finite differences of a 50 Hz command stream: 2 % over is rounding
@@ -62,7 +61,7 @@ class Bounds:
     prompt_interval_s: float
     normal_limits: tuple[float, float, float, float]  # linear a, j; angular a, j
     emergency_limits: tuple[float, float, float, float]
-    min_gap_m: float = MIN_GAP_M
+    min_gap_m: float = 0.5  # the venue's escort.min_gap_m (from_config)
     resume_within_s: float = RESUME_WITHIN_S
 
     @classmethod
@@ -78,6 +77,7 @@ class Bounds:
             prompt_interval_s=cfg.escort.prompt.interval_s,
             normal_limits=four(lim.normal),
             emergency_limits=four(lim.emergency),
+            min_gap_m=cfg.escort.min_gap_m,
         )
 
 

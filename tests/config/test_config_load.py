@@ -75,6 +75,11 @@ BAD_VENUES: list[tuple[Any, str, str]] = [
     ),
     ({"escort": {"cruise_speed_mps": 1.9}}, "escort.cruise_speed_mps", "velocity limit"),
     (
+        {"escort": {"follow_gap_m": 1.5, "min_gap_m": 1.3}},
+        "escort.min_gap_m",
+        "must be below escort.follow_gap_m - slowdown.exit_margin_m (1.2 m)",
+    ),
+    (
         {"escort": {"cruise_speed_mps": 0.6, "lead_off": {"speed_mps": 0.7}}},
         "escort.lead_off.speed_mps",
         "below escort.cruise_speed_mps",

@@ -18,18 +18,15 @@ from escort_robot.sim.scenario import load_scenario
 
 CASES = sorted((config_dir() / "scenarios" / "fuzz").glob("*.yaml"))
 # file stem -> why it fails today (None: it must pass now)
-EXPECTED_TO_FAIL: dict[str, str] = {
-    # Hospital, no episodes, reaction 1.25 s: the robot sets off from a halt, the
-    # escortee (standing behind it) takes their reaction time to walk, the robot reads
-    # "stopped" and halts again; three prompts with them waiting 1.8 m behind (10.8 s >
-    # the 10 s interval), then stop-go every 1.5 s to the goal. The lead-off rule
-    # (issue 29 item 3) fixed 0031, 0032 and 0130 below, not this one yet.
-    "fuzz_s1_0014": "stop-go after a halt: the escortee's 1.25 s reaction reads as a stop",
-}
+EXPECTED_TO_FAIL: dict[str, str] = {}
 # Fixed by the guide rules (lead off after a halt, a "not seen" halt ends on
 # re-acquisition), now regression tests: 0031 (hospital, 2.4 m gap, stop-go for 250 s),
 # 0032 (airport, brisk close walker out of view: the issue's deadlock), 0130 (hospital,
-# halted 28.7 s with the escortee waiting 1.5 m behind).
+# halted 28.7 s with the escortee waiting 1.5 m behind). 0014 (hospital, reaction
+# 1.25 s: stop-go after every halt, then three "I can't see you" prompts with the
+# escortee hidden 1.9 m behind) by leading off at a speed a follower is seen walking at,
+# counting a stop's hold from the end of the start grace, and leading off blind for an
+# escortee last measured within lead_off.blind_gap_m (behaviours/state_machine.py).
 
 
 def _param(path: Path) -> object:

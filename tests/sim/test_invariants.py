@@ -97,6 +97,19 @@ def test_min_gap() -> None:
     assert min_gap(timeline(20.0, gap_m=gap), BOUNDS).ok
 
 
+def test_min_gap_is_the_venues() -> None:
+    """The bound is the venue's escort.min_gap_m, not a constant of the checker."""
+    from escort_robot.config_load import load_config
+
+    cfg = load_config("hospital")
+    assert Bounds.from_config(cfg).min_gap_m == cfg.escort.min_gap_m
+    roomy = cfg.model_copy(update={"escort": cfg.escort.model_copy(update={"min_gap_m": 0.6})})
+    gap = np.full(1000, 1.4)
+    gap[500] = 0.55
+    assert min_gap(timeline(20.0, gap_m=gap), Bounds.from_config(cfg)).ok
+    assert not min_gap(timeline(20.0, gap_m=gap), Bounds.from_config(roomy)).ok
+
+
 def test_resumes_within_two_seconds_of_the_escortee_walking() -> None:
     n = 1000
     # Halted from 5 s while the escortee walks in view; escorting again at 7.5 s: late.
