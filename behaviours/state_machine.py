@@ -36,8 +36,9 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   each prompt (one lead-off per prompt) and ``lead_off.delay_s`` for them to react,
   an escortee seen within ``lag_gap_m`` (anywhere the robot would still lead them)
   whose gap is not growing faster than ``lead_off.max_gap_rate_mps``, or one unseen but
-  last measured within ``lead_off.blind_gap_m`` (below or beside the camera's view, or
-  hidden behind someone: walking on brings them back into view), is led off: the robot
+  expected within ``lead_off.blind_gap_m`` (the gap last seen, nearer by as far as they
+  were closing in then; below or beside the camera's view, or hidden behind someone:
+  walking on brings them back into view), is led off: the robot
   walks at ``lead_off.speed_mps`` in "slowing" (fast enough for a follower to be seen
   walking: under ~0.2 m/s a person reads as standing) and watches for
   ``lead_off.watch_s``, during which neither a stop nor a loss halts it. They follow:
@@ -161,6 +162,8 @@ class EscortStateMachine:
         self._last_stamp_s = -math.inf
         self._last_seen_s: float | None = None  # latest measurement time this escort
         self._last_seen_gap_m = math.nan  # the gap on the latest tick they were seen
+        self._last_seen_gap_rate_mps = 0.0  # ... its rate then
+        self._last_seen_tick_s = -math.inf  # ... and that tick's stamp
         self._acquire_t0_s = 0.0
         self._halt_t0_s = 0.0
         self._prompts_issued = 0
@@ -365,9 +368,9 @@ class EscortStateMachine:
             if subj.gap_m <= cfg.lag_gap_m and subj.gap_rate_mps <= lead.max_gap_rate_mps:
                 reason = f"leading off: escortee near ({subj.gap_m:.1f} m), {creep}"
                 self._enter(Mode.SLOWING, Trigger.LEAD_OFF, reason, t, subj)
-        elif self._last_seen_gap_m <= lead.blind_gap_m:
+        elif self._expected_gap_m(t) <= lead.blind_gap_m:
             reason = (
-                f"leading off: escortee last seen close ({self._last_seen_gap_m:.1f} m), "
+                f"leading off: escortee last seen close ({self._expected_gap_m(t):.1f} m), "
                 f"out of view, {creep}"
             )
             self._enter(Mode.SLOWING, Trigger.LEAD_OFF_BLIND, reason, t, subj)
@@ -378,6 +381,14 @@ class EscortStateMachine:
         """Halted as left behind, and still beyond the lag gap: walking is not enough to
         resume (the robot would set off, leave them behind again and halt: a loop)."""
         return self._halt_trigger is Trigger.LEFT_BEHIND and subj.gap_m >= self._cfg.lag_gap_m
+
+    def _expected_gap_m(self, t: float) -> float:
+        """Where an unseen escortee is expected: the gap last seen, nearer by as far as
+        they were closing in then (someone lost walking up to the robot, fast, is close
+        behind it by now, below the view); never farther (they may have stopped)."""
+        closing_mps = max(-self._last_seen_gap_rate_mps, 0.0)
+        since_s = max(t - self._last_seen_tick_s, 0.0)
+        return max(self._last_seen_gap_m - closing_mps * since_s, 0.0)
 
     def _keeping_up(self, subj: _Subject) -> bool:
         """Seen, and the gap growing at under half the lead-off speed: they walk after
@@ -411,6 +422,9 @@ class EscortStateMachine:
             self._last_seen_s = max(previous, subj.last_measured_s)
         if subj.seen:
             self._last_seen_gap_m = subj.gap_m
+            rate = subj.gap_rate_mps
+            self._last_seen_gap_rate_mps = rate if math.isfinite(rate) else 0.0
+            self._last_seen_tick_s = t
         sd = self._cfg.stop_detection
         stopped = subj.seen and subj.p_stopping >= sd.probability
         moving = subj.seen and subj.p_moving >= sd.resume_probability and not stopped
@@ -466,6 +480,7 @@ class EscortStateMachine:
             self._acquire_t0_s = t
             self._last_seen_s = subj.last_measured_s
             self._last_seen_gap_m = math.nan
+            self._last_seen_gap_rate_mps = 0.0
         elif to is Mode.HALTED:
             self._halt_trigger = trigger
             self._halt_unseen = not subj.seen

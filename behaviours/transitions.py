@@ -160,8 +160,9 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.HALTED,
         _M.SLOWING,
         _T.LEAD_OFF_BLIND,
-        "not seen, last measured within `lead_off.blind_gap_m` (waiting below or beside "
-        "the view, or hidden behind someone), `lead_off.delay_s` after a prompt: walk and "
+        "not seen, expected within `lead_off.blind_gap_m` (the gap last seen, less what "
+        "they were closing in by since; waiting below or beside the view, or hidden behind "
+        "someone), `lead_off.delay_s` after a prompt: walk and "
         "watch as on `lead_off`",
     ),
     Rule(

@@ -337,3 +337,28 @@ def test_an_escortee_hidden_behind_someone_is_led_off_blind() -> None:
     assert "out of view" in lead.transition.reason
     assert lead.stamp_s - last_s < cfg.prompt.interval_s
     assert rig.until(following(1.3)).mode is Mode.ESCORTING
+
+
+def test_an_escortee_lost_walking_up_to_the_robot_is_expected_close_behind() -> None:
+    """Fuzz 0128 (mall): the escortee, rejoining briskly, was last seen 3.5 m behind and
+    closing at 1.6 m/s, then was hidden close behind the robot. Last seen beyond
+    lead_off.blind_gap_m, the robot waited for them and they for it. Where they were
+    heading is where the robot expects them: it leads off blind."""
+    rig = escorting("mall", gap_m=1.2)
+    cfg = rig.cfg
+    far_m = cfg.lead_off.blind_gap_m + 0.5
+    rig.run(est(far_m, Action.LAGGING, gap_rate_mps=-1.6), 0.3)
+    last_s = rig.t
+    hidden = est(far_m, Action.LAGGING, gap_rate_mps=-1.6, last_measured_s=last_s)
+    assert rig.until(hidden).mode is Mode.HALTED
+    lead = rig.until(hidden)
+    assert lead.mode is Mode.SLOWING and lead.transition is not None
+    assert "out of view" in lead.transition.reason
+    # Last seen as far, but walking away or standing: not looked for by leading off.
+    rig = escorting("mall", gap_m=1.2)
+    rig.run(est(far_m, Action.LAGGING, gap_rate_mps=0.4), 0.3)
+    last_s = rig.t
+    gone = est(far_m, Action.LAGGING, gap_rate_mps=0.4, last_measured_s=last_s)
+    assert rig.until(gone).mode is Mode.HALTED
+    decs = rig.run(gone, cfg.prompt.interval_s)
+    assert all(d.mode is Mode.HALTED for d in decs)
