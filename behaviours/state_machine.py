@@ -33,7 +33,9 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   (``stamp_s - estimate.measurement_age_s``), whichever comes first.
 - leading off (``lead_off``, ``lead_off_blind``, ``reacquired_lagging``; the rules of a
   human guide): halted, the robot does not wait for the escortee to move first. After
-  each prompt (one lead-off per prompt) and ``lead_off.delay_s`` for them to react,
+  each prompt (one lead-off per prompt) and ``lead_off.delay_s`` for them to react, once
+  at rest (``BehaviourInput.linear_mps``, the speed last commanded, under AT_REST_MPS:
+  a guide sets off from standing, not in the middle of braking for someone who stopped),
   an escortee seen within ``lag_gap_m`` (anywhere the robot would still lead them)
   whose gap is not growing faster than ``lead_off.max_gap_rate_mps``, or one unseen but
   expected within ``lead_off.blind_gap_m`` (the gap last seen, nearer by as far as they
@@ -82,6 +84,8 @@ logger = logging.getLogger(__name__)
 _EPS_S = 1e-9
 
 _MOVING = (Mode.ESCORTING, Mode.SLOWING)
+# Commanded this slowly, the halted robot is at rest (it may lead off).
+AT_REST_MPS = 0.05
 
 
 class UndeclaredTransitionError(RuntimeError):
@@ -277,13 +281,17 @@ class EscortStateMachine:
     def _step_moving(self, inp: BehaviourInput, subj: _Subject) -> None:
         cfg, t = self._cfg, inp.stamp_s
         until_s = self._lead_off_until_s
-        watching = until_s is not None and t < until_s - _EPS_S
+        # The watch ends early at the halt's own end (its last prompt's interval, or the
+        # loss's timeout): leading off never postpones giving up (module docstring).
+        halt_over = until_s is not None and t >= self._halt_end_s(subj) - _EPS_S
+        watching = until_s is not None and t < until_s - _EPS_S and not halt_over
         over = until_s is not None and not watching
         if over and not inp.at_goal and inp.operator is not OperatorCommand.CANCEL:
             if self._moving_since_s is None and not self._keeping_up(subj):
                 state = f"standing at {subj.gap_m:.1f} m" if subj.seen else "not seen"
                 reason = f"escortee did not follow: {state}"
                 self._enter(Mode.HALTED, Trigger.NOT_FOLLOWING, reason, t, subj)
+                self._maybe_give_up(subj, t)  # the same tick, when the halt is over
                 return
             self._lead_off_until_s = None  # they walk: ordinary slowing from here
         if inp.operator is OperatorCommand.CANCEL:
@@ -334,16 +342,7 @@ class EscortStateMachine:
                 reason += f", leading off at {cfg.lead_off.speed_mps:.2f} m/s"
                 self._enter(Mode.SLOWING, Trigger.REACQUIRED_LAGGING, reason, t, subj)
             return
-        prompts_deadline_s = self._halt_t0_s + cfg.prompt.max_prompts * cfg.prompt.interval_s
-        last_seen_s = self._last_seen_s if self._last_seen_s is not None else self._halt_t0_s
-        lost_deadline_s = last_seen_s + cfg.lost_timeout_s if not subj.seen else math.inf
-        if t >= min(prompts_deadline_s, lost_deadline_s) - _EPS_S:
-            if lost_deadline_s <= prompts_deadline_s:
-                reason = f"subject lost for {cfg.lost_timeout_s:.1f} s"
-                self._enter(Mode.TERMINATED, Trigger.LOST_TIMEOUT, reason, t, subj)
-            else:
-                reason = f"no response after {cfg.prompt.max_prompts} prompts"
-                self._enter(Mode.TERMINATED, Trigger.MAX_PROMPTS, reason, t, subj)
+        if self._maybe_give_up(subj, t):
             return
         # Prompt k is due at t0 + d + (k - 1) * interval; a coarse tick says it once.
         since_first_s = t - self._halt_t0_s - self._halt_prompt_delay_s
@@ -353,9 +352,34 @@ class EscortStateMachine:
             if due > self._prompts_issued:
                 self._issue_prompt(subj, t, count=due - self._prompts_issued)
                 return  # the prompt first, then a moment for them to answer it
-        self._maybe_lead_off(subj, t)
+        self._maybe_lead_off(subj, t, inp.linear_mps)
 
-    def _maybe_lead_off(self, subj: _Subject, t: float) -> None:
+    def _halt_deadlines_s(self, subj: _Subject) -> tuple[float, float]:
+        """(the last prompt's interval over, the loss's timeout) of the current halt."""
+        cfg = self._cfg
+        prompts_deadline_s = self._halt_t0_s + cfg.prompt.max_prompts * cfg.prompt.interval_s
+        last_seen_s = self._last_seen_s if self._last_seen_s is not None else self._halt_t0_s
+        lost_deadline_s = last_seen_s + cfg.lost_timeout_s if not subj.seen else math.inf
+        return prompts_deadline_s, lost_deadline_s
+
+    def _halt_end_s(self, subj: _Subject) -> float:
+        return min(self._halt_deadlines_s(subj))
+
+    def _maybe_give_up(self, subj: _Subject, t: float) -> bool:
+        """Halted: terminate at the halt's end (module docstring); True when it did."""
+        cfg = self._cfg
+        prompts_deadline_s, lost_deadline_s = self._halt_deadlines_s(subj)
+        if t < min(prompts_deadline_s, lost_deadline_s) - _EPS_S:
+            return False
+        if lost_deadline_s <= prompts_deadline_s:
+            reason = f"subject lost for {cfg.lost_timeout_s:.1f} s"
+            self._enter(Mode.TERMINATED, Trigger.LOST_TIMEOUT, reason, t, subj)
+        else:
+            reason = f"no response after {cfg.prompt.max_prompts} prompts"
+            self._enter(Mode.TERMINATED, Trigger.MAX_PROMPTS, reason, t, subj)
+        return True
+
+    def _maybe_lead_off(self, subj: _Subject, t: float, linear_mps: float) -> None:
         """Lead off once per prompt, ``lead_off.delay_s`` after it, when the escortee is
         close and not walking away, or unseen but last measured close (module docstring)."""
         cfg, lead = self._cfg, self._cfg.lead_off
@@ -363,6 +387,8 @@ class EscortStateMachine:
             return
         if t < self._last_prompt_s + lead.delay_s - _EPS_S:
             return
+        if abs(linear_mps) > AT_REST_MPS:
+            return  # still braking: a guide sets off from standing, with them standing
         creep = f"walk {lead.speed_mps:.2f} m/s"
         if subj.seen:
             if subj.gap_m <= cfg.lag_gap_m and subj.gap_rate_mps <= lead.max_gap_rate_mps:

@@ -152,7 +152,7 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.SLOWING,
         _T.LEAD_OFF,
         "seen within `lag_gap_m`, gap rate <= `lead_off.max_gap_rate_mps`, "
-        "`lead_off.delay_s` after a prompt (one lead-off per prompt): walk at "
+        "`lead_off.delay_s` after a prompt (one lead-off per prompt), the robot at rest: walk at "
         "`lead_off.speed_mps` and watch for `lead_off.watch_s` (stop and loss do not halt "
         "meanwhile; following ends it in `following`)",
     ),
@@ -162,7 +162,7 @@ TRANSITIONS: tuple[Rule, ...] = (
         _T.LEAD_OFF_BLIND,
         "not seen, expected within `lead_off.blind_gap_m` (the gap last seen, less what "
         "they were closing in by since; waiting below or beside the view, or hidden behind "
-        "someone), `lead_off.delay_s` after a prompt: walk and "
+        "someone), `lead_off.delay_s` after a prompt, at rest: walk and "
         "watch as on `lead_off`",
     ),
     Rule(

@@ -162,6 +162,9 @@ class BehaviourInput:
     fault: str | None = None  # a safety event this tick (latched by the safety layer)
     operator: OperatorCommand | None = None
     reference_captured: bool = False
+    # The speed the base was commanded last tick (m/s): a halted robot leads off only
+    # from rest (behaviours' lead-off rules).
+    linear_mps: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

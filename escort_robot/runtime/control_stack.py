@@ -136,6 +136,10 @@ class ControlStack:
             return None
         return camera.clip(box)
 
+    def _last_commanded_mps(self) -> float:
+        last = self.last_record
+        return 0.0 if last is None else last.command.twist.linear_mps
+
     def submit(self, obs: Observation) -> None:
         """Perception's hand-off: newest wins, older unread ones are counted as dropped."""
         self.observations.put(obs)
@@ -219,6 +223,7 @@ class ControlStack:
                 fault=fault_text,
                 operator=op,
                 reference_captured=self.reference_captured,
+                linear_mps=self._last_commanded_mps(),
             )
         )
         if decision.mode is Mode.FAULT and not self.safety.latched:

@@ -77,6 +77,7 @@ class Rig:
         self.sm = EscortStateMachine(cfg)
         self.k = 0
         self.decisions: list[Decision] = []
+        self.base_mps = 0.0  # what the base was commanded last (at rest unless a test says)
 
     @property
     def t(self) -> float:
@@ -90,6 +91,7 @@ class Rig:
             estimate=spec(self.t, robot_mps),
             reference_captured=True,
             operator=operator,
+            linear_mps=self.base_mps,
         )
         dec = self.sm.step(inp)
         self.decisions.append(dec)
@@ -362,3 +364,42 @@ def test_an_escortee_lost_walking_up_to_the_robot_is_expected_close_behind() -> 
     assert rig.until(gone).mode is Mode.HALTED
     decs = rig.run(gone, cfg.prompt.interval_s)
     assert all(d.mode is Mode.HALTED for d in decs)
+
+
+def test_the_robot_leads_off_from_rest_not_while_still_braking() -> None:
+    """tests/closed_loop's follow-lag-stop: halted from cruise for an escortee who
+    stopped 3 m behind, the robot led off 1.5 s after the prompt while still braking
+    (0.3 m/s), so it never came to rest. A guide sets off from standing."""
+    rig = halted_for_a_stop(gap_m=1.2)
+    cfg = rig.cfg
+    rig.base_mps = 0.3  # still braking
+    braking = rig.run(standing(3.0), cfg.lead_off.delay_s + 1.0)
+    assert all(d.mode is Mode.HALTED and d.target_linear_mps == 0.0 for d in braking)
+    rig.base_mps = 0.0  # at rest now
+    lead = rig.tick(standing(3.0))
+    assert lead.mode is Mode.SLOWING and lead.transition is not None
+    assert "leading off" in lead.transition.reason
+
+
+@pytest.mark.parametrize("venue", VENUES)
+def test_a_blind_lead_off_never_postpones_the_lost_timeout(venue: str | None) -> None:
+    """Lost for good, last seen close: the robot leads off blind after each lost prompt,
+    and terminates on the first tick at last-seen + lost_timeout_s all the same, even
+    when that falls within a lead-off's watch (tests/closed_loop's lost-for-good case)."""
+    rig = escorting(venue, gap_m=1.2)
+    cfg = rig.cfg
+    last_s = rig.t
+    gone = standing(1.2, last_measured_s=last_s)
+    while rig.sm.mode is not Mode.TERMINATED:
+        rig.tick(gone)
+        assert rig.t < last_s + cfg.lost_timeout_s + cfg.prompt.interval_s * 5
+    end = rig.decisions[-1]
+    deadline_s = min(
+        last_s + cfg.lost_timeout_s,
+        # or the halt's prompts (halted unseen_grace_s after the loss)
+        last_s + cfg.unseen_grace_s + cfg.prompt.max_prompts * cfg.prompt.interval_s,
+    )
+    assert deadline_s - 1e-9 <= end.stamp_s < deadline_s + 2 * DT_S
+    assert any(
+        "out of view" in (d.transition.reason if d.transition else "") for d in rig.decisions
+    )
