@@ -18,7 +18,12 @@ from escort_robot.sim.scenario import load_scenario
 
 CASES = sorted((config_dir() / "scenarios" / "fuzz").glob("*.yaml"))
 # file stem -> why it fails today (None: it must pass now)
-EXPECTED_TO_FAIL: dict[str, str] = {}
+EXPECTED_TO_FAIL: dict[str, str] = {
+    # Mall: a passer-by stays 0.59 m behind the robot, between it and the escortee,
+    # through every lead-off (visible fraction 0.01-0.03 with the escortee 1.0-1.4 m
+    # behind, following): the crowd model's, not the controller's (docs/fuzzing.md).
+    "fuzz_s1_0128": "a passer-by glued behind the robot hides the escortee for good",
+}
 # Fixed by the guide rules (lead off after a halt, a "not seen" halt ends on
 # re-acquisition), now regression tests: 0031 (hospital, 2.4 m gap, stop-go for 250 s),
 # 0032 (airport, brisk close walker out of view: the deadlock), 0130 (hospital,
