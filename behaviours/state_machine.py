@@ -16,7 +16,10 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
 - "held for X s": the condition was true on every tick since a tick at ``t_c`` and
   ``stamp_s - t_c >= X``. The count restarts whenever a transition is taken (except
   escorting ⇄ slowing), so a stop is only counted once the escort is under way.
-- stop: escortee seen and smoothed P(stopping) >= ``stop_detection.probability``.
+- stop: escortee seen and smoothed P(stopping) >= ``stop_detection.probability``; held
+  ``stop_detection.hold_s`` counted from the end of the start grace at the earliest (a
+  person standing behind a robot that sets off takes their reaction time to walk, and the
+  action head a moment more to see it: a stop seen meanwhile is not counted).
 - left behind: escortee seen at a gap >= ``halt_gap_m``; held for ``stop_detection.hold_s``
   while slowing it halts like a stop (same start grace), whatever the action head says;
   that halt resumes only once they are moving and nearer than ``lag_gap_m``.
@@ -30,16 +33,23 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   (``stamp_s - estimate.measurement_age_s``), whichever comes first.
 - leading off (``lead_off``, ``lead_off_blind``, ``reacquired_lagging``; the rules of a
   human guide): halted, the robot does not wait for the escortee to move first. After
-  each prompt (one lead-off per prompt) and ``lead_off.delay_s`` for them to react,
-  an escortee seen within ``follow_gap_m`` whose gap is not growing faster than
-  ``lead_off.max_gap_rate_mps``, or one unseen but last measured within
-  ``lead_off.blind_gap_m`` (close behind, below or beside the camera's view), is led
-  off: the robot creeps at ``min_creep_speed_mps`` in "slowing" and watches for
+  each prompt (one lead-off per prompt) and ``lead_off.delay_s`` for them to react, once
+  at rest (``BehaviourInput.linear_mps``, the speed last commanded, under AT_REST_MPS:
+  a guide sets off from standing, not in the middle of braking for someone who stopped),
+  an escortee seen within ``lag_gap_m`` (anywhere the robot would still lead them)
+  whose gap is not growing faster than ``lead_off.max_gap_rate_mps``, or one unseen but
+  expected within ``lead_off.blind_gap_m`` (the gap last seen, nearer by as far as they
+  were closing in then; below or beside the camera's view, or hidden behind someone:
+  walking on brings them back into view), is led off: the robot
+  walks at ``lead_off.speed_mps`` in "slowing" (fast enough for a follower to be seen
+  walking: under ~0.2 m/s a person reads as standing) and watches for
   ``lead_off.watch_s``, during which neither a stop nor a loss halts it. They follow:
   the ordinary ``following`` rule takes it to escorting. At the end of the watch an
-  escortee not seen walking halts it again (``not_following``) *within the same halt*:
-  the prompt count, the prompt times and the termination deadline go on from the halt
-  that led off, so leading off never postpones the end of an escort nobody follows.
+  escortee neither seen walking nor keeping up (seen, the gap growing at under half the
+  lead-off speed: someone standing lets it grow at the robot's speed) halts it again
+  (``not_following``) *within the same halt*: the prompt count, the prompt times and
+  the termination deadline go on from the halt that led off, so leading off never
+  postpones the end of an escort nobody follows.
 - A halt because the subject was not seen ends as soon as the tracker reports them
   again (its ``reacquire_frames`` is the confirmation): within ``follow_gap_m`` it sets
   off (``reacquired``), farther (but within ``halt_gap_m``) it leads off.
@@ -74,6 +84,8 @@ logger = logging.getLogger(__name__)
 _EPS_S = 1e-9
 
 _MOVING = (Mode.ESCORTING, Mode.SLOWING)
+# Commanded this slowly, the halted robot is at rest (it may lead off).
+AT_REST_MPS = 0.05
 
 
 class UndeclaredTransitionError(RuntimeError):
@@ -128,6 +140,11 @@ def _check_config(cfg: EscortConfig) -> None:
             f"escort.min_creep_speed_mps ({cfg.min_creep_speed_mps}) must be below "
             f"cruise_speed_mps ({cfg.cruise_speed_mps})"
         )
+    if not cfg.lead_off.speed_mps < cfg.cruise_speed_mps:
+        problems.append(
+            f"escort.lead_off.speed_mps ({cfg.lead_off.speed_mps}) must be below "
+            f"cruise_speed_mps ({cfg.cruise_speed_mps})"
+        )
     if not cfg.slowdown.exit_margin_m < cfg.follow_gap_m:
         problems.append(
             f"escort.slowdown.exit_margin_m ({cfg.slowdown.exit_margin_m}) must be below "
@@ -149,6 +166,8 @@ class EscortStateMachine:
         self._last_stamp_s = -math.inf
         self._last_seen_s: float | None = None  # latest measurement time this escort
         self._last_seen_gap_m = math.nan  # the gap on the latest tick they were seen
+        self._last_seen_gap_rate_mps = 0.0  # ... its rate then
+        self._last_seen_tick_s = -math.inf  # ... and that tick's stamp
         self._acquire_t0_s = 0.0
         self._halt_t0_s = 0.0
         self._prompts_issued = 0
@@ -262,13 +281,17 @@ class EscortStateMachine:
     def _step_moving(self, inp: BehaviourInput, subj: _Subject) -> None:
         cfg, t = self._cfg, inp.stamp_s
         until_s = self._lead_off_until_s
-        watching = until_s is not None and t < until_s - _EPS_S
+        # The watch ends early at the halt's own end (its last prompt's interval, or the
+        # loss's timeout): leading off never postpones giving up (module docstring).
+        halt_over = until_s is not None and t >= self._halt_end_s(subj) - _EPS_S
+        watching = until_s is not None and t < until_s - _EPS_S and not halt_over
         over = until_s is not None and not watching
         if over and not inp.at_goal and inp.operator is not OperatorCommand.CANCEL:
-            if self._moving_since_s is None:  # stopped, unseen or undecided
+            if self._moving_since_s is None and not self._keeping_up(subj):
                 state = f"standing at {subj.gap_m:.1f} m" if subj.seen else "not seen"
                 reason = f"escortee did not follow: {state}"
                 self._enter(Mode.HALTED, Trigger.NOT_FOLLOWING, reason, t, subj)
+                self._maybe_give_up(subj, t)  # the same tick, when the halt is over
                 return
             self._lead_off_until_s = None  # they walk: ordinary slowing from here
         if inp.operator is OperatorCommand.CANCEL:
@@ -277,15 +300,11 @@ class EscortStateMachine:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
         elif not watching and self._held(self._unseen_since_s, cfg.unseen_grace_s, t):
             self._enter(Mode.HALTED, Trigger.UNSEEN, "subject not seen", t, subj)
-        elif (
-            self._held(self._stop_since_s, cfg.stop_detection.hold_s, t)
-            and t >= self._stop_grace_until_s - _EPS_S
-        ):
+        elif self._held_after_grace(self._stop_since_s, t):
             self._enter(Mode.HALTED, Trigger.STOPPED, "escortee stopped", t, subj)
         elif (
             self._mode is Mode.SLOWING  # a gap past halt_gap_m has already made it slow
-            and self._held(self._behind_since_s, cfg.stop_detection.hold_s, t)
-            and t >= self._stop_grace_until_s - _EPS_S
+            and self._held_after_grace(self._behind_since_s, t)
         ):
             reason = f"escortee left behind: gap {subj.gap_m:.1f} m"
             self._enter(Mode.HALTED, Trigger.LEFT_BEHIND, reason, t, subj)
@@ -320,19 +339,10 @@ class EscortStateMachine:
             if subj.gap_m <= cfg.follow_gap_m:
                 self._enter(Mode.ESCORTING, Trigger.REACQUIRED, reason, t, subj)
             else:
-                reason += f", leading off at {cfg.min_creep_speed_mps:.2f} m/s"
+                reason += f", leading off at {cfg.lead_off.speed_mps:.2f} m/s"
                 self._enter(Mode.SLOWING, Trigger.REACQUIRED_LAGGING, reason, t, subj)
             return
-        prompts_deadline_s = self._halt_t0_s + cfg.prompt.max_prompts * cfg.prompt.interval_s
-        last_seen_s = self._last_seen_s if self._last_seen_s is not None else self._halt_t0_s
-        lost_deadline_s = last_seen_s + cfg.lost_timeout_s if not subj.seen else math.inf
-        if t >= min(prompts_deadline_s, lost_deadline_s) - _EPS_S:
-            if lost_deadline_s <= prompts_deadline_s:
-                reason = f"subject lost for {cfg.lost_timeout_s:.1f} s"
-                self._enter(Mode.TERMINATED, Trigger.LOST_TIMEOUT, reason, t, subj)
-            else:
-                reason = f"no response after {cfg.prompt.max_prompts} prompts"
-                self._enter(Mode.TERMINATED, Trigger.MAX_PROMPTS, reason, t, subj)
+        if self._maybe_give_up(subj, t):
             return
         # Prompt k is due at t0 + d + (k - 1) * interval; a coarse tick says it once.
         since_first_s = t - self._halt_t0_s - self._halt_prompt_delay_s
@@ -342,9 +352,34 @@ class EscortStateMachine:
             if due > self._prompts_issued:
                 self._issue_prompt(subj, t, count=due - self._prompts_issued)
                 return  # the prompt first, then a moment for them to answer it
-        self._maybe_lead_off(subj, t)
+        self._maybe_lead_off(subj, t, inp.linear_mps)
 
-    def _maybe_lead_off(self, subj: _Subject, t: float) -> None:
+    def _halt_deadlines_s(self, subj: _Subject) -> tuple[float, float]:
+        """(the last prompt's interval over, the loss's timeout) of the current halt."""
+        cfg = self._cfg
+        prompts_deadline_s = self._halt_t0_s + cfg.prompt.max_prompts * cfg.prompt.interval_s
+        last_seen_s = self._last_seen_s if self._last_seen_s is not None else self._halt_t0_s
+        lost_deadline_s = last_seen_s + cfg.lost_timeout_s if not subj.seen else math.inf
+        return prompts_deadline_s, lost_deadline_s
+
+    def _halt_end_s(self, subj: _Subject) -> float:
+        return min(self._halt_deadlines_s(subj))
+
+    def _maybe_give_up(self, subj: _Subject, t: float) -> bool:
+        """Halted: terminate at the halt's end (module docstring); True when it did."""
+        cfg = self._cfg
+        prompts_deadline_s, lost_deadline_s = self._halt_deadlines_s(subj)
+        if t < min(prompts_deadline_s, lost_deadline_s) - _EPS_S:
+            return False
+        if lost_deadline_s <= prompts_deadline_s:
+            reason = f"subject lost for {cfg.lost_timeout_s:.1f} s"
+            self._enter(Mode.TERMINATED, Trigger.LOST_TIMEOUT, reason, t, subj)
+        else:
+            reason = f"no response after {cfg.prompt.max_prompts} prompts"
+            self._enter(Mode.TERMINATED, Trigger.MAX_PROMPTS, reason, t, subj)
+        return True
+
+    def _maybe_lead_off(self, subj: _Subject, t: float, linear_mps: float) -> None:
         """Lead off once per prompt, ``lead_off.delay_s`` after it, when the escortee is
         close and not walking away, or unseen but last measured close (module docstring)."""
         cfg, lead = self._cfg, self._cfg.lead_off
@@ -352,14 +387,16 @@ class EscortStateMachine:
             return
         if t < self._last_prompt_s + lead.delay_s - _EPS_S:
             return
-        creep = f"creep {cfg.min_creep_speed_mps:.2f} m/s"
+        if abs(linear_mps) > AT_REST_MPS:
+            return  # still braking: a guide sets off from standing, with them standing
+        creep = f"walk {lead.speed_mps:.2f} m/s"
         if subj.seen:
-            if subj.gap_m <= cfg.follow_gap_m and subj.gap_rate_mps <= lead.max_gap_rate_mps:
-                reason = f"leading off: escortee close ({subj.gap_m:.1f} m), {creep}"
+            if subj.gap_m <= cfg.lag_gap_m and subj.gap_rate_mps <= lead.max_gap_rate_mps:
+                reason = f"leading off: escortee near ({subj.gap_m:.1f} m), {creep}"
                 self._enter(Mode.SLOWING, Trigger.LEAD_OFF, reason, t, subj)
-        elif self._last_seen_gap_m <= lead.blind_gap_m:
+        elif self._expected_gap_m(t) <= lead.blind_gap_m:
             reason = (
-                f"leading off: escortee last seen close ({self._last_seen_gap_m:.1f} m), "
+                f"leading off: escortee last seen close ({self._expected_gap_m(t):.1f} m), "
                 f"out of view, {creep}"
             )
             self._enter(Mode.SLOWING, Trigger.LEAD_OFF_BLIND, reason, t, subj)
@@ -370,6 +407,28 @@ class EscortStateMachine:
         """Halted as left behind, and still beyond the lag gap: walking is not enough to
         resume (the robot would set off, leave them behind again and halt: a loop)."""
         return self._halt_trigger is Trigger.LEFT_BEHIND and subj.gap_m >= self._cfg.lag_gap_m
+
+    def _expected_gap_m(self, t: float) -> float:
+        """Where an unseen escortee is expected: the gap last seen, nearer by as far as
+        they were closing in then (someone lost walking up to the robot, fast, is close
+        behind it by now, below the view); never farther (they may have stopped)."""
+        closing_mps = max(-self._last_seen_gap_rate_mps, 0.0)
+        since_s = max(t - self._last_seen_tick_s, 0.0)
+        return max(self._last_seen_gap_m - closing_mps * since_s, 0.0)
+
+    def _keeping_up(self, subj: _Subject) -> bool:
+        """Seen, and the gap growing at under half the lead-off speed: they walk after
+        the robot, whatever the action head (still remembering them standing) says."""
+        return subj.seen and subj.gap_rate_mps <= 0.5 * self._cfg.lead_off.speed_mps
+
+    def _held_after_grace(self, since_s: float | None, t: float) -> bool:
+        """A halt condition held ``stop_detection.hold_s``, counted from the end of the
+        start grace at the earliest: what was seen during the grace (the escortee's
+        reaction time as the robot sets off) does not count towards the hold."""
+        if since_s is None:
+            return False
+        since_s = max(since_s, self._stop_grace_until_s)
+        return self._held(since_s, self._cfg.stop_detection.hold_s, t)
 
     def _lagging(self, subj: _Subject) -> bool:
         return subj.action is Action.LAGGING or subj.gap_m > self._cfg.follow_gap_m
@@ -389,6 +448,9 @@ class EscortStateMachine:
             self._last_seen_s = max(previous, subj.last_measured_s)
         if subj.seen:
             self._last_seen_gap_m = subj.gap_m
+            rate = subj.gap_rate_mps
+            self._last_seen_gap_rate_mps = rate if math.isfinite(rate) else 0.0
+            self._last_seen_tick_s = t
         sd = self._cfg.stop_detection
         stopped = subj.seen and subj.p_stopping >= sd.probability
         moving = subj.seen and subj.p_moving >= sd.resume_probability and not stopped
@@ -444,6 +506,7 @@ class EscortStateMachine:
             self._acquire_t0_s = t
             self._last_seen_s = subj.last_measured_s
             self._last_seen_gap_m = math.nan
+            self._last_seen_gap_rate_mps = 0.0
         elif to is Mode.HALTED:
             self._halt_trigger = trigger
             self._halt_unseen = not subj.seen
@@ -480,9 +543,9 @@ class EscortStateMachine:
             target_mps = cfg.cruise_speed_mps
             reason = "cruising" + self._moving_note(subj, t)
         elif mode is Mode.SLOWING and self._lead_off_until_s is not None:
-            target_mps = cfg.min_creep_speed_mps
+            target_mps = cfg.lead_off.speed_mps
             left_s = max(self._lead_off_until_s - t, 0.0)
-            reason = f"leading off: creep {target_mps:.2f} m/s, watching the escortee"
+            reason = f"leading off: {target_mps:.2f} m/s, watching the escortee"
             reason += f" ({left_s:.1f} s)" if left_s > 0.0 else ""
         elif mode is Mode.SLOWING:
             target_mps = slowdown_speed(subj.gap_m, cfg)

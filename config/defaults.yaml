@@ -12,6 +12,7 @@ escort:
   follow_gap_m: 2.0            # paper: following when the gap is under 2 m
   lag_gap_m: 3.5               # creep speed reached at this gap
   halt_gap_m: 4.0              # this far behind (for stop_detection.hold_s): halt and prompt
+  min_gap_m: 0.5               # the escortee never nearer than this (the fuzz's min_gap invariant)
   slowdown:
     law: linear                # linear | quadratic | sqrt (see escort_robot/config.py)
     exit_margin_m: 0.3         # hysteresis for leaving "slowing"
@@ -31,9 +32,10 @@ escort:
     lost_delay_s: 1.5          # halted because unseen: first prompt this late (a brief miss says nothing)
   lead_off:                    # halted: lead off first, as a guide does (README transition table)
     delay_s: 1.5               # after each prompt, this long for the escortee to move first
-    watch_s: 3.0               # creep (min_creep_speed_mps) this long, watching them follow
-    max_gap_rate_mps: 0.3      # seen within follow_gap_m, gap growing slower: not walking away
-    blind_gap_m: 1.3           # unseen, last measured this close: waiting below/beside the view
+    speed_mps: 0.35            # lead off this fast: a follower visibly walks (under ~0.2 m/s reads as standing)
+    watch_s: 3.0               # lead off this long, watching them follow (walking, or keeping up)
+    max_gap_rate_mps: 0.3      # seen within lag_gap_m, gap growing slower: not walking away
+    blind_gap_m: 3.0           # unseen, last measured this close: hidden below, beside or behind something
   lost_timeout_s: 20.0         # subject unseen this long: terminate
   unseen_grace_s: 0.5          # subject unseen this long while moving: halt and prompt
   acquire_timeout_s: 15.0      # no subject found after start: terminate
@@ -45,10 +47,11 @@ escort:
 tracking:
   person_height_m: 1.7         # assumed height for range-from-box
   range_offset_m: 0.19         # box range (near side) -> body centre; measured: docs/tracking.md
-  box_top_inset_fraction: 0.0  # the detector's box top this fraction of the person's image
-                               # height below the head (0: the oracle's; docs/tracking.md)
-  box_bottom_inset_fraction: 0.0  # ... its bottom this fraction above the feet
-  box_width_m: 0.47            # its box width of a walking adult cut at head and feet
+  # The detector's box calibration; null: the model folder's box_calibration.json (measured,
+  # docs/tracking.md), else the ideal detector's (0, 0, 0.47 m: the oracle's).
+  box_top_inset_fraction: null  # its box top this fraction of the person's image height below the head
+  box_bottom_inset_fraction: null  # ... its bottom this fraction above the feet
+  box_width_m: null            # its box width of a walking adult cut at head and feet
   accel_noise_mps2: 1.5
   range_noise_fraction: 0.06
   lateral_noise_m: 0.08

@@ -112,7 +112,17 @@ class PromptConfig(_Section):
 class LeadOffConfig(_Section):
     """How the halted robot leads off first, as a human guide does (README table rows
     ``lead_off``, ``lead_off_blind``, ``not_following``): a prompt, a moment to react,
-    then a creep at ``min_creep_speed_mps`` while it watches whether the escortee comes."""
+    then a slow walk at ``speed_mps`` while it watches whether the escortee comes."""
+
+    speed_mps: float = Field(
+        0.35,
+        gt=0.0,
+        le=1.0,
+        description="lead off (and set off after a re-acquisition beyond follow_gap_m) at "
+        "this speed: a person following slower than ~0.2 m/s reads as standing (the "
+        "paper's rule: stationary under 0.15 m/s), so a follower must visibly walk; "
+        "below cruise_speed_mps",
+    )
 
     delay_s: float = Field(
         1.5,
@@ -125,23 +135,24 @@ class LeadOffConfig(_Section):
         3.0,
         gt=0.0,
         le=30.0,
-        description="creep this long watching: a stop or a loss does not halt meanwhile; "
-        "after it, an escortee still stopped or unseen halts the robot again",
+        description="lead off this long watching: a stop or a loss does not halt meanwhile; "
+        "after it, an escortee neither seen walking nor keeping up halts the robot again",
     )
     max_gap_rate_mps: float = Field(
         0.3,
         ge=0.0,
         le=2.0,
-        description="seen within follow_gap_m and the gap growing no faster than this: "
-        "close and not walking away, so the robot may lead off",
+        description="seen within lag_gap_m and the gap growing no faster than this: "
+        "near and not walking away, so the robot may lead off",
     )
     blind_gap_m: float = Field(
-        1.3,
+        3.0,
         ge=0.0,
         le=5.0,
         description="halted because unseen, last measured this close: the escortee is "
-        "probably waiting below or beside the camera's view, so the robot leads off too "
-        "(0: never)",
+        "probably waiting below or beside the camera's view, or hidden behind someone, so "
+        "the robot leads off too and they come into view following it (a lead-off never "
+        "postpones the halt's end; 0: never)",
     )
 
 
@@ -172,6 +183,14 @@ class EscortConfig(_Section):
         description="escortee this far behind for stop_detection.hold_s: halt and prompt, "
         "whatever the action head says (a creeping robot only gets this far ahead of "
         "someone slower than its creep speed)",
+    )
+    min_gap_m: float = Field(
+        0.5,
+        gt=0.0,
+        le=3.0,
+        description="the escortee is never to be nearer than this (base centre to person): "
+        "the venue's minimum gap, which the fuzz's min_gap invariant checks; below "
+        "follow_gap_m - slowdown.exit_margin_m",
     )
     slowdown: SlowdownConfig = SlowdownConfig()
     stop_detection: StopDetectionConfig = StopDetectionConfig()
@@ -208,26 +227,30 @@ class TrackingConfig(_Section):
         le=0.5,
         description="the body's centre lies this far beyond the range a box gives",
     )
-    box_top_inset_fraction: float = Field(
-        0.0,
+    # The detector's box calibration (tracking/calibration.py): None takes the model
+    # folder's measured box_calibration.json, and without one the ideal detector's.
+    box_top_inset_fraction: float | None = Field(
+        None,
         ge=0.0,
         lt=0.4,
         description="the detector's box top lies this fraction of the person's image height "
-        "below their head (0: on it, as the oracle's; measured per detector: docs/tracking.md)",
+        "below their head (None: the model's measured calibration, else 0, on it, as the "
+        "oracle's; docs/tracking.md)",
     )
-    box_bottom_inset_fraction: float = Field(
-        0.0,
+    box_bottom_inset_fraction: float | None = Field(
+        None,
         ge=0.0,
         lt=0.4,
         description="the detector's box bottom lies this fraction of the person's image "
-        "height above their feet (0: on them; docs/tracking.md)",
+        "height above their feet (None: the model's calibration, else 0; docs/tracking.md)",
     )
-    box_width_m: float = Field(
-        0.47,
+    box_width_m: float | None = Field(
+        None,
         ge=0.1,
         le=1.5,
         description="the detector's box width of a walking adult cut at head and feet (the "
-        "range of a close escortee; 0.47 m for rendered boxes, docs/tracking.md)",
+        "range of a close escortee; None: the model's calibration, else 0.47 m, rendered "
+        "boxes; docs/tracking.md)",
     )
     accel_noise_mps2: float = Field(
         1.5, gt=0.0, le=20.0, description="white-acceleration process noise (std)"

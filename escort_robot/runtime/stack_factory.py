@@ -16,6 +16,7 @@ from escort_robot.hardware import MockBase, MockBaseConfig, MotorDriver, Prompte
 from escort_robot.motion import ExternalHeading, HeadingSource, PurePursuit
 from escort_robot.records import TickRecord
 from escort_robot.runtime.control_stack import ControlStack
+from escort_robot.tracking.calibration import BoxCalibration
 
 
 def mock_base(cfg: Config, clock: Clock, *, connect: bool = False) -> MockBase:
@@ -41,19 +42,26 @@ def build_control_stack(
     heading: HeadingSource | None = None,
     prompter: Prompter | None = None,
     listeners: Sequence[Callable[[TickRecord], None]] = (),
+    box_calibration: BoxCalibration | None = None,
 ) -> ControlStack:
     """The controller on ``base`` and ``clock``.
 
     ``heading``: who steers; else pure pursuit along ``route``; else nobody
     (:class:`ExternalHeading`). ``prompter``: who speaks (default: a recording one).
-    ``listeners``: called with every tick's record, in order.
+    ``listeners``: called with every tick's record, in order. ``box_calibration``: the
+    perception model's measured box calibration (ControlStack).
     """
     if heading is not None and route is not None:
         raise ValueError("give a heading or a route, not both")
     if heading is None:
         heading = ExternalHeading() if route is None else route_heading(cfg, route)
     stack = ControlStack(
-        cfg, base, clock, heading, prompter if prompter is not None else RecordingPrompter()
+        cfg,
+        base,
+        clock,
+        heading,
+        prompter if prompter is not None else RecordingPrompter(),
+        box_calibration,
     )
     stack.listeners.extend(listeners)
     return stack

@@ -234,7 +234,11 @@ def run_scenario(
     prompter = RecordingPrompter()
     route = route_in_odom(world.route.dense_xy, start_pose)
     driver = base if wiring is None else wiring.connect(base, clock)
-    stack = build_control_stack(cfg, driver, clock, route=route, prompter=prompter)
+    # The network's measured box calibration (its model folder's), as on the robot.
+    calibration = getattr(perception, "box_calibration", None)
+    stack = build_control_stack(
+        cfg, driver, clock, route=route, prompter=prompter, box_calibration=calibration
+    )
     if wiring is not None:
         stack.listeners.append(wiring.after_tick)  # first: before anyone reads the base
     run = SimRun(scenario, cfg, escortee_identity=scenario.escortee.identity)

@@ -18,6 +18,11 @@ import numpy as np
 from escort_robot.perception.pipeline import EscortPerception
 from escort_robot.sim.labels import FrameLabels
 from escort_robot.sim.sim_camera import LabelBook
+from escort_robot.tracking.calibration import (
+    BoxCalibration,
+    BoxCalibrationError,
+    read_box_calibration,
+)
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
 CAMERA_WIDTH_PX = 1280.0  # robot camera frame the tracker works in (config default)
@@ -129,14 +134,24 @@ class NetworkFramePerception:
     for the reference (the operator pointing) and each detection's identity, for scoring.
     """
 
-    def __init__(self, perception: EscortPerception, camera_width_px: float = CAMERA_WIDTH_PX):
+    def __init__(
+        self,
+        perception: EscortPerception,
+        camera_width_px: float = CAMERA_WIDTH_PX,
+        box_calibration: BoxCalibration | None = None,
+    ):
         self.perception = perception
         self.camera_width_px = camera_width_px
+        # The model folder's measured box calibration: the closed loop's tracker ranges
+        # with it (where the configuration leaves tracking.box_* unset), as the robot's.
+        self.box_calibration = box_calibration
         self.book: LabelBook | None = None
 
     @classmethod
     def load(cls, model_dir: Path | str) -> NetworkFramePerception:
-        return cls(EscortPerception.load(model_dir))
+        return cls(
+            EscortPerception.load(model_dir), box_calibration=read_box_calibration(model_dir)
+        )
 
     def use_labels(self, book: LabelBook) -> None:
         self.book = book
@@ -215,6 +230,10 @@ def load_network_perception(model: Path | None, venue: str | None = None) -> Net
     except ConfigError as exc:
         raise NetworkPerceptionError(f"bad configuration:\n  {exc}") from None
     try:
-        return NetworkFramePerception(EscortPerception.load(folder, settings))
+        return NetworkFramePerception(
+            EscortPerception.load(folder, settings), box_calibration=read_box_calibration(folder)
+        )
+    except BoxCalibrationError as exc:
+        raise NetworkPerceptionError(str(exc)) from None
     except (CheckpointError, ValueError, OSError) as exc:
         raise NetworkPerceptionError(f"--model {folder}: cannot load the model: {exc}") from None
