@@ -1,6 +1,7 @@
 """A short escort through ros2:// base and camera against a ROS-speaking fake in another
-process (zenoh, peer mode, tcp/127.0.0.1, no scouting), beside the same escort on
-mock://; and the faults a ROS base can have: its publisher vanishing, stale stamps."""
+process (zenoh, peer mode, tcp/127.0.0.1, no scouting; and Cyclone DDS on loopback),
+beside the same escort on mock://; and the faults a ROS base can have: its publisher
+vanishing, stale stamps."""
 
 from __future__ import annotations
 
@@ -114,6 +115,32 @@ def test_an_escort_on_the_wire_goes_as_on_the_mock(start_peer: Callable) -> None
     assert max(v for v, _ in sent) > MOVING_MPS
     assert wait_for(lambda: peer.commands()[-1] == (0.0, 0.0), 2.0)
     # Same controller, same outcome: the two top speeds agree within the ramp's tick.
+    assert abs(on_wire.top_speed_mps - on_mock.top_speed_mps) < 0.1
+
+
+def test_an_escort_over_dds_goes_as_on_the_mock(
+    dds_env: dict[str, str], start_peer: Callable
+) -> None:
+    """The same escort over Cyclone DDS (loopback only, multicast off), base and camera
+    from one peer process."""
+    pytest.importorskip("cyclonedds")
+    peer = start_peer("--transport", "dds", "--base", "--camera", env=dds_env)
+    dds = "transport=dds&connect_timeout_s=5"
+    on_wire = escort(
+        lambda clock: open_base(f"ros2://cmd_vel?odom=odom&{dds}", clock),
+        f"ros2://image_raw?{dds}&expect_width=160&expect_height=120&expect_fx=80",
+    )
+    on_mock = escort(
+        lambda clock: MockBase(MockBaseConfig.from_robot(load_config().robot), clock),
+        "mock://?fps=30&width=160&height=120",
+    )
+    for run in (on_wire, on_mock):
+        modes = {t.decision.mode for t in run.ticks}
+        assert Mode.ESCORTING in modes and Mode.FAULT not in modes
+        assert run.result.faults == [] and run.result.at_rest
+        assert run.result.counters["frames_perceived"] > 10
+    assert max(v for v, _ in peer.commands()) > MOVING_MPS
+    assert wait_for(lambda: peer.commands()[-1] == (0.0, 0.0), 2.0)
     assert abs(on_wire.top_speed_mps - on_mock.top_speed_mps) < 0.1
 
 
