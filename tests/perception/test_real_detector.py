@@ -224,6 +224,8 @@ def test_the_real_detector_runs_on_its_schedule_and_its_boxes_join_the_right_fra
     )
     perception, tagger = _tagged(config, fake_store)
     got = [_seen_frame(perception.detect(_frame(k), scheduled=True)) for k in range(6)]
+    if perception._real_pending is not None:  # the last run, still in flight
+        perception._real_pending.result()
     assert tagger.seen == runs
     assert got == used
 

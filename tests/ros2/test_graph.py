@@ -160,11 +160,12 @@ def test_run_with_ros2_publishes_and_refuses_an_unreachable_graph(
     assert got["diagnostics"] and got["escort/mode"]
     # The run closed its session: no thread of it is left to keep the process alive
     # (a zenoh callback thread did, and `run --ros2` never exited after SIGTERM).
-    lingering = [
-        t.name
-        for t in threading.enumerate()
-        if t.is_alive() and not t.daemon and t is not threading.main_thread()
-    ]
+    # (A callback thread of a closed zenoh session may take a moment to end under load;
+    # one of a session left open never does, and hung pytest at exit.)
+    others = [t for t in threading.enumerate() if not t.daemon and t is not threading.main_thread()]
+    for t in others:
+        t.join(timeout=2.0)
+    lingering = [t.name for t in others if t.is_alive()]
     assert lingering == []
     nobody = free_port()
     code = cli.main(
