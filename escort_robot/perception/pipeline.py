@@ -73,7 +73,12 @@ from escort_robot.perception.engine import (
     resolve_precision,
 )
 from escort_robot.perception.export import ModelParts, read_model_dir
-from escort_robot.perception.real_detector import OnnxPersonDetector, PrimaryVote, fuse_boxes
+from escort_robot.perception.real_detector import (
+    OnnxPersonDetector,
+    PrimaryVote,
+    dense_only_factor,
+    fuse_boxes,
+)
 from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.supply import SupplyError
 from escort_robot.perception.yolos import YolosOutput, normalise_pixels
@@ -547,7 +552,7 @@ class EscortPerception:
         spec = self.parts.real_detector
         if self.real_detector is None or spec is None:
             return self.person_score
-        return self.person_score * min(1.0, self.person_score / max(spec.dense_only_score, 1e-6))
+        return self.person_score * dense_only_factor(spec, self.person_score)
 
     def enrol(self, image_bgr: np.ndarray, box: BoxPx | None = None) -> bool:
         """Add one reference view: the person overlapping ``box`` (input-frame pixels) most,

@@ -160,6 +160,12 @@ class OnnxPersonDetector:
         return xyxy[order], s[order]
 
 
+def dense_only_factor(spec: RealDetectorSpec, person_score: float) -> float:
+    """What :func:`fuse_boxes` multiplies a dense-only box's heat by while the real
+    detector leads: person_score / dense_only_score (at most 1)."""
+    return min(1.0, person_score / max(spec.dense_only_score, 1e-6))
+
+
 def fuse_boxes(
     real_boxes: torch.Tensor,
     real_scores: torch.Tensor,
@@ -194,7 +200,7 @@ def fuse_boxes(
         if overlap is not None:
             new = overlap.max(dim=1).values < spec.merge_iou
             dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
-        dense_scores = dense_scores * min(1.0, person_score / max(spec.dense_only_score, 1e-6))
+        dense_scores = dense_scores * dense_only_factor(spec, person_score)
     elif overlap is not None:
         new = overlap.max(dim=0).values < spec.merge_iou  # real boxes nobody dense covers
         real_boxes, real_scores = real_boxes[new], real_scores[new]

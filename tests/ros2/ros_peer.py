@@ -41,6 +41,41 @@ def header(t_s: float, frame: str) -> object:
     return T["std_msgs/msg/Header"](stamp=stamp(t_s), frame_id=frame)
 
 
+def image_msg(img: np.ndarray, t_s: float) -> object:
+    """A bgr8 sensor_msgs/Image of ``img`` stamped ``t_s``."""
+    h, w = img.shape[:2]
+    return T["sensor_msgs/msg/Image"](
+        header=header(t_s, "camera"),
+        height=h,
+        width=w,
+        encoding="bgr8",
+        is_bigendian=0,
+        step=w * 3,
+        data=np.ascontiguousarray(img).ravel(),
+    )
+
+
+def camera_info_msg(w: int, h: int, fx: float, t_s: float) -> object:
+    """A plumb-bob CameraInfo of a ``w`` x ``h`` pinhole with focal length ``fx`` (px),
+    the principal point at the centre."""
+    kmat = np.array([fx, 0, w / 2, 0, fx, h / 2, 0, 0, 1], dtype=np.float64)
+    return T["sensor_msgs/msg/CameraInfo"](
+        header=header(t_s, "camera"),
+        height=h,
+        width=w,
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=kmat,
+        r=np.eye(3).ravel(),
+        p=np.zeros(12),
+        binning_x=0,
+        binning_y=0,
+        roi=T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
+    )
+
+
 class Zenoh:
     def __init__(self, listen: str) -> None:
         import zenoh
@@ -202,33 +237,9 @@ def main() -> None:
                     header=header(stamp_s, "camera"), format="jpeg", data=jpg.ravel()
                 )
             else:
-                msg = T["sensor_msgs/msg/Image"](
-                    header=header(stamp_s, "camera"),
-                    height=h,
-                    width=w,
-                    encoding="bgr8",
-                    is_bigendian=0,
-                    step=w * 3,
-                    data=img.ravel(),
-                )
+                msg = image_msg(img, stamp_s)
             pubs["image"](msg)
-            kmat = np.array([args.fx, 0, w / 2, 0, args.fx, h / 2, 0, 0, 1], dtype=np.float64)
-            info = T["sensor_msgs/msg/CameraInfo"](
-                header=header(stamp_s, "camera"),
-                height=h,
-                width=w,
-                distortion_model="plumb_bob",
-                d=np.zeros(5),
-                k=kmat,
-                r=np.eye(3).ravel(),
-                p=np.zeros(12),
-                binning_x=0,
-                binning_y=0,
-                roi=T["sensor_msgs/msg/RegionOfInterest"](
-                    x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-                ),
-            )
-            pubs["info"](info)
+            pubs["info"](camera_info_msg(w, h, args.fx, stamp_s))
         time.sleep(0.02)
 
 

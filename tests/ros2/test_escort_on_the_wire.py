@@ -32,7 +32,7 @@ from escort_robot.runtime.control_stack import ControlStack, TickRecord
 from escort_robot.runtime.realtime import RunResult, Runtime, RuntimeOptions
 from escort_robot.types import Mode
 
-from .conftest import free_port
+from .conftest import Peer, free_port
 
 SMALL = {
     "robot": {"camera": {"width_px": 160, "height_px": 120, "fx_px": 80.0}},
@@ -94,13 +94,10 @@ def link(port: int) -> str:
     return f"transport=zenoh&connect=tcp/127.0.0.1:{port}&mode=peer"
 
 
-def test_an_escort_on_the_wire_goes_as_on_the_mock(start_peer: Callable) -> None:
-    port = free_port()
-    peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", "--camera")
-    on_wire = escort(
-        lambda clock: open_base(f"ros2://cmd_vel?odom=odom&{link(port)}", clock),
-        f"ros2://image_raw?{link(port)}&expect_width=160&expect_height=120&expect_fx=80",
-    )
+def assert_goes_as_on_the_mock(on_wire: Escort, peer: Peer) -> None:
+    """The escort on the wire against the same escort on mock://: both escort without a
+    fault and end at rest; the commands went over the wire and braked to zero there; the
+    same controller reaches the same top speed (within the ramp's tick)."""
     on_mock = escort(
         lambda clock: MockBase(MockBaseConfig.from_robot(load_config().robot), clock),
         "mock://?fps=30&width=160&height=120",
@@ -110,12 +107,19 @@ def test_an_escort_on_the_wire_goes_as_on_the_mock(start_peer: Callable) -> None
         assert Mode.ESCORTING in modes and Mode.FAULT not in modes
         assert run.result.faults == [] and run.result.at_rest
         assert run.result.counters["frames_perceived"] > 10
-    # The commands the controller sent went over the wire, and it braked to zero there.
-    sent = peer.commands()
-    assert max(v for v, _ in sent) > MOVING_MPS
+    assert max(v for v, _ in peer.commands()) > MOVING_MPS
     assert wait_for(lambda: peer.commands()[-1] == (0.0, 0.0), 2.0)
-    # Same controller, same outcome: the two top speeds agree within the ramp's tick.
     assert abs(on_wire.top_speed_mps - on_mock.top_speed_mps) < 0.1
+
+
+def test_an_escort_on_the_wire_goes_as_on_the_mock(start_peer: Callable) -> None:
+    port = free_port()
+    peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", "--camera")
+    on_wire = escort(
+        lambda clock: open_base(f"ros2://cmd_vel?odom=odom&{link(port)}", clock),
+        f"ros2://image_raw?{link(port)}&expect_width=160&expect_height=120&expect_fx=80",
+    )
+    assert_goes_as_on_the_mock(on_wire, peer)
 
 
 def test_an_escort_over_dds_goes_as_on_the_mock(
@@ -130,18 +134,7 @@ def test_an_escort_over_dds_goes_as_on_the_mock(
         lambda clock: open_base(f"ros2://cmd_vel?odom=odom&{dds}", clock),
         f"ros2://image_raw?{dds}&expect_width=160&expect_height=120&expect_fx=80",
     )
-    on_mock = escort(
-        lambda clock: MockBase(MockBaseConfig.from_robot(load_config().robot), clock),
-        "mock://?fps=30&width=160&height=120",
-    )
-    for run in (on_wire, on_mock):
-        modes = {t.decision.mode for t in run.ticks}
-        assert Mode.ESCORTING in modes and Mode.FAULT not in modes
-        assert run.result.faults == [] and run.result.at_rest
-        assert run.result.counters["frames_perceived"] > 10
-    assert max(v for v, _ in peer.commands()) > MOVING_MPS
-    assert wait_for(lambda: peer.commands()[-1] == (0.0, 0.0), 2.0)
-    assert abs(on_wire.top_speed_mps - on_mock.top_speed_mps) < 0.1
+    assert_goes_as_on_the_mock(on_wire, peer)
 
 
 @pytest.mark.parametrize("fault", ["vanish", "frozen_stamps"])

@@ -31,7 +31,7 @@ from escort_robot.sim.scenario import load_scenario
 from escort_robot.types import Odometry
 
 from .conftest import free_port
-from .ros_peer import TS, Zenoh, header, key
+from .ros_peer import TS, Zenoh, camera_info_msg, header, image_msg, key
 from .ros_peer import T as RosTypes
 
 # A short walk to the goal: the escortee follows, two passers-by.
@@ -144,35 +144,8 @@ class FakeRosWorld:
 
     def image(self, image: np.ndarray, stamp_s: float) -> None:
         h, w = image.shape[:2]
-        self._pub_image(
-            RosTypes["sensor_msgs/msg/Image"](
-                header=header(EPOCH_S + stamp_s, "camera"),
-                height=h,
-                width=w,
-                encoding="bgr8",
-                is_bigendian=0,
-                step=w * 3,
-                data=np.ascontiguousarray(image).ravel(),
-            )
-        )
-        kmat = np.array([w / 2, 0, w / 2, 0, w / 2, h / 2, 0, 0, 1], dtype=np.float64)
-        self._pub_info(
-            RosTypes["sensor_msgs/msg/CameraInfo"](
-                header=header(EPOCH_S + stamp_s, "camera"),
-                height=h,
-                width=w,
-                distortion_model="plumb_bob",
-                d=np.zeros(5),
-                k=kmat,
-                r=np.eye(3).ravel(),
-                p=np.zeros(12),
-                binning_x=0,
-                binning_y=0,
-                roi=RosTypes["sensor_msgs/msg/RegionOfInterest"](
-                    x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-                ),
-            )
-        )
+        self._pub_image(image_msg(image, EPOCH_S + stamp_s))
+        self._pub_info(camera_info_msg(w, h, w / 2, EPOCH_S + stamp_s))
 
     def announce(self, image_wh: tuple[int, int]) -> None:
         """Until :meth:`quiet`: odometry of the base at rest and a blank frame, every 10 ms
