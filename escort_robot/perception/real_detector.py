@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 import torch
 
-from escort_robot.perception.box_ops import pairwise_iou
+from escort_robot.perception.box_ops import box_area, pairwise_iou
 from escort_robot.perception.supply import fetched_path
 
 INPUT = "image_tensor:0"
@@ -53,6 +53,12 @@ class RealDetectorSpec:
     # lower): measured on real and synthetic frames, docs/real-footage.md.
     dense_only_score: float = 0.7
     merge_iou: float = 0.5  # boxes of both overlapping this much are one person
+    # While the real detector leads, a dense-only box that holds a real-detector person
+    # at least this tall (a share of its own height; the person's box at least 80 %
+    # inside it) is the dense head's box around a group, not a person the real detector
+    # missed: dropped. On a real street these were most of the fused false boxes
+    # (docs/real-footage.md); a person behind a close escortee is far shorter.
+    group_min_height: float = 0.4
     # The dense head leads once at least this share of the escortee's last matches were
     # boxes only it found (over the last ``vote_frames`` matches, from ``vote_min`` on).
     dense_lead_fraction: float = 0.5
@@ -67,7 +73,13 @@ class RealDetectorSpec:
                 f"real_detector.vote_min = {self.vote_min}, vote_frames = {self.vote_frames}: "
                 "need 1 <= vote_min <= vote_frames"
             )
-        for name in ("min_score", "dense_only_score", "merge_iou", "dense_lead_fraction"):
+        for name in (
+            "min_score",
+            "dense_only_score",
+            "merge_iou",
+            "dense_lead_fraction",
+            "group_min_height",
+        ):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"real_detector.{name} = {v}: must be in [0, 1]")
@@ -166,6 +178,23 @@ def dense_only_factor(spec: RealDetectorSpec, person_score: float) -> float:
     return min(1.0, person_score / max(spec.dense_only_score, 1e-6))
 
 
+def holds_a_person(
+    boxes: torch.Tensor, people: torch.Tensor, min_height: float, inside: float = 0.8
+) -> torch.Tensor:
+    """[N] bool: box n holds one of ``people`` (xyxy), at least ``inside`` of that
+    person's box within it, and that person at least ``min_height`` of box n's height."""
+    if not boxes.numel() or not people.numel():
+        return torch.zeros(boxes.shape[0], dtype=torch.bool)
+    lt = torch.maximum(boxes[:, None, :2], people[None, :, :2])
+    rb = torch.minimum(boxes[:, None, 2:], people[None, :, 2:])
+    common = (rb - lt).clamp(min=0).prod(dim=-1)  # [N, P]
+    area = box_area(people).clamp(min=1e-12)[None, :]
+    tall = (people[None, :, 3] - people[None, :, 1]) >= min_height * (
+        boxes[:, None, 3] - boxes[:, None, 1]
+    )
+    return ((common / area >= inside) & tall).any(dim=1)
+
+
 def fuse_boxes(
     real_boxes: torch.Tensor,
     real_scores: torch.Tensor,
@@ -199,6 +228,7 @@ def fuse_boxes(
     if primary == "real":
         if overlap is not None:
             new = overlap.max(dim=1).values < spec.merge_iou
+            new &= ~holds_a_person(dense_boxes, real_boxes, spec.group_min_height)
             dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
         dense_scores = dense_scores * dense_only_factor(spec, person_score)
     elif overlap is not None:

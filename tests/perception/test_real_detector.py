@@ -89,6 +89,33 @@ def test_fusion_drops_dense_duplicates_and_demotes_dense_only_boxes() -> None:
     assert int((scores >= 0.3).sum()) == 2
 
 
+def test_a_dense_box_around_a_group_the_real_detector_boxed_is_no_extra_person() -> None:
+    # A real street: the dense head draws one tall box around two walkers the real
+    # detector boxed one by one. That box is no person the real detector missed.
+    spec = RealDetectorSpec(dense_only_score=0.5)
+    walkers = torch.tensor([[0.38, 0.38, 0.48, 0.80], [0.47, 0.33, 0.56, 0.79]])
+    group = torch.tensor([[0.33, 0.03, 0.54, 0.96]])
+    boxes, _, from_real = fuse_boxes(
+        walkers, torch.tensor([0.9, 0.8]), group, torch.tensor([0.9]), spec, 0.3, 10
+    )
+    assert from_real.tolist() == [True, True]
+    # A close person the real detector missed, with a far one visible beside their legs,
+    # is kept: the far person is much shorter than the box that holds them.
+    close = torch.tensor([[0.30, 0.00, 0.70, 1.00]])
+    far = torch.tensor([[0.55, 0.40, 0.60, 0.60]])
+    boxes, _, from_real = fuse_boxes(
+        far, torch.tensor([0.9]), close, torch.tensor([0.9]), spec, 0.3, 10
+    )
+    assert from_real.tolist() == [True, False]
+    assert boxes[1].tolist() == pytest.approx(close[0].tolist())
+    # ... and so is a dense box beside the walkers, holding neither of them.
+    beside = torch.tensor([[0.60, 0.03, 0.80, 0.96]])
+    _, _, from_real = fuse_boxes(
+        walkers, torch.tensor([0.9, 0.8]), beside, torch.tensor([0.9]), spec, 0.3, 10
+    )
+    assert from_real.tolist() == [True, True, False]
+
+
 def test_when_the_dense_head_leads_its_boxes_win_and_keep_their_heat() -> None:
     spec = RealDetectorSpec(dense_only_score=0.5)
     real = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.1, 0.7, 0.5]])
