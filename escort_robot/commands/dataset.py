@@ -7,7 +7,7 @@
     escort-robot dataset label --input VIDEO|FOLDER|MCAP --out DIR [--teacher NAME[,NAME]]
                                [--split train|dev|test] [--test-fraction F] [--every N]
 
-The format is documented in docs/dataset-format.md (escort_robot.sim.dataset_format).
+The format is documented in docs/dataset-format.md (escort_robot.world.dataset_format).
 """
 
 from __future__ import annotations
@@ -152,8 +152,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from escort_robot.sim.dataset_format import read_manifest, require_empty_folder
-    from escort_robot.sim.dataset_writer import render_dataset
+    from escort_robot.world.dataset_format import read_manifest, require_empty_folder
+    from escort_robot.world.dataset_writer import render_dataset
 
     size = parse_size(args.size)
     if args.sequences < 1:
@@ -200,8 +200,8 @@ def run_render(args: argparse.Namespace) -> int:
 
 
 def run_merge(args: argparse.Namespace) -> int:
-    from escort_robot.sim.dataset_format import DatasetFormatError, read_manifest
-    from escort_robot.sim.dataset_merge import merge_datasets
+    from escort_robot.world.dataset_format import DatasetFormatError, read_manifest
+    from escort_robot.world.dataset_merge import merge_datasets
 
     try:  # a non-empty --out (every source is one) is refused before anything is written
         manifest_path = merge_datasets(
@@ -240,8 +240,8 @@ def run_label(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from escort_robot.recording.footage import FootageError, open_footage
-    from escort_robot.sim.dataset_format import require_empty_folder
     from escort_robot.training.pseudo_label import LabelConfig, label_footage
+    from escort_robot.world.dataset_format import require_empty_folder
 
     try:
         config = LabelConfig(

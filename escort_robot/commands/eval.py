@@ -100,7 +100,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from escort_robot.evaluation.harness import EvalConfig
     from escort_robot.perception.checkpoint import CheckpointError
     from escort_robot.perception.pipeline import EscortPerception
-    from escort_robot.sim.dataset_format import DatasetFormatError
+    from escort_robot.world.dataset_format import DatasetFormatError
 
     for name in ("threads", "max_sequences", "max_frames", "gru_sequences"):
         value = getattr(args, name)
@@ -146,7 +146,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
 def _people_only(root: Path, split: str) -> bool:
     """Every sequence of the split has people labels only (pseudo-labelled footage)."""
-    from escort_robot.sim.dataset_format import DatasetFormatError, read_manifest
+    from escort_robot.world.dataset_format import DatasetFormatError, read_manifest
 
     try:
         manifest = read_manifest(root)
@@ -163,7 +163,7 @@ def run_people_eval(args: argparse.Namespace) -> int:
     from escort_robot.evaluation.people import AP_MIN_SCORE, evaluate_people
     from escort_robot.perception.checkpoint import CheckpointError
     from escort_robot.perception.pipeline import EscortPerception
-    from escort_robot.sim.dataset_format import DatasetFormatError
+    from escort_robot.world.dataset_format import DatasetFormatError
 
     if args.every < 1:
         raise UsageError(f"--every {args.every}: must be >= 1")

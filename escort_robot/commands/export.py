@@ -57,7 +57,7 @@ def run_export(args: argparse.Namespace) -> int:
     from escort_robot.perception.checkpoint import CheckpointError
     from escort_robot.perception.export import assemble_model_dir
     from escort_robot.perception.onnx_backend import export_model_dir
-    from escort_robot.sim.dataset_format import DatasetFormatError
+    from escort_robot.world.dataset_format import DatasetFormatError
 
     runs = (args.detector, args.reid, args.action)
     if args.model is not None and any(r is not None for r in runs):

@@ -109,9 +109,9 @@ def run_calibrate_boxes(args: argparse.Namespace) -> int:
     from escort_robot.perception.checkpoint import CheckpointError
     from escort_robot.perception.pipeline import EscortPerception
     from escort_robot.shipped import resolve_model
-    from escort_robot.sim.dataset_format import DatasetFormatError
     from escort_robot.tracking.calibration import write_box_calibration
     from escort_robot.types import BoxPx
+    from escort_robot.world.dataset_format import DatasetFormatError
 
     if args.every < 1:
         raise UsageError(f"--every must be at least 1, got {args.every}")

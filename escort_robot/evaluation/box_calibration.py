@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from escort_robot.config import RANGE_OFFSET_M
-from escort_robot.sim.dataset_format import load_frame, read_manifest, read_sequence
 from escort_robot.tracking.calibration import BoxCalibration
 from escort_robot.tracking.geometry import BoxBias, GeometryError, RearCamera
 from escort_robot.types import BoxPx
+from escort_robot.world.dataset_format import load_frame, read_manifest, read_sequence
 
 MATCH_IOU = 0.5
 UNHIDDEN_IOU = 0.9

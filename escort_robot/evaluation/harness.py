@@ -200,7 +200,7 @@ class Truth:
 
 
 def truth_of(frame: Any) -> Truth:
-    """From a dataset FrameRecord (escort_robot.sim.dataset_format)."""
+    """From a dataset FrameRecord (escort_robot.world.dataset_format)."""
     from escort_robot.types import ACTION_NAMES
 
     people = [p for p in frame.people if p.box is not None]
@@ -389,7 +389,7 @@ def _probs(p: tuple[float, ...] | None) -> tuple[float, float, float] | None:
 
 def iterate_split(root: Path, split: str, config: EvalConfig) -> Iterator[tuple[str, Any, Any]]:
     """(sequence name, annotations, manifest) for every sequence of the split."""
-    from escort_robot.sim.dataset_format import read_manifest, read_sequence
+    from escort_robot.world.dataset_format import read_manifest, read_sequence
 
     manifest = read_manifest(root)
     names = manifest.sequences_in(split)
@@ -407,7 +407,7 @@ def run_split(
     timer: Callable[[], float] = time.perf_counter,
 ) -> Records:
     """Run every method over ``config.split`` of a dataset in the escort format."""
-    from escort_robot.sim.dataset_format import load_frame
+    from escort_robot.world.dataset_format import load_frame
 
     if config.boxes not in ("detected", "truth"):
         raise ValueError(f"boxes {config.boxes!r}: choose 'detected' or 'truth'")

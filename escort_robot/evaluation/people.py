@@ -71,7 +71,7 @@ def evaluate_people(
     """The module docstring's metrics; ``detect``: BGR frame -> (boxes px [N, 4], scores
     [N]) down to AP_MIN_SCORE; ``start_sequence`` is called before each sequence's first
     frame (a detector that carries boxes from frame to frame forgets them)."""
-    from escort_robot.sim.dataset_format import load_frame, read_manifest, read_sequence
+    from escort_robot.world.dataset_format import load_frame, read_manifest, read_sequence
 
     manifest = read_manifest(root)
     names = manifest.sequences_in(split)

@@ -8,7 +8,7 @@ from typing import Any
 from escort_robot.clock import MonotonicClock
 from escort_robot.runtime.rt import set_realtime_priority
 from escort_robot.runtime.scripted_run import run_scripted
-from escort_robot.sim.scripted import Phase
+from escort_robot.world.scripted import Phase
 
 # Issue 31: a tick with headroom inside a 10 ms period shared with perception's threads.
 GOAL_TICK_P99_US = 500.0

@@ -21,8 +21,8 @@ from escort_robot.records import TickRecord
 from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
 from escort_robot.runtime.stack_factory import build_control_stack
-from escort_robot.sim.scripted import Phase, ScriptedSubject, ScriptNoise
 from escort_robot.types import Mode, OperatorCommand
+from escort_robot.world.scripted import Phase, ScriptedSubject, ScriptNoise
 
 LONG_ROUTE: tuple[tuple[float, float], ...] = ((0.0, 0.0), (400.0, 0.0))
 

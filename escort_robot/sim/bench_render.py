@@ -20,11 +20,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.render import Renderer
-from escort_robot.sim.sequences import StandInRobot
-from escort_robot.sim.venue import Venue
-from escort_robot.sim.world import CrowdSpec, EscortScript, Segment, World
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.render import Renderer
+from escort_robot.world.sequences import StandInRobot
+from escort_robot.world.venue import Venue
+from escort_robot.world.world import CrowdSpec, EscortScript, Segment, World
 
 GOAL_FPS_320x192 = 200.0
 

@@ -9,10 +9,10 @@ perception interface (the oracle reads the labels, the network the pixels), exac
 The control loop runs at its own fixed rate on the same clock, so a run is
 deterministic and much faster than real time. An oracle scenario with
 ``perception.labels_from: geometry`` takes its labels from the world's geometry
-(sim.geometric_labels) and renders pixels only for what needs them (a video, a
+(world.geometric_labels) and renders pixels only for what needs them (a video, a
 recording).
 
-An escortee with a ``behaviour`` (sim.escortee_behaviour) hears the robot's prompts.
+An escortee with a ``behaviour`` (world.escortee_behaviour) hears the robot's prompts.
 """
 
 from __future__ import annotations
@@ -36,21 +36,21 @@ from escort_robot.runtime.loop import ControlLoop
 from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.perception_worker import PerceptionJob, PerceptionWorker
 from escort_robot.runtime.stack_factory import build_control_stack, mock_base
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.crowd import CrowdSpec
-from escort_robot.sim.escortee_behaviour import BehaviourParams, Episode
-from escort_robot.sim.geometric_labels import GeometricLabeller
-from escort_robot.sim.identity import IDENTITY_SPLITS
-from escort_robot.sim.labels import FrameLabels
 from escort_robot.sim.oracle import Oracle, OracleFramePerception
-from escort_robot.sim.render import Renderer
-from escort_robot.sim.route import Route
 from escort_robot.sim.scenario import Scenario, reseeded
 from escort_robot.sim.sim_camera import LabelledPerception, SimCamera, compose_pose
-from escort_robot.sim.venue import Venue
 from escort_robot.sim.wiring import SimWiring
-from escort_robot.sim.world import EscortScript, Segment, World
 from escort_robot.types import Mode, Observation, OperatorCommand
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.crowd import CrowdSpec
+from escort_robot.world.escortee_behaviour import BehaviourParams, Episode
+from escort_robot.world.geometric_labels import GeometricLabeller
+from escort_robot.world.identity import IDENTITY_SPLITS
+from escort_robot.world.labels import FrameLabels
+from escort_robot.world.render import Renderer
+from escort_robot.world.route import Route
+from escort_robot.world.venue import Venue
+from escort_robot.world.world import EscortScript, Segment, World
 
 FINAL_MODES = frozenset({Mode.ARRIVED, Mode.TERMINATED, Mode.FAULT})
 SETTLE_S = 0.5  # after the outcome, tick until stopped and this long more (the brake shows)

@@ -4,7 +4,7 @@ Everything the run depends on is drawn here and written into the scenario, so th
 scenario file of a run replays it exactly (``sim --scenario FILE``): the venue kind
 (mall, airport, hospital, with that venue's controller config), its layout and route
 length, the lighting, the crowd (how many, how many cross or stand, look-alikes), the
-oracle's noise, and the escortee's behaviour (sim.escortee_behaviour): preferred gap
+oracle's noise, and the escortee's behaviour (world.escortee_behaviour): preferred gap
 and speed, reaction time, and a few episodes (lag, hesitate, stop until prompted, step
 out of view, walk too close for the camera; one escort in NEVER_RESUME_SHARE never walks
 on after a stop). Labels come from geometry (``perception.labels_from``), and every
@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 
 from escort_robot.config_load import load_config
-from escort_robot.sim.identity import IDENTITY_SPLITS
 from escort_robot.sim.invariants import INVARIANTS
 from escort_robot.sim.scenario import Scenario
+from escort_robot.world.identity import IDENTITY_SPLITS
 
 VENUES = ("mall", "airport", "hospital")
 NEVER_RESUME_SHARE = 0.1

@@ -21,10 +21,10 @@ from escort_robot.runtime.realtime import Runtime, RuntimeOptions
 from escort_robot.runtime.stack_factory import build_control_stack, mock_base
 from escort_robot.sim.closed_loop import build_world, mount_camera, route_in_odom
 from escort_robot.sim.oracle import Oracle, OracleFramePerception
-from escort_robot.sim.render import Renderer
 from escort_robot.sim.scenario import Scenario
 from escort_robot.sim.sim_camera import LiveSimCamera, SimCamera
 from escort_robot.types import Fault, Observation
+from escort_robot.world.render import Renderer
 
 # A render late on a busy machine is the simulator's, not a frozen camera: the watchdog
 # waits this long (or three sim frames) before it faults the controller.

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from escort_robot.perception.pipeline import EscortPerception
-from escort_robot.sim.labels import FrameLabels
 from escort_robot.sim.sim_camera import LabelBook
 from escort_robot.tracking.calibration import (
     BoxCalibration,
@@ -24,6 +23,7 @@ from escort_robot.tracking.calibration import (
     read_box_calibration,
 )
 from escort_robot.types import BoxPx, Observation, PersonDetection
+from escort_robot.world.labels import FrameLabels
 
 CAMERA_WIDTH_PX = 1280.0  # robot camera frame the tracker works in (config default)
 

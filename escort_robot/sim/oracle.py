@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from escort_robot.sim.identity import is_lookalike
-from escort_robot.sim.labels import FrameLabels, PersonLabel
 from escort_robot.sim.scenario import OraclePerception
 from escort_robot.sim.sim_camera import LabelBook
 from escort_robot.types import N_ACTIONS, BoxPx, Observation, PersonDetection
+from escort_robot.world.identity import is_lookalike
+from escort_robot.world.labels import FrameLabels, PersonLabel
 
 
 class Oracle:

@@ -22,7 +22,7 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
         - {kind: step_aside, duration_s: 5, side: left}   # beside: true walks alongside
         - {kind: rejoin, duration_s: 4}
       behaviour:                      # instead of a script: an escortee who reacts
-        preferred_gap_m: 1.6          # (sim/escortee_behaviour.py; docs/fuzzing.md)
+        preferred_gap_m: 1.6          # (world/escortee_behaviour.py; docs/fuzzing.md)
         preferred_speed_mps: 1.2
         reaction_time_s: 0.8
         episodes:                     # from start_s on the clock, one at a time
@@ -37,7 +37,7 @@ Schema (YAML, unknown keys are errors; see config/scenarios/*.yaml for examples)
       latency_s: 0.05                 # capture → observation
       labels_from: render             # render | geometry: the oracle's ground truth from
                                       # the rendered pixels, or from the world's geometry
-                                      # (sim/geometric_labels.py; no pixels, much faster)
+                                      # (world/geometric_labels.py; no pixels, much faster)
     duration_s: 120                   # timeout (outcome "timeout" when reached)
     seed: 1                           # perception noise
     expect:                           # every key optional
@@ -88,7 +88,7 @@ class SegmentSpec(_Strict):
 
 
 class EpisodeSpec(_Strict):
-    """sim.escortee_behaviour.Episode."""
+    """world.escortee_behaviour.Episode."""
 
     kind: EpisodeKind
     start_s: float = Field(ge=0.0, le=3600.0)
@@ -99,7 +99,7 @@ class EpisodeSpec(_Strict):
 
 
 class BehaviourSpec(_Strict):
-    """sim.escortee_behaviour.BehaviourParams: an escortee who reacts to the robot."""
+    """world.escortee_behaviour.BehaviourParams: an escortee who reacts to the robot."""
 
     preferred_gap_m: float = Field(1.4, ge=0.8, le=2.5)
     preferred_speed_mps: float = Field(1.3, ge=0.8, le=1.8)

@@ -21,11 +21,11 @@ from escort_robot.clock import Clock
 from escort_robot.hardware import Camera, CameraStats, Frame, MockBase, NotConnectedError
 from escort_robot.hardware.camera import FrameCounter
 from escort_robot.runtime.perception_port import FramePerception
-from escort_robot.sim.geometric_labels import GeometricLabeller
-from escort_robot.sim.labels import FrameLabels
-from escort_robot.sim.render import Renderer
-from escort_robot.sim.world import World
 from escort_robot.types import Odometry
+from escort_robot.world.geometric_labels import GeometricLabeller
+from escort_robot.world.labels import FrameLabels
+from escort_robot.world.render import Renderer
+from escort_robot.world.world import World
 
 SOURCE = "sim"
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from escort_robot.sim.closed_loop import FINAL_MODES, SimRun
-from escort_robot.sim.identity import is_lookalike
+from escort_robot.world.identity import is_lookalike
 
 EPISODE_GAP_S = 0.5  # wrong-person observations at most this far apart: one episode
 NOBODY = "nobody's box"  # a phantom, or a box across several people

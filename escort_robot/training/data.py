@@ -1,6 +1,6 @@
 """Frames for training: batching, resizing to the model's input, box normalisation, flips.
 
-Every frame dataset here yields what ``escort_robot.sim.torch_datasets.EscortFrames``
+Every frame dataset here yields what ``escort_robot.world.torch_datasets.EscortFrames``
 yields: ``(image [3, H, W] float in [0, 1], target)`` with ``target`` holding
 ``boxes`` [N, 4] pixel xyxy, ``identities`` [N] long, ``is_escortee`` [N] bool,
 ``visible_fraction`` [N], ``action`` (long) and ``gap_m`` (float). A real dataset

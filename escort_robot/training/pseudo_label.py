@@ -172,7 +172,7 @@ def label_footage(
     """Label ``frames`` ((index, stamp_s, BGR image)) into a dataset folder ``out_dir``."""
     import cv2
 
-    from escort_robot.sim.dataset_format import (
+    from escort_robot.world.dataset_format import (
         FrameRecord,
         Manifest,
         PersonRecord,

@@ -249,7 +249,7 @@ def is_lookalike_of(identities: torch.Tensor, escortee: int) -> torch.Tensor:
 
     A real dataset has no such numbers: nobody is flagged and the subset stays empty.
     """
-    from escort_robot.sim.identity import LOOKALIKE_BASE, LOOKALIKES_PER_IDENTITY
+    from escort_robot.world.identity import LOOKALIKE_BASE, LOOKALIKES_PER_IDENTITY
 
     offset = identities - LOOKALIKE_BASE
     return (offset >= 0) & (

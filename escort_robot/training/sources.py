@@ -1,6 +1,6 @@
 """Where training frames come from: a dataset folder, or the synthetic world.
 
-- ``--data DIR``: the on-disk escort format (``escort_robot.sim.dataset_format``), split
+- ``--data DIR``: the on-disk escort format (``escort_robot.world.dataset_format``), split
   by identity into train / dev / test; a converted real dataset reads the same way.
 - ``--synthetic``: sequences rendered on the fly by ``SyntheticFrames``, held in memory
   as uint8 at the model's size. The training pool is re-rendered with fresh sequences
@@ -135,8 +135,8 @@ def _concatenated(roots: list[Path], split: str) -> FrameSource:
 
 
 def _dataset_split(root: Path, split: str) -> FrameSource:
-    from escort_robot.sim.dataset_format import DatasetFormatError, FrameRecord
-    from escort_robot.sim.torch_datasets import EscortFrames
+    from escort_robot.world.dataset_format import DatasetFormatError, FrameRecord
+    from escort_robot.world.torch_datasets import EscortFrames
 
     if not (root / "manifest.json").is_file():
         raise FileNotFoundError(f"--data {root}: no manifest.json (not a dataset folder)")
@@ -187,7 +187,7 @@ class SyntheticPool:
         frames_per_sequence: int,
         frame_stride: int,
     ) -> None:
-        from escort_robot.sim.torch_datasets import SyntheticFrames
+        from escort_robot.world.torch_datasets import SyntheticFrames
 
         per_seq = math.ceil(frames_per_sequence / frame_stride)
         stream = SyntheticFrames(

@@ -15,8 +15,8 @@ import pytest
 from escort_robot.behaviours import EscortStateMachine
 from escort_robot.config import EscortConfig
 from escort_robot.config_load import load_config
-from escort_robot.sim.labels import action_for
 from escort_robot.types import Action, BehaviourInput, Decision, Estimate, Mode, OperatorCommand
+from escort_robot.world.labels import action_for
 
 RATE_HZ = 50
 DT_S = 1.0 / RATE_HZ

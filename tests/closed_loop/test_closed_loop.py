@@ -9,8 +9,8 @@ import pytest
 
 from escort_robot.motion import SpeedProfiler
 from escort_robot.runtime.scripted_run import ScriptedRun, run_scripted
-from escort_robot.sim.scripted import Phase, ScriptNoise
 from escort_robot.types import Action, Mode, OperatorCommand
+from escort_robot.world.scripted import Phase, ScriptNoise
 
 TOLERANCE = 1.01  # commanded acceleration / jerk may exceed a limit by at most 1 %
 

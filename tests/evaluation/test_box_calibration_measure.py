@@ -13,9 +13,9 @@ from escort_robot.evaluation.box_calibration import (
     CalibrationMeasureError,
     measure_box_calibration,
 )
-from escort_robot.sim.dataset_format import read_manifest, read_sequence
-from escort_robot.sim.dataset_writer import render_dataset
 from escort_robot.types import BoxPx
+from escort_robot.world.dataset_format import read_manifest, read_sequence
+from escort_robot.world.dataset_writer import render_dataset
 
 EVERY = 1
 

@@ -25,8 +25,8 @@ from escort_robot.perception.export import random_parts, write_model_dir
 from escort_robot.perception.onnx_backend import export_model_dir
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos_spec import YolosSpec
-from escort_robot.sim.dataset_writer import render_dataset
 from escort_robot.types import BoxPx
+from escort_robot.world.dataset_writer import render_dataset
 
 torch.set_num_threads(1)
 

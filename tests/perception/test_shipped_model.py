@@ -9,10 +9,10 @@ import torch
 
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.shipped import SHIPPED_MODEL_DIR, shipped_model
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.identity import IDENTITY_SPLITS
-from escort_robot.sim.sequences import random_spec, run_sequence
 from escort_robot.types import BoxPx
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.identity import IDENTITY_SPLITS
+from escort_robot.world.sequences import random_spec, run_sequence
 
 
 def _iou(a: BoxPx, b: BoxPx) -> float:

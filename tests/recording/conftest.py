@@ -19,8 +19,8 @@ from escort_robot.recording import Recorder
 from escort_robot.records import TickRecord
 from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
-from escort_robot.sim.scripted import Phase, ScriptedSubject, ScriptNoise
 from escort_robot.types import Fault, OperatorCommand
+from escort_robot.world.scripted import Phase, ScriptedSubject, ScriptNoise
 
 
 @dataclass

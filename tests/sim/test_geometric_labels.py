@@ -9,12 +9,12 @@ import pytest
 
 from escort_robot.config_load import load_config
 from escort_robot.sim.closed_loop import ORACLE_RENDER_WH, build_world, mount_camera
-from escort_robot.sim.geometric_labels import GeometricLabeller
-from escort_robot.sim.labels import FrameLabels
 from escort_robot.sim.oracle import Oracle
-from escort_robot.sim.render import Renderer
 from escort_robot.sim.scenario import OraclePerception, load_scenario
 from escort_robot.types import BoxPx
+from escort_robot.world.geometric_labels import GeometricLabeller
+from escort_robot.world.labels import FrameLabels
+from escort_robot.world.render import Renderer
 
 MIN_VISIBLE = 0.35
 

@@ -101,9 +101,9 @@ def test_bench_runtime_runs_a_model_folder_end_to_end(
 
 
 def test_scoring_attributes_a_box_to_the_person_whose_body_it_lies_on() -> None:
-    from escort_robot.sim.labels import FrameLabels, PersonLabel
     from escort_robot.sim.network_perception import label_identity
     from escort_robot.types import Action, BoxPx
+    from escort_robot.world.labels import FrameLabels, PersonLabel
 
     near = PersonLabel(1, BoxPx(140, 0, 230, 180), 0.6, 1.3, True)  # head and feet cut
     far = PersonLabel(2, BoxPx(40, 60, 70, 140), 1.0, 6.0, False)
@@ -120,9 +120,9 @@ def test_scoring_attributes_a_box_to_the_person_whose_body_it_lies_on() -> None:
 def test_scoring_by_pixels_gives_the_escortee_a_box_on_them_not_whoever_hides_behind() -> None:
     import numpy as np
 
-    from escort_robot.sim.labels import FrameLabels, PersonLabel
     from escort_robot.sim.network_perception import label_identity
     from escort_robot.types import Action, BoxPx
+    from escort_robot.world.labels import FrameLabels, PersonLabel
 
     owners = np.zeros((180, 320), np.uint16)
     owners[:, 130:230] = 1  # the escortee, near: the whole image height, a bag on the left
@@ -152,9 +152,9 @@ def test_scoring_settles_a_box_across_two_overlapping_people_by_their_figures() 
     pixels and figure disagree, or without figures, it is nobody's."""
     import numpy as np
 
-    from escort_robot.sim.labels import FrameLabels, PersonLabel
     from escort_robot.sim.network_perception import label_identity
     from escort_robot.types import Action, BoxPx
+    from escort_robot.world.labels import FrameLabels, PersonLabel
 
     def scene(crosser_right_px: int, figures: bool = True) -> FrameLabels:
         owners = np.zeros((180, 320), np.uint16)

@@ -13,9 +13,9 @@ from escort_robot.camera_model import Intrinsics, PinholeCamera
 from escort_robot.config import CameraMount
 from escort_robot.config_load import load_config
 from escort_robot.sim.closed_loop import mount_camera
-from escort_robot.sim.dataset_format import CameraRecord
 from escort_robot.tracking.geometry import RearCamera
 from escort_robot.types import BoxPx
+from escort_robot.world.dataset_format import CameraRecord
 
 DERIVED: dict[str, float] = {}
 CALIBRATED = {"fx_px": 700.0, "fy_px": 690.0, "cx_px": 600.0, "cy_px": 380.0}

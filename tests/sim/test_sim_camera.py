@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from escort_robot.sim.camera import PinholeCamera
+from escort_robot.world.camera import PinholeCamera
 
 
 def test_intrinsics_follow_the_field_of_view() -> None:

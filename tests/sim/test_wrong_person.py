@@ -11,7 +11,6 @@ import pytest
 
 from escort_robot.cli import main
 from escort_robot.sim.closed_loop import FINAL_MODES, run_scenario
-from escort_robot.sim.identity import lookalike_identity
 from escort_robot.sim.scenario import load_scenario, shipped_scenarios
 from escort_robot.sim.sim_report import sim_summary
 from escort_robot.sim.wrong_person import (
@@ -21,6 +20,7 @@ from escort_robot.sim.wrong_person import (
     episodes,
     wrong_observations,
 )
+from escort_robot.world.identity import lookalike_identity
 
 LOOKALIKE = lookalike_identity(910006, 0)
 

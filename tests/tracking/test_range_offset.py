@@ -7,10 +7,10 @@ import math
 import numpy as np
 
 from escort_robot.config import CameraMount, TrackingConfig
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.identity import IDENTITY_SPLITS
-from escort_robot.sim.sequences import random_spec, run_sequence
 from escort_robot.tracking.geometry import RearCamera
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.identity import IDENTITY_SPLITS
+from escort_robot.world.sequences import random_spec, run_sequence
 
 
 def _range_errors(seed: int) -> tuple[list[float], list[float]]:

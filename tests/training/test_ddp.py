@@ -15,7 +15,7 @@ torch.set_num_threads(1)
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from escort_robot.sim.dataset_writer import render_dataset
+    from escort_robot.world.dataset_writer import render_dataset
 
     root = tmp_path_factory.mktemp("escort_ddp") / "data"
     render_dataset(

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from escort_robot.cli import main
-from escort_robot.sim.dataset_format import read_manifest, read_sequence
 from escort_robot.training.pseudo_label import IouTracker, LabelConfig, fuse_teachers, label_footage
+from escort_robot.world.dataset_format import read_manifest, read_sequence
 
 REAL_CLIP = Path(__file__).resolve().parents[1] / "footage" / "real_intel_one_by_one"
 

@@ -59,7 +59,7 @@ TINY = DetectorConfig(
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from escort_robot.sim.dataset_writer import render_dataset
+    from escort_robot.world.dataset_writer import render_dataset
 
     root = tmp_path_factory.mktemp("escort_tiny") / "data"
     render_dataset(
@@ -298,7 +298,7 @@ def test_make_optimizer_leaves_embeddings_and_norms_undecayed() -> None:
 def test_the_ego_feature_is_the_robots_speed_from_the_labels(
     dataset: Path, train_source: FrameSource, table: PersonTable
 ) -> None:
-    from escort_robot.sim.dataset_format import read_manifest, read_sequence
+    from escort_robot.world.dataset_format import read_manifest, read_sequence
 
     spec = ActionConfig(features=("geometry", "ego")).feature_spec()
     with pytest.raises(ValueError, match="robot's speed per frame"):
@@ -360,8 +360,8 @@ def test_person_vector_cache_follows_the_frames_not_the_folder(tmp_path: Path) -
     cached ones of what was there before); a copy of a folder reuses the cache."""
     import shutil
 
-    from escort_robot.sim.dataset_writer import render_dataset
     from escort_robot.training.runner import people_table
+    from escort_robot.world.dataset_writer import render_dataset
 
     cache = tmp_path / "cache"
     root = tmp_path / "data"

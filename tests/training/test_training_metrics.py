@@ -7,7 +7,6 @@ import math
 import pytest
 import torch
 
-from escort_robot.sim.identity import lookalike_identity
 from escort_robot.training.features import PersonTable
 from escort_robot.training.metrics import (
     ImageDetections,
@@ -18,6 +17,7 @@ from escort_robot.training.metrics import (
     reid_precision,
 )
 from escort_robot.training.reid import reid_scores
+from escort_robot.world.identity import lookalike_identity
 
 
 def _det(boxes: list[list[float]], scores: list[float]) -> ImageDetections:

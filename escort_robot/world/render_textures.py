@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from escort_robot.sim.venue import Venue, VenueStyle
+from escort_robot.world.venue import Venue, VenueStyle
 
 FLOOR_TEX_PX = 2048
 CEILING_RES_M = 0.05

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.labels import action_for
-from escort_robot.sim.render import Renderer
-from escort_robot.sim.venue import Venue
-from escort_robot.sim.world import CrowdSpec, EscortScript, Segment, World
 from escort_robot.types import Action
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.labels import action_for
+from escort_robot.world.render import Renderer
+from escort_robot.world.venue import Venue
+from escort_robot.world.world import CrowdSpec, EscortScript, Segment, World
 
 DT = 1.0 / 30.0
 

@@ -25,12 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from escort_robot.angles import wrap_angle_rad
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.labels import STATIONARY_SPEED_MPS, FrameLabels
-from escort_robot.sim.render import Renderer
-from escort_robot.sim.route import Route
-from escort_robot.sim.venue import VENUE_KINDS, Venue
-from escort_robot.sim.world import CrowdSpec, EscortScript, Segment, World
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.labels import STATIONARY_SPEED_MPS, FrameLabels
+from escort_robot.world.render import Renderer
+from escort_robot.world.route import Route
+from escort_robot.world.venue import VENUE_KINDS, Venue
+from escort_robot.world.world import CrowdSpec, EscortScript, Segment, World
 
 WARMUP_S = 2.0  # simulated before the first frame, so sequences start mid-escort
 

@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass
 
 from escort_robot.angles import wrap_angle_rad
-from escort_robot.sim.identity import Appearance
-from escort_robot.sim.venue import Venue
+from escort_robot.world.identity import Appearance
+from escort_robot.world.venue import Venue
 
 MAX_TURN_RATE_RADPS = 3.0
 PERSONAL_SPACE_M = 0.55  # passers-by do not walk through the escortee or the robot

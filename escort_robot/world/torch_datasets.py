@@ -34,11 +34,11 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.dataset_format import FrameRecord, load_frame, read_manifest, read_sequence
-from escort_robot.sim.identity import IDENTITY_SPLITS
-from escort_robot.sim.labels import FrameLabels
-from escort_robot.sim.sequences import random_spec, run_sequence
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.dataset_format import FrameRecord, load_frame, read_manifest, read_sequence
+from escort_robot.world.identity import IDENTITY_SPLITS
+from escort_robot.world.labels import FrameLabels
+from escort_robot.world.sequences import random_spec, run_sequence
 
 Target = dict[str, torch.Tensor]
 

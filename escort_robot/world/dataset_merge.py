@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from escort_robot.sim.dataset_format import (
+from escort_robot.world.dataset_format import (
     FORMAT_NAME,
     FORMAT_VERSION,
     SPLITS,
@@ -36,7 +36,7 @@ from escort_robot.sim.dataset_format import (
     require_empty_folder,
     write_json,
 )
-from escort_robot.sim.dataset_writer import generator_version
+from escort_robot.world.dataset_writer import generator_version
 
 
 @dataclass(frozen=True, slots=True)

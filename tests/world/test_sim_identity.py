@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from escort_robot.sim.identity import (
+from escort_robot.world.identity import (
     IDENTITY_SPLITS,
     appearance_for,
     is_lookalike,

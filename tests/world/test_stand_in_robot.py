@@ -6,8 +6,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from escort_robot.sim.route import Route
-from escort_robot.sim.sequences import StandInRobot
+from escort_robot.world.route import Route
+from escort_robot.world.sequences import StandInRobot
 
 DT = 1.0 / 30.0
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from escort_robot.sim.route import Route
-from escort_robot.sim.venue_styles import LayoutParams, VenueStyle
+from escort_robot.world.route import Route
+from escort_robot.world.venue_styles import LayoutParams, VenueStyle
 
 _DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # east, north, west, south
 

@@ -12,14 +12,14 @@ import torch
 
 from escort_robot.cli import UsageError
 from escort_robot.commands import dataset as dataset_command
-from escort_robot.sim.dataset_format import (
+from escort_robot.world.dataset_format import (
     DatasetFormatError,
     read_manifest,
     read_sequence,
 )
-from escort_robot.sim.dataset_merge import merge_datasets
-from escort_robot.sim.dataset_writer import render_dataset
-from escort_robot.sim.torch_datasets import EscortFrames
+from escort_robot.world.dataset_merge import merge_datasets
+from escort_robot.world.dataset_writer import render_dataset
+from escort_robot.world.torch_datasets import EscortFrames
 
 torch.set_num_threads(1)
 SIZE = (96, 64)

@@ -1,6 +1,6 @@
 """People who react: an escortee who answers what the robot does, not a timeline.
 
-A scripted escortee (sim.world's segments) does the same at the same time whatever the
+A scripted escortee (world.world's segments) does the same at the same time whatever the
 robot does; this one keeps a preferred gap behind the robot at no more than a preferred
 speed, so it waits when the robot waits and follows when the robot creeps off, both
 after a reaction time (it sees the robot as it was ``reaction_time_s`` ago, and expects
@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from escort_robot.sim.route import Route
-from escort_robot.sim.venue import Venue
+from escort_robot.world.route import Route
+from escort_robot.world.venue import Venue
 
 EPISODE_KINDS: tuple[str, ...] = ("lag", "hesitate", "stop", "never_resume", "step_out", "close")
 UNWILLING = frozenset({"hesitate", "stop", "never_resume"})

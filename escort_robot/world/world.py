@@ -16,7 +16,7 @@ The escortee's script is a list of timed segments, counted from the world's star
 - ``rejoin``: walk briskly back to the follow position.
 
 After the last segment the escortee keeps following. With ``behaviour`` (a
-``sim.escortee_behaviour.BehaviourParams``) the escortee reacts to the robot instead of
+``world.escortee_behaviour.BehaviourParams``) the escortee reacts to the robot instead of
 following a script (``script`` is then ignored); ``hear_prompt`` tells it what the robot
 said. ``escortee_appearance`` overrides
 the appearance of ``escortee_identity`` (a scenario's "escortee in a red coat").
@@ -32,13 +32,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from escort_robot.sim.crowd import Crowd as _Crowd
-from escort_robot.sim.crowd import CrowdSpec
-from escort_robot.sim.escortee_behaviour import BehaviourParams, ReactiveEscortee
-from escort_robot.sim.identity import Appearance, appearance_for
-from escort_robot.sim.people import PersonState, Walker, stride_frequency_hz
-from escort_robot.sim.route import Route
-from escort_robot.sim.venue import Venue
+from escort_robot.world.crowd import Crowd as _Crowd
+from escort_robot.world.crowd import CrowdSpec
+from escort_robot.world.escortee_behaviour import BehaviourParams, ReactiveEscortee
+from escort_robot.world.identity import Appearance, appearance_for
+from escort_robot.world.people import PersonState, Walker, stride_frequency_hz
+from escort_robot.world.route import Route
+from escort_robot.world.venue import Venue
 
 __all__ = [
     "SEGMENT_KINDS",
@@ -194,7 +194,7 @@ class World:
     @property
     def escortee_segment(self) -> str:
         """The script segment in force now ("follow" after the script ends), or the
-        reacting escortee's intent (sim.escortee_behaviour)."""
+        reacting escortee's intent (world.escortee_behaviour)."""
         if self._behaviour is not None:
             return self._behaviour.intent
         _, seg = self.script.segment_at(self._t)

@@ -12,16 +12,16 @@ import torch
 
 from escort_robot.cli import UsageError
 from escort_robot.commands import dataset as dataset_command
-from escort_robot.sim import torch_datasets
-from escort_robot.sim.dataset_format import (
+from escort_robot.world import torch_datasets
+from escort_robot.world.dataset_format import (
     DatasetFormatError,
     read_manifest,
     read_sequence,
     split_counts,
 )
-from escort_robot.sim.dataset_writer import plan_dataset, render_dataset
-from escort_robot.sim.identity import split_of
-from escort_robot.sim.torch_datasets import (
+from escort_robot.world.dataset_writer import plan_dataset, render_dataset
+from escort_robot.world.identity import split_of
+from escort_robot.world.torch_datasets import (
     EscortFrames,
     EscortSequences,
     SyntheticFrames,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from escort_robot.sim.route import Route
-from escort_robot.sim.venue import VENUE_KINDS, Venue
+from escort_robot.world.route import Route
+from escort_robot.world.venue import VENUE_KINDS, Venue
 
 
 @pytest.mark.parametrize("kind", VENUE_KINDS)

@@ -25,13 +25,14 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.labels import FrameLabels, PersonLabel, action_for
-from escort_robot.sim.palette import SHIFT, Palette
-from escort_robot.sim.people import PersonState
-from escort_robot.sim.render_people import N_COLOURS, Op, PersonDraw, build_people
-from escort_robot.sim.render_scene import WallScene
-from escort_robot.sim.render_textures import (
+from escort_robot.types import BoxPx
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.labels import FrameLabels, PersonLabel, action_for
+from escort_robot.world.palette import SHIFT, Palette
+from escort_robot.world.people import PersonState
+from escort_robot.world.render_people import N_COLOURS, Op, PersonDraw, build_people
+from escort_robot.world.render_scene import WallScene
+from escort_robot.world.render_textures import (
     LIGHT_UNIT,
     LIGHTMAP_RES_M,
     PeriodicTexture,
@@ -39,12 +40,11 @@ from escort_robot.sim.render_textures import (
     floor_lightmap,
     floor_texture,
 )
-from escort_robot.sim.venue import Venue
-from escort_robot.types import BoxPx
+from escort_robot.world.venue import Venue
 
 
 class WorldView(Protocol):
-    """What the renderer reads from a world (sim.world.World is one)."""
+    """What the renderer reads from a world (world.world.World is one)."""
 
     @property
     def t_s(self) -> float: ...

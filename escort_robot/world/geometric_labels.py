@@ -33,14 +33,14 @@ import math
 
 import numpy as np
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.labels import FrameLabels, PersonLabel, action_for
-from escort_robot.sim.people import PersonState
-from escort_robot.sim.render import WorldView
-from escort_robot.sim.render_people_parts import Bodies, P, build_points
-from escort_robot.sim.render_scene import _pillar_faces
-from escort_robot.sim.venue import Venue
 from escort_robot.types import BoxPx
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.labels import FrameLabels, PersonLabel, action_for
+from escort_robot.world.people import PersonState
+from escort_robot.world.render import WorldView
+from escort_robot.world.render_people_parts import Bodies, P, build_points
+from escort_robot.world.render_scene import _pillar_faces
+from escort_robot.world.venue import Venue
 
 GRID_U, GRID_V = 16, 32  # cells across and down each person's box
 WALL_MARGIN_M = 0.25

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.palette import SHIFT, Palette, to_draw_coords
-from escort_robot.sim.venue import Pillar, Storefront, Venue
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.palette import SHIFT, Palette, to_draw_coords
+from escort_robot.world.venue import Pillar, Storefront, Venue
 
 PIECE_M = 2.0
 MAX_DEPTH_M = 45.0

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.dataset_format import (
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.dataset_format import (
     FORMAT_NAME,
     FORMAT_VERSION,
     SPLITS,
@@ -33,8 +33,8 @@ from escort_robot.sim.dataset_format import (
     split_counts,
     write_json,
 )
-from escort_robot.sim.identity import IDENTITY_SPLITS
-from escort_robot.sim.sequences import WARMUP_S, SequenceSpec, random_spec, run_sequence
+from escort_robot.world.identity import IDENTITY_SPLITS
+from escort_robot.world.sequences import WARMUP_S, SequenceSpec, random_spec, run_sequence
 
 SEQUENCES_PER_ESCORTEE = 2
 DEFAULT_SIZE_WH = (640, 360)

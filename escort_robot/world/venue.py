@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from escort_robot.sim.route import Route
-from escort_robot.sim.venue_layout import (
+from escort_robot.world.route import Route
+from escort_robot.world.venue_layout import (
     Pillar,
     Rect,
     Room,
@@ -34,7 +34,7 @@ from escort_robot.sim.venue_layout import (
     place_storefronts,
     span,
 )
-from escort_robot.sim.venue_styles import STYLES, VENUE_KINDS, VenueStyle
+from escort_robot.world.venue_styles import STYLES, VENUE_KINDS, VenueStyle
 
 __all__ = [
     "VENUE_KINDS",

@@ -1,7 +1,7 @@
 """The on-disk escort dataset format: writer, validating reader, manifest.
 
 A real EscortE-style dataset is converted into this format; the simulator writes it
-directly (:func:`escort_robot.sim.dataset_writer.render_dataset`). Layout::
+directly (:func:`escort_robot.world.dataset_writer.render_dataset`). Layout::
 
     DIR/
       manifest.json
@@ -63,9 +63,9 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from escort_robot.sim.camera import Intrinsics, PinholeCamera
-from escort_robot.sim.labels import FrameLabels, PersonLabel
 from escort_robot.types import ACTION_NAMES, Action, BoxPx
+from escort_robot.world.camera import Intrinsics, PinholeCamera
+from escort_robot.world.labels import FrameLabels, PersonLabel
 
 FORMAT_NAME = "escort-robot-sequences"
 FORMAT_VERSION = 1

@@ -13,8 +13,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from escort_robot.sim.identity import BagKind
-from escort_robot.sim.people import PersonState
+from escort_robot.world.identity import BagKind
+from escort_robot.world.people import PersonState
 
 ANKLE_H = 0.044  # x H: ankle height above the floor
 THIGH, SHIN = 0.245, 0.246  # x H

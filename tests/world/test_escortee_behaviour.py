@@ -7,9 +7,9 @@ from collections.abc import Callable
 
 import pytest
 
-from escort_robot.sim.escortee_behaviour import BehaviourParams, Episode
-from escort_robot.sim.venue import Venue
-from escort_robot.sim.world import World
+from escort_robot.world.escortee_behaviour import BehaviourParams, Episode
+from escort_robot.world.venue import Venue
+from escort_robot.world.world import World
 
 DT_S = 1.0 / 30.0
 

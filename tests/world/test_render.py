@@ -10,19 +10,19 @@ import cv2
 import numpy as np
 import pytest
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.identity import (
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.identity import (
     Appearance,
     BagKind,
     HairStyle,
     appearance_for,
     lookalike_of,
 )
-from escort_robot.sim.people import PersonState
-from escort_robot.sim.render import Renderer
-from escort_robot.sim.render_people_parts import TOE_FORWARD_M
-from escort_robot.sim.sequences import random_spec, run_sequence
-from escort_robot.sim.venue import Venue
+from escort_robot.world.people import PersonState
+from escort_robot.world.render import Renderer
+from escort_robot.world.render_people_parts import TOE_FORWARD_M
+from escort_robot.world.sequences import random_spec, run_sequence
+from escort_robot.world.venue import Venue
 
 cv2.setNumThreads(1)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from escort_robot.sim.render_people_parts import Bodies, P
+from escort_robot.world.render_people_parts import Bodies, P
 
 _LEGS = [[P.HIP_L, P.KNEE_L, P.ANKLE_L], [P.HIP_R, P.KNEE_R, P.ANKLE_R]]
 _ARMS = [[P.SH_L, P.ELB_L, P.WR_L], [P.SH_R, P.ELB_R, P.WR_R]]

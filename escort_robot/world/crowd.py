@@ -23,15 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from escort_robot.sim.identity import (
+from escort_robot.world.identity import (
     IDENTITY_SPLITS,
     appearance_for,
     is_lookalike,
     lookalike_identity,
 )
-from escort_robot.sim.people import Walker
-from escort_robot.sim.route import Route
-from escort_robot.sim.venue import Venue
+from escort_robot.world.people import Walker
+from escort_robot.world.route import Route
+from escort_robot.world.venue import Venue
 
 BEHIND_LIMIT_M = 30.0
 AHEAD_LIMIT_M = 12.0

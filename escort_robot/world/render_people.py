@@ -28,12 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from escort_robot.sim.camera import PinholeCamera
-from escort_robot.sim.identity import Appearance, BagKind, Bottom, HairStyle, Pattern, Sleeve
-from escort_robot.sim.palette import Palette, to_draw_coords
-from escort_robot.sim.people import PersonState
-from escort_robot.sim.render_people_parts import HAND_RADIUS_M, HEAD_W, Bodies, P, build_points
-from escort_robot.sim.render_people_shapes import chain_polys, pattern_quads
+from escort_robot.world.camera import PinholeCamera
+from escort_robot.world.identity import Appearance, BagKind, Bottom, HairStyle, Pattern, Sleeve
+from escort_robot.world.palette import Palette, to_draw_coords
+from escort_robot.world.people import PersonState
+from escort_robot.world.render_people_parts import HAND_RADIUS_M, HEAD_W, Bodies, P, build_points
+from escort_robot.world.render_people_shapes import chain_polys, pattern_quads
 
 N_COLOURS = 16  # palette entries per person
 # Palette slots of a person.
