@@ -8,7 +8,10 @@ Devices are named by spec strings (``mock://?latency_ms=20``) and built by
 (or ``with``) opens it.
 """
 
-from .camera import Camera, CameraStats, Frame
+from .bases.mock_base import BaseEvent, BaseSample, MockBase, MockBaseConfig
+from .bases.motor import MotorDriver
+from .cameras.camera import Camera, CameraStats, Frame
+from .cameras.fake_camera import FakeCamera, FakeCameraConfig
 from .errors import (
     CameraError,
     CameraLostError,
@@ -22,10 +25,7 @@ from .errors import (
     ProtocolError,
     SpecError,
 )
-from .fake_camera import FakeCamera, FakeCameraConfig
-from .mock_base import BaseEvent, BaseSample, MockBase, MockBaseConfig
-from .motor import MotorDriver
-from .prompter import (
+from .prompters.prompter import (
     ConsolePrompter,
     EspeakPrompter,
     LogPrompter,

@@ -21,7 +21,7 @@ They are read once, the first time a spec is resolved or the schemes are listed.
 scheme already taken (a built-in, or an earlier plug-in) is kept and the newcomer is
 skipped with one warning. In-process registration still works, for tests::
 
-    register_base_scheme("roboclaw", "escort_robot.hardware.roboclaw:open_roboclaw")
+    register_base_scheme("roboclaw", "escort_robot.hardware.bases.roboclaw:open_roboclaw")
 """
 
 from __future__ import annotations
@@ -34,11 +34,11 @@ from collections.abc import Callable
 from escort_robot.clock import Clock
 from escort_robot.config import RobotConfig
 
-from .camera import Camera
+from .bases.mock_base import MockBase, MockBaseConfig
+from .bases.motor import MotorDriver
+from .cameras.camera import Camera
+from .cameras.fake_camera import FakeCamera, FakeCameraConfig
 from .errors import HardwareError, SpecError
-from .fake_camera import FakeCamera, FakeCameraConfig
-from .mock_base import MockBase, MockBaseConfig
-from .motor import MotorDriver
 from .spec import Spec, is_valid_scheme, parse_spec
 
 log = logging.getLogger(__name__)
@@ -63,14 +63,14 @@ _BASES: dict[str, BaseFactory | str] = {
     # Also in pyproject's entry points; kept here so that a source tree that was never
     # installed (no entry-point metadata) still has its built-in drivers.
     "mock": open_mock_base,
-    "roboclaw": "escort_robot.hardware.roboclaw:open_roboclaw",
+    "roboclaw": "escort_robot.hardware.bases.roboclaw:open_roboclaw",
     "ros2": "escort_robot.hardware.ros2.base:open_ros2_base",
 }
-_OPENCV = "escort_robot.hardware.opencv_camera:open_opencv_camera"
+_OPENCV = "escort_robot.hardware.cameras.opencv_camera:open_opencv_camera"
 _CAMERAS: dict[str, CameraFactory | str] = {
     "mock": open_mock_camera,
     **dict.fromkeys(("v4l2", "file", "rtsp", "rtsps", "http", "https", "gstreamer"), _OPENCV),
-    "folder": "escort_robot.hardware.folder_camera:open_folder_camera",
+    "folder": "escort_robot.hardware.cameras.folder_camera:open_folder_camera",
     "ros2": "escort_robot.hardware.ros2.camera:open_ros2_camera",
 }
 

@@ -1,7 +1,7 @@
 """A byte-level RoboClaw on a pseudo-terminal, for testing the real driver unchanged.
 
 ``RoboClawEmulator`` opens a pty pair and serves the packet-serial protocol of
-:mod:`~escort_robot.hardware.roboclaw_protocol` on the master side from its own thread;
+:mod:`~escort_robot.hardware.bases.roboclaw_protocol` on the master side from its own thread;
 the driver opens :attr:`RoboClawEmulator.port` (a stable symlink to the slave, like
 ``/dev/serial/by-id/...``) with pyserial, exactly as it would open ``/dev/ttyACM0``.
 
@@ -50,7 +50,7 @@ from typing import Self
 
 from escort_robot.clock import Clock, MonotonicClock
 
-from . import roboclaw_protocol as rp
+from .bases import roboclaw_protocol as rp
 
 DEFAULT_FIRMWARE = "USB Roboclaw 2x15a v4.1.34"
 _TICK_S = 0.002  # physics and timeout resolution of the serving thread

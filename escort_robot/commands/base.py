@@ -146,4 +146,4 @@ def _ensure_roboclaw_scheme() -> None:
     from escort_robot.hardware import base_schemes, register_base_scheme
 
     if "roboclaw" not in base_schemes():
-        register_base_scheme("roboclaw", "escort_robot.hardware.roboclaw:open_roboclaw")
+        register_base_scheme("roboclaw", "escort_robot.hardware.bases.roboclaw:open_roboclaw")

@@ -396,11 +396,15 @@ def _ensure_schemes() -> None:
     known = camera_schemes()
     for scheme in _CAMERA_SCHEMES:
         if scheme not in known:
-            register_camera_scheme(scheme, "escort_robot.hardware.opencv_camera:open_opencv_camera")
+            register_camera_scheme(
+                scheme, "escort_robot.hardware.cameras.opencv_camera:open_opencv_camera"
+            )
     if "folder" not in known:
-        register_camera_scheme("folder", "escort_robot.hardware.folder_camera:open_folder_camera")
+        register_camera_scheme(
+            "folder", "escort_robot.hardware.cameras.folder_camera:open_folder_camera"
+        )
     if "roboclaw" not in base_schemes():
-        register_base_scheme("roboclaw", "escort_robot.hardware.roboclaw:open_roboclaw")
+        register_base_scheme("roboclaw", "escort_robot.hardware.bases.roboclaw:open_roboclaw")
 
 
 def _run_info(args: argparse.Namespace) -> dict[str, str]:

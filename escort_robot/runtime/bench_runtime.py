@@ -175,7 +175,7 @@ def bench_runtime(
     changed by ``perception_overrides``, e.g. backend / threads) instead of the stand-in;
     it enrols the largest person in the first frames, as ``run --start auto`` does.
     """
-    from escort_robot.hardware import folder_camera, opencv_camera
+    from escort_robot.hardware.cameras import folder_camera, opencv_camera
 
     load_config(venue, robot)  # a bad configuration is refused before the camera opens
     opencv_camera.register()

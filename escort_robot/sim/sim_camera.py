@@ -19,7 +19,7 @@ import numpy as np
 
 from escort_robot.clock import Clock
 from escort_robot.hardware import Camera, CameraStats, Frame, MockBase, NotConnectedError
-from escort_robot.hardware.camera import FrameCounter
+from escort_robot.hardware.cameras.camera import FrameCounter
 from escort_robot.runtime.perception_port import FramePerception
 from escort_robot.types import Odometry
 from escort_robot.world.geometric_labels import GeometricLabeller

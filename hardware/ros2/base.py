@@ -41,6 +41,7 @@ from escort_robot.clock import Clock
 from escort_robot.config import RobotConfig
 from escort_robot.types import Odometry, Twist
 
+from ..bases.motor import MotorDriver
 from ..errors import (
     DriverDisconnectedError,
     DriverRefusedError,
@@ -48,7 +49,6 @@ from ..errors import (
     NotConnectedError,
     SpecError,
 )
-from ..motor import MotorDriver
 from ..spec import Spec, duration_option_names
 from . import messages as m
 from .link import open_transport

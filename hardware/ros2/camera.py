@@ -34,7 +34,7 @@ import numpy as np
 
 from escort_robot.clock import Clock
 
-from ..camera import Camera, CameraStats, Frame, FrameCounter
+from ..cameras.camera import Camera, CameraStats, Frame, FrameCounter
 from ..errors import CameraError, CameraLostError, NotConnectedError, SpecError
 from ..spec import Spec, duration_option_names
 from . import messages as m

@@ -13,8 +13,8 @@ from escort_robot.config import RobotConfig
 from escort_robot.config_load import load_config
 from escort_robot.hardware import MockBase, MockBaseConfig, Spec
 from escort_robot.hardware import registry as registry_module
+from escort_robot.hardware.bases.roboclaw import open_roboclaw, register
 from escort_robot.hardware.errors import DeviceConfigError
-from escort_robot.hardware.roboclaw import open_roboclaw, register
 from escort_robot.hardware.roboclaw_emulator import RoboClawEmulator
 from escort_robot.hardware.spec import parse_spec
 

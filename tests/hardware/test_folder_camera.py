@@ -18,7 +18,7 @@ from escort_robot.hardware import (
     open_camera,
 )
 from escort_robot.hardware import registry as registry_module
-from escort_robot.hardware.folder_camera import FolderCamera, FolderCameraConfig, register
+from escort_robot.hardware.cameras.folder_camera import FolderCamera, FolderCameraConfig, register
 
 
 @pytest.fixture(autouse=True)

@@ -24,7 +24,7 @@ from escort_robot.hardware import (
     open_camera,
 )
 from escort_robot.hardware import registry as registry_module
-from escort_robot.hardware.opencv_camera import (
+from escort_robot.hardware.cameras.opencv_camera import (
     OpenCvCamera,
     OpenCvCameraConfig,
     register,

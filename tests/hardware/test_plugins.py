@@ -12,7 +12,7 @@ import pytest
 from escort_robot.clock import FakeClock
 from escort_robot.hardware import SpecError, base_schemes, camera_schemes, open_base, open_camera
 from escort_robot.hardware import registry as registry_module
-from escort_robot.hardware.mock_base import MockBase
+from escort_robot.hardware.bases.mock_base import MockBase
 
 PLUGIN = """
 from escort_robot.hardware import FakeCamera, MockBase, MockBaseConfig

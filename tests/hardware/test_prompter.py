@@ -32,7 +32,7 @@ def test_console_and_log_prompters(caplog: pytest.LogCaptureFixture) -> None:
     out = io.StringIO()
     ConsolePrompter(out).say("Please follow me.", 12.345)
     assert out.getvalue() == "[   12.345 s] SAY: Please follow me.\n"
-    with caplog.at_level(logging.INFO, logger="escort_robot.hardware.prompter"):
+    with caplog.at_level(logging.INFO, logger="escort_robot.hardware.prompters.prompter"):
         LogPrompter().say("Hello", 1.0)
     assert "Hello" in caplog.text
 
@@ -43,7 +43,7 @@ def test_espeak_falls_back_to_the_log_when_missing(
     monkeypatch.setattr(shutil, "which", lambda name: None)
     spawned: list[object] = []
     monkeypatch.setattr("subprocess.Popen", lambda *a, **k: spawned.append(a))
-    with caplog.at_level(logging.INFO, logger="escort_robot.hardware.prompter"):
+    with caplog.at_level(logging.INFO, logger="escort_robot.hardware.prompters.prompter"):
         p = EspeakPrompter()
         p.say("Please follow me.", 2.0)
         p.close()
@@ -134,7 +134,7 @@ def test_a_prompt_espeak_failed_to_say_is_an_error_counted(
 ) -> None:
     script = scripted_espeak(tmp_path, body)
     monkeypatch.setattr(shutil, "which", lambda name: str(script) if name == "espeak-ng" else None)
-    with caplog.at_level(logging.INFO, logger="escort_robot.hardware.prompter"):
+    with caplog.at_level(logging.INFO, logger="escort_robot.hardware.prompters.prompter"):
         p = EspeakPrompter()
         p.say("Please follow me.", 1.0)
         finish(p)

@@ -27,8 +27,13 @@ from escort_robot.hardware import (
     parse_spec,
 )
 from escort_robot.hardware import registry as registry_module
-from escort_robot.hardware import roboclaw_protocol as rp
-from escort_robot.hardware.roboclaw import RoboClawConfig, RoboClawDriver, open_roboclaw, register
+from escort_robot.hardware.bases import roboclaw_protocol as rp
+from escort_robot.hardware.bases.roboclaw import (
+    RoboClawConfig,
+    RoboClawDriver,
+    open_roboclaw,
+    register,
+)
 from escort_robot.hardware.roboclaw_emulator import RoboClawEmulator
 from escort_robot.types import Twist
 

@@ -8,7 +8,7 @@ import struct
 import pytest
 
 from escort_robot.hardware import ProtocolError
-from escort_robot.hardware import roboclaw_protocol as rp
+from escort_robot.hardware.bases import roboclaw_protocol as rp
 
 
 def manual_crc16(data: bytes) -> int:

@@ -24,7 +24,7 @@ pytest.importorskip("rosbags")
 
 from escort_robot.clock import FakeClock
 from escort_robot.hardware import Frame, MockBase, MotorDriver, open_base, open_camera
-from escort_robot.hardware.camera import Camera
+from escort_robot.hardware.cameras.camera import Camera
 from escort_robot.records import TickRecord
 from escort_robot.sim.closed_loop import run_scenario
 from escort_robot.sim.scenario import load_scenario

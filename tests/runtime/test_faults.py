@@ -26,7 +26,7 @@ from escort_robot.hardware import (
     open_camera,
 )
 from escort_robot.hardware import registry as registry_module
-from escort_robot.hardware.roboclaw import register as register_roboclaw
+from escort_robot.hardware.bases.roboclaw import register as register_roboclaw
 from escort_robot.hardware.roboclaw_emulator import RoboClawEmulator
 from escort_robot.motion import ExternalHeading, SpeedProfiler
 from escort_robot.recording import Recorder, Recording, read_recording

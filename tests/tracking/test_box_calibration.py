@@ -149,8 +149,8 @@ def test_the_perception_gate_predicts_the_box_of_the_escortees_learned_height() 
     """predicted_subject_box draws the escortee at their learned height (a tall escortee
     drawn at the assumed 1.7 m would put the gate's box top below their head)."""
     from escort_robot.clock import FakeClock
-    from escort_robot.hardware.mock_base import MockBase, MockBaseConfig
-    from escort_robot.hardware.prompter import RecordingPrompter
+    from escort_robot.hardware.bases.mock_base import MockBase, MockBaseConfig
+    from escort_robot.hardware.prompters.prompter import RecordingPrompter
     from escort_robot.motion import ExternalHeading
 
     cfg = load_config()

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .device import Device
+from ..device import Device
 
 
 @dataclass(frozen=True, eq=False)

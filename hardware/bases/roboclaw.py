@@ -62,8 +62,7 @@ from escort_robot.clock import Clock
 from escort_robot.config import RobotConfig
 from escort_robot.types import Odometry, Twist
 
-from . import roboclaw_protocol as rp
-from .errors import (
+from ..errors import (
     DeviceConfigError,
     DriverDisconnectedError,
     DriverError,
@@ -73,9 +72,10 @@ from .errors import (
     ProtocolError,
     SpecError,
 )
+from ..spec import Spec
+from . import roboclaw_protocol as rp
 from .motor import MotorDriver
 from .roboclaw_config import BAUD_RATES, DiffDrive, RoboClawConfig
-from .spec import Spec
 
 __all__ = [
     "BAUD_RATES",
@@ -440,6 +440,6 @@ def open_roboclaw(spec: Spec, clock: Clock, robot: RobotConfig | None) -> MotorD
 
 def register() -> None:
     """Make ``open_base("roboclaw://...")`` build this driver (idempotent)."""
-    from .registry import register_base_scheme
+    from ..registry import register_base_scheme
 
     register_base_scheme("roboclaw", open_roboclaw, replace=True)

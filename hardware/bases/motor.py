@@ -23,7 +23,7 @@ from abc import abstractmethod
 
 from escort_robot.types import Odometry, Twist
 
-from .device import Device
+from ..device import Device
 
 
 class MotorDriver(Device):

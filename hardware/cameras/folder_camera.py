@@ -3,7 +3,7 @@
 The images (``.png .jpg .jpeg .bmp .tif .tiff .webp .ppm .pgm``) play in natural
 order (``frame2.png`` before ``frame10.png``), listed once at ``connect()``. Image k is
 captured at t0 + k / fps on the injected clock (t0 = the first connect), exactly like
-:class:`~escort_robot.hardware.fake_camera.FakeCamera`: :meth:`FolderCamera.read`
+:class:`~escort_robot.hardware.cameras.fake_camera.FakeCamera`: :meth:`FolderCamera.read`
 returns the newest image due by now and waits for the next one when none is new, so
 a slow reader skips images (counted as dropped) and a FakeClock test runs instantly.
 With ``realtime=0`` every image is returned in turn, stamped when it is read.
@@ -35,10 +35,10 @@ import cv2
 
 from escort_robot.clock import Clock
 
+from ..errors import CameraError, CameraLostError, EndOfStreamError, NotConnectedError, SpecError
+from ..spec import Spec, parse_spec
 from .camera import Camera, Frame
 from .clocked_camera import ClockedCamera
-from .errors import CameraError, CameraLostError, EndOfStreamError, NotConnectedError, SpecError
-from .spec import Spec, parse_spec
 
 IMAGE_SUFFIXES = frozenset(
     {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
@@ -159,6 +159,6 @@ def open_folder_camera(spec: Spec, clock: Clock) -> Camera:
 
 def register() -> None:
     """Make ``open_camera("folder://...")`` build this camera (idempotent)."""
-    from .registry import register_camera_scheme
+    from ..registry import register_camera_scheme
 
     register_camera_scheme("folder", open_folder_camera, replace=True)

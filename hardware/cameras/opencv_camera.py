@@ -15,7 +15,7 @@ driver's buffer time, when it is on the same monotonic clock), and keeps only th
 newest in a one-slot hand-off, so a slow reader never gets a queue of old frames and
 the driver's own buffer never fills. :meth:`OpenCvCamera.read` waits for a frame newer
 than the last one it returned; the gaps in ``Frame.index`` are counted as dropped and
-bit-identical images as stalled (:class:`~escort_robot.hardware.camera.FrameCounter`).
+bit-identical images as stalled (:class:`~escort_robot.hardware.cameras.camera.FrameCounter`).
 
 Files play at their recorded rate (``realtime=1``: frame k is published at
 t0 + its presentation time, frames the decoder is too late for are skipped), or as
@@ -45,9 +45,9 @@ import numpy as np
 
 from escort_robot.clock import Clock
 
+from ..errors import CameraError, CameraLostError, EndOfStreamError, NotConnectedError, SpecError
+from ..spec import Spec, duration_option_names, parse_spec
 from .camera import Camera, CameraStats, Frame, FrameCounter
-from .errors import CameraError, CameraLostError, EndOfStreamError, NotConnectedError, SpecError
-from .spec import Spec, duration_option_names, parse_spec
 
 log = logging.getLogger(__name__)
 
@@ -443,7 +443,7 @@ SCHEMES = ("v4l2", "file", *STREAM_SCHEMES, "gstreamer")
 
 def register() -> None:
     """Make ``open_camera`` build this driver for its schemes (idempotent)."""
-    from .registry import register_camera_scheme
+    from ..registry import register_camera_scheme
 
     for scheme in SCHEMES:
         register_camera_scheme(scheme, open_opencv_camera, replace=True)

@@ -53,7 +53,7 @@ class Prompter(ABC):
 
 
 class LogPrompter(Prompter):
-    """Logs each prompt at INFO on ``escort_robot.hardware.prompter``."""
+    """Logs each prompt at INFO on ``escort_robot.hardware.prompters.prompter``."""
 
     def say(self, text: str, stamp_s: float) -> None:
         log.info("prompt at %.3f s: %s", stamp_s, text)

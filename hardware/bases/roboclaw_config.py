@@ -1,7 +1,7 @@
 """RoboClaw settings and the differential-drive kinematics, in encoder counts.
 
 :class:`RoboClawConfig` holds the ``roboclaw://`` spec options (documented, with units
-and defaults, in :mod:`~escort_robot.hardware.roboclaw`); :class:`DiffDrive` converts
+and defaults, in :mod:`~escort_robot.hardware.bases.roboclaw`); :class:`DiffDrive` converts
 body twists to wheel speeds in quadrature counts per second and back::
 
     v_left  = v - w * b / 2          v = (v_left + v_right) / 2
@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from escort_robot.config import KinematicsConfig, RobotConfig
 from escort_robot.types import Twist
 
+from ..errors import SpecError
+from ..spec import Spec, duration_option_names, parse_spec
 from . import roboclaw_protocol as rp
-from .errors import SpecError
-from .spec import Spec, duration_option_names, parse_spec
 
 BAUD_RATES = (2400, 9600, 19200, 38400, 57600, 115200, 230400, 460800)
 

@@ -53,7 +53,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from .errors import ProtocolError
+from ..errors import ProtocolError
 
 ACK = 0xFF
 ADDRESS_MIN = 0x80  # 128

@@ -33,10 +33,10 @@ import numpy as np
 
 from escort_robot.clock import Clock
 
+from ..errors import CameraError, CameraLostError, EndOfStreamError, NotConnectedError, SpecError
+from ..spec import Spec, duration_option_names, parse_spec
 from .camera import Frame
 from .clocked_camera import ClockedCamera
-from .errors import CameraError, CameraLostError, EndOfStreamError, NotConnectedError, SpecError
-from .spec import Spec, duration_option_names, parse_spec
 
 FrameSource = Callable[[int, float], np.ndarray]  # (index, stamp_s) -> uint8 [H, W, 3]
 

@@ -7,7 +7,7 @@ injects faults, and records a timestamped ``history`` (one :class:`BaseSample` p
 send/stop) and ``events`` (watchdog trips, faults, enable/disable, connects).
 
 Spec: ``mock://NAME?opt=value&...``; the options, their units and defaults are in
-:mod:`escort_robot.hardware.mock_base_config` (:class:`MockBaseConfig`).
+:mod:`escort_robot.hardware.bases.mock_base_config` (:class:`MockBaseConfig`).
 
 Under a fake clock nothing can wait, so a lost acknowledgement raises
 DriverTimeoutError at once (a real driver would wait for its ack timeout), and a
@@ -33,7 +33,7 @@ from escort_robot.angles import wrap_angle_rad
 from escort_robot.clock import Clock
 from escort_robot.types import ZERO_TWIST, Odometry, Twist
 
-from .errors import (
+from ..errors import (
     DriverDisconnectedError,
     DriverRefusedError,
     DriverTimeoutError,

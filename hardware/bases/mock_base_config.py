@@ -46,8 +46,8 @@ from typing import Any
 
 from escort_robot.config import RobotConfig
 
-from .errors import SpecError
-from .spec import Spec, duration_option_names, parse_spec
+from ..errors import SpecError
+from ..spec import Spec, duration_option_names, parse_spec
 
 DEFAULT_GARBAGE_PROBABILITY = 0.02
 

@@ -1,0 +1,1 @@
+"""Prompters: how the robot speaks to the escortee (console, log, espeak, recording)."""
