@@ -9,7 +9,7 @@ import pytest
 
 from escort_robot import cli
 from escort_robot.hardware import registry as registry_module
-from escort_robot.hardware.roboclaw_emulator import RoboClawEmulator
+from tests.hardware.roboclaw_emulator import RoboClawEmulator
 
 
 @pytest.fixture(autouse=True)

@@ -15,8 +15,8 @@ from escort_robot.hardware import MockBase, MockBaseConfig, Spec
 from escort_robot.hardware import registry as registry_module
 from escort_robot.hardware.bases.roboclaw import open_roboclaw, register
 from escort_robot.hardware.errors import DeviceConfigError
-from escort_robot.hardware.roboclaw_emulator import RoboClawEmulator
 from escort_robot.hardware.spec import parse_spec
+from tests.hardware.roboclaw_emulator import RoboClawEmulator
 
 CAMERA = "mock://?fps=30&width=160&height=120"
 # Valid on its own: 10 M counts a turn on a 1 cm wheel is 1.6e8 counts/m; at 50 m/s^2

@@ -34,8 +34,8 @@ from escort_robot.hardware.bases.roboclaw import (
     open_roboclaw,
     register,
 )
-from escort_robot.hardware.roboclaw_emulator import RoboClawEmulator
 from escort_robot.types import Twist
+from tests.hardware.roboclaw_emulator import RoboClawEmulator
 
 TIMEOUT_MS = 100  # generous: the emulator thread shares two busy cores
 RETRIES = 2

@@ -27,13 +27,13 @@ from escort_robot.hardware import (
 )
 from escort_robot.hardware import registry as registry_module
 from escort_robot.hardware.bases.roboclaw import register as register_roboclaw
-from escort_robot.hardware.roboclaw_emulator import RoboClawEmulator
 from escort_robot.motion import ExternalHeading, SpeedProfiler
 from escort_robot.recording import Recorder, Recording, read_recording
 from escort_robot.runtime.bench_runtime import StandInPerception
 from escort_robot.runtime.control_stack import ControlStack, TickRecord
 from escort_robot.runtime.realtime import RunResult, Runtime, RuntimeOptions
 from escort_robot.types import Mode
+from tests.hardware.roboclaw_emulator import RoboClawEmulator
 
 SMALL = {
     "robot": {"camera": {"width_px": 160, "height_px": 120}},

@@ -49,8 +49,7 @@ from types import TracebackType
 from typing import Self
 
 from escort_robot.clock import Clock, MonotonicClock
-
-from .bases import roboclaw_protocol as rp
+from escort_robot.hardware.bases import roboclaw_protocol as rp
 
 DEFAULT_FIRMWARE = "USB Roboclaw 2x15a v4.1.34"
 _TICK_S = 0.002  # physics and timeout resolution of the serving thread
