@@ -40,7 +40,7 @@ from escort_robot.types import N_ACTIONS, Action
 
 FRAME_PERIOD_S = 1.0 / 30.0  # the network's frame rate, which p and α refer to
 LIKELIHOOD_FLOOR = 0.01
-EVIDENCE_EXPONENT = 0.25  # chosen by escort_robot.tracking.study (docs/tracking.md)
+EVIDENCE_EXPONENT = 0.25  # chosen by escort_robot.studies.action_filter (docs/tracking.md)
 _NEG_TOL = 1e-6
 _SUM_TOL = 1e-6
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from escort_robot.config import TrackingConfig
-from escort_robot.tracking import study
+from escort_robot.studies import action_filter as study
 from escort_robot.tracking.action_filter import (
     FRAME_PERIOD_S,
     ActionFilter,

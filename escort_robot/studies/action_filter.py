@@ -1,6 +1,6 @@
 """Which action filter? Detection delay against spurious transitions on scripted streams.
 
-    python -m escort_robot.tracking.study [--streams 25] [--seed 0] [--json PATH]
+    python -m escort_robot.studies.action_filter [--streams 25] [--seed 0] [--json PATH]
 
 Streams are 30 fps sequences of network outputs with a known truth. A script walks
 following -> lagging -> stopping -> following (segments of 3-5 s). The simulated
