@@ -120,7 +120,7 @@ def replay_config(
 
 def run_replay(args: argparse.Namespace) -> int:
     from escort_robot.recording.reader import RecordingReadError, read_recording
-    from escort_robot.recording.replay import replay
+    from escort_robot.runtime.replay import replay
 
     if args.max_differences < 0:
         raise UsageError("--max-differences must be >= 0")

@@ -1,4 +1,5 @@
-"""Recordings: every tick of a run in MCAP, replayed against a new configuration.
+"""Recordings: every tick of a run in MCAP (replayed against a new configuration by
+:mod:`escort_robot.runtime.replay`, which re-runs the control stack on them).
 
 - :mod:`.schema`: channel names and schemas; :mod:`.codec`: dataclass <-> JSON.
 - :mod:`.target`: the file a recording goes to (never over an existing one).
@@ -7,14 +8,12 @@
 - :mod:`.scan`: the record walker that resynchronises past damage.
 - :mod:`.reader`: :func:`read_recording`, also of a file cut short or damaged.
 - :mod:`.recover`: :func:`recover`, a complete MCAP file from a cut or damaged one.
-- :mod:`.replay`: :func:`replay`, decisions of a new configuration vs the recorded.
 - :mod:`.report`: :class:`Timeline`, :func:`plot_timeline`, :func:`write_report`.
 
 See docs/recording.md for the channels and how to open a recording in Foxglove.
 """
 
 from .reader import Frame, Recording, RecordingReadError, read_recording
-from .replay import Difference, ReplayReport, replay
 from .report import Timeline, plot_timeline, summarize, write_report
 from .schema import CHANNELS, from_json, to_json
 from .target import EXIT_RECORDING_STOPPED, RecordingError, open_target
@@ -23,19 +22,16 @@ from .writer import Recorder
 __all__ = [
     "CHANNELS",
     "EXIT_RECORDING_STOPPED",
-    "Difference",
     "Frame",
     "Recorder",
     "Recording",
     "RecordingError",
     "RecordingReadError",
-    "ReplayReport",
     "Timeline",
     "from_json",
     "open_target",
     "plot_timeline",
     "read_recording",
-    "replay",
     "summarize",
     "to_json",
     "write_report",

@@ -11,7 +11,8 @@ import pytest
 
 from escort_robot import cli
 from escort_robot.config_load import load_config
-from escort_robot.recording import read_recording, replay, to_json
+from escort_robot.recording import read_recording, to_json
+from escort_robot.runtime.replay import replay
 from escort_robot.types import Mode
 from escort_robot.world.scripted import Phase, ScriptNoise
 

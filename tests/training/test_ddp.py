@@ -8,7 +8,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from escort_robot.training.launch import spawn_local
+from escort_robot.commands.train_launch import spawn_local
 
 torch.set_num_threads(1)
 
