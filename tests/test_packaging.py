@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import configparser
 import importlib
 import os
 import shutil
@@ -73,6 +74,37 @@ def test_every_package_folder_has_an_init() -> None:
             if "__pycache__" not in source.parts and not (source.parent / "__init__.py").exists():
                 missing.append(str(source.parent.relative_to(ROOT)))
     assert not missing, f"add an __init__.py to: {sorted(set(missing))}"
+
+
+def _driver_of(value: str) -> object | None:
+    """The callable a 'module:function' entry point names; None if an extra is missing."""
+    module_name, _, attr = value.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").startswith("escort_robot"):
+            raise
+        return None  # an optional extra (ros2) not installed here
+    return getattr(module, attr)
+
+
+def test_every_driver_entry_point_of_the_wheel_resolves(wheel: zipfile.ZipFile) -> None:
+    """A driver that moves takes its entry point and the registry's built-in name along."""
+    from escort_robot.hardware import registry
+
+    (meta,) = (n for n in wheel.namelist() if n.endswith(".dist-info/entry_points.txt"))
+    parser = configparser.ConfigParser(delimiters=("=",))
+    parser.optionxform = str  # type: ignore[assignment,method-assign]  # keep the case
+    parser.read_string(wheel.read(meta).decode())
+    built_in = {registry.BASE_GROUP: registry._BASES, registry.CAMERA_GROUP: registry._CAMERAS}
+    for group, names in built_in.items():
+        declared = dict(parser[group])
+        assert set(names) <= set(declared), f"{group}: {set(names) - set(declared)} not declared"
+        for name, value in declared.items():
+            driver = _driver_of(value)
+            assert driver is None or callable(driver), f"{group} {name} = {value}"
+            if isinstance(names.get(name), str):
+                assert names[name] == value, f"registry's {name}: {names[name]} != {value}"
 
 
 def test_the_wheel_carries_one_version_and_the_licence(wheel: zipfile.ZipFile) -> None:
