@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+import struct
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -27,26 +29,45 @@ def free_port() -> int:
 
 
 class Peer:
-    """A running ros_peer.py; ``lines`` collects what it prints."""
+    """A running ros_peer.py; ``lines`` collects what it prints, ``on_command`` (if set
+    before it starts) is called with each command it heard, on a thread of this
+    process's; :meth:`send` writes a record to its stdin (``--world``)."""
 
-    def __init__(self, args: list[str], env: dict[str, str]) -> None:
+    def __init__(
+        self,
+        args: list[str],
+        env: dict[str, str],
+        on_command: Callable[[float, float], None] | None = None,
+    ) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, str(PEER), *args],
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
-            text=True,
             env=env,
         )
         assert self.proc.stdout is not None
-        first = self.proc.stdout.readline().strip()
-        assert first == "ready", f"peer did not start: {first}{self.proc.stdout.read()}"
+        first = self.proc.stdout.readline().decode().strip()
+        assert first == "ready", f"peer did not start: {first}{self.proc.stdout.read().decode()}"
         self.lines: list[str] = []
+        self.on_command = on_command
+        self._stdin_lock = threading.Lock()
         threading.Thread(target=self._drain, daemon=True).start()
 
     def _drain(self) -> None:
         assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.strip())
+        for raw in self.proc.stdout:
+            line = raw.decode().strip()
+            parts = line.split()
+            if self.on_command is not None and len(parts) == 3 and parts[0] == "cmd":
+                self.on_command(float(parts[1]), float(parts[2]))
+            self.lines.append(line)
+
+    def send(self, kind: bytes, payload: bytes = b"") -> None:
+        assert self.proc.stdin is not None
+        with self._stdin_lock:
+            self.proc.stdin.write(kind + struct.pack("<I", len(payload)) + payload)
+            self.proc.stdin.flush()
 
     def commands(self) -> list[tuple[float, float]]:
         return [
@@ -59,6 +80,10 @@ class Peer:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait(5)
+        if self.proc.stdin is not None:
+            # It may have died with bytes unread: nothing to flush then.
+            with contextlib.suppress(BrokenPipeError):
+                self.proc.stdin.close()
 
 
 @pytest.fixture
@@ -74,8 +99,12 @@ def dds_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
 def start_peer() -> Iterator:
     peers: list[Peer] = []
 
-    def start(*args: str, env: dict[str, str] | None = None) -> Peer:
-        peer = Peer(list(args), env or dict(os.environ))
+    def start(
+        *args: str,
+        env: dict[str, str] | None = None,
+        on_command: Callable[[float, float], None] | None = None,
+    ) -> Peer:
+        peer = Peer(list(args), env or dict(os.environ), on_command)
         peers.append(peer)
         return peer
 

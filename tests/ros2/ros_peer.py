@@ -6,8 +6,21 @@ silence here. Over DDS it uses Cyclone with types generated from rosbags.
 
     python ros_peer.py --transport zenoh --listen tcp/127.0.0.1:7450 [--camera] [--base]
         [--vanish-after-s 1.5] [--freeze-stamps-after-s 1.5] [--odom-type Twist]
+    python ros_peer.py --transport dds --world
 
 It prints "ready" once it publishes, then "cmd <v> <w>" for each command it gets.
+
+With ``--world`` it is the simulated world's base and camera (tests/ros2/
+test_sim_on_the_wire.py): it publishes what the test's simulator sends on stdin, as
+records of one kind byte, a little-endian uint32 length and the payload:
+
+    b"O" <6d: stamp_s x_m y_m yaw_rad linear_mps angular_radps>  -> /odom (Odometry)
+    b"I" <2d2I: stamp_s fx_px width height> + bgr8 pixels        -> /image_raw, /camera_info
+    b"F" (empty): odometry stamps freeze from now on (a base whose clock stopped)
+
+and republishes the newest of each every few tens of milliseconds, as a base and a
+camera driver publish whether anyone listens (and so a best-effort sample lost on the
+way is followed by another). The commands it prints carry every digit (``repr``).
 """
 
 from __future__ import annotations
@@ -15,9 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import struct
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
@@ -76,6 +91,32 @@ def camera_info_msg(w: int, h: int, fx: float, t_s: float) -> object:
     )
 
 
+def odometry_msg(
+    x_m: float, y_m: float, yaw_rad: float, v_mps: float, w_radps: float, t_s: float
+) -> object:
+    """A nav_msgs/Odometry in ``odom`` of a planar pose and velocity, stamped ``t_s``."""
+    vec, cov = T["geometry_msgs/msg/Vector3"], np.zeros(36)
+    return T["nav_msgs/msg/Odometry"](
+        header=header(t_s, "odom"),
+        child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=x_m, y=y_m, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](
+                    x=0.0, y=0.0, z=math.sin(yaw_rad / 2), w=math.cos(yaw_rad / 2)
+                ),
+            ),
+            covariance=cov,
+        ),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](
+                linear=vec(x=v_mps, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=w_radps)
+            ),
+            covariance=cov,
+        ),
+    )
+
+
 class Zenoh:
     def __init__(self, listen: str) -> None:
         import zenoh
@@ -91,7 +132,15 @@ class Zenoh:
         self.zid = zid
         self.n = 0
 
-    def publisher(self, topic: str, typename: str):
+    def publisher(self, topic: str, typename: str, block: bool = False):
+        """Publish messages of ``typename`` on ``topic``. ``block``: wait rather than drop
+        when the link is busy (zenoh drops by default)."""
+        put = self.raw_publisher(topic, typename, block)
+        return lambda msg: put(bytes(TS.serialize_cdr(msg, typename)))
+
+    def raw_publisher(self, topic: str, typename: str, block: bool = False) -> Callable:
+        import zenoh
+
         self.n += 1
         pkg, _, name = typename.split("/")
         self.tokens.append(
@@ -100,10 +149,12 @@ class Zenoh:
                 f"{pkg}::msg::dds_::{name}_/{HASH(typename)}/2:2:,5:,:,:,,"
             )
         )
-        pub = self.session.declare_publisher(key(topic, typename))
-        return lambda msg: pub.put(bytes(TS.serialize_cdr(msg, typename)))
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key(topic, typename), congestion_control=congestion)
+        self.tokens.append(pub)
+        return pub.put
 
-    def subscribe(self, topic: str, typename: str, fn) -> None:
+    def subscribe(self, topic: str, typename: str, fn, reliable: bool = False) -> None:
         self.tokens.append(
             self.session.declare_subscriber(
                 key(topic, typename),
@@ -122,14 +173,86 @@ class Dds:
         self.t.open()
         self.qos = SENSOR_QOS
 
-    def publisher(self, topic: str, typename: str):
-        pub = self.t.publisher(topic, typename, self.qos)
-        return lambda msg: pub.put(bytes(TS.serialize_cdr(msg, typename)))
+    def publisher(self, topic: str, typename: str, block: bool = False):
+        put = self.raw_publisher(topic, typename)
+        return lambda msg: put(bytes(TS.serialize_cdr(msg, typename)))
 
-    def subscribe(self, topic: str, typename: str, fn) -> None:
+    def raw_publisher(self, topic: str, typename: str, block: bool = False) -> Callable:
+        return self.t.publisher(topic, typename, self.qos).put
+
+    def subscribe(self, topic: str, typename: str, fn, reliable: bool = False) -> None:
+        """``reliable``: as a base's command subscription (diff_drive_controller's), so
+        no command is lost; else best effort, as for sensor data."""
+        from escort_robot.hardware.ros2.names import COMMAND_QOS
+
         self.t.subscribe(
-            topic, typename, self.qos, lambda b, _s: fn(TS.deserialize_cdr(b, typename))
+            topic,
+            typename,
+            COMMAND_QOS if reliable else self.qos,
+            lambda b, _s: fn(TS.deserialize_cdr(b, typename)),
         )
+
+
+ODOM, IMAGE, INFO = "nav_msgs/msg/Odometry", "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo"
+REPEAT_S = {"odom": 0.02, "image": 0.1}  # how often the newest is sent again
+
+
+def serve_world(net: Zenoh | Dds) -> None:
+    """``--world``: publish what arrives on stdin (see the module docstring) until it
+    closes; print each command."""
+    lock = threading.Lock()
+    puts = {
+        "odom": [net.raw_publisher("odom", ODOM, block=True)],
+        "image": [
+            net.raw_publisher("image_raw", IMAGE, block=True),
+            net.raw_publisher("camera_info", INFO, block=True),
+        ],
+    }
+    newest: dict[str, list[bytes]] = {}  # topic group -> its newest CDR, as sent
+    stamp_s = [0.0]  # the newest odometry's stamp
+    frozen = threading.Event()
+
+    def send(group: str, *data: bytes) -> None:
+        with lock:  # a repeat never overtakes what replaced it
+            newest[group] = list(data)
+            for put, cdr in zip(puts[group], data, strict=True):
+                put(cdr)
+
+    def repeat(group: str) -> None:
+        while True:
+            time.sleep(REPEAT_S[group])
+            with lock:
+                for put, cdr in zip(puts[group], newest.get(group, []), strict=False):
+                    put(cdr)
+
+    def on_cmd(msg: object) -> None:
+        print(f"cmd {msg.linear.x!r} {msg.angular.z!r}", flush=True)  # type: ignore[attr-defined]
+
+    net.subscribe("cmd_vel", "geometry_msgs/msg/Twist", on_cmd, reliable=True)
+    for group in puts:
+        threading.Thread(target=repeat, args=(group,), daemon=True).start()
+    print("ready", flush=True)
+    stdin = sys.stdin.buffer
+    while len(head := stdin.read(5)) == 5:
+        kind, (n,) = head[:1], struct.unpack("<I", head[1:])
+        body = stdin.read(n)
+        if kind == b"O":
+            t_s, x, y, yaw, v, w = struct.unpack("<6d", body)
+            stamp_s[0] = stamp_s[0] if frozen.is_set() else t_s
+            t_s = stamp_s[0]
+            send("odom", bytes(TS.serialize_cdr(odometry_msg(x, y, yaw, v, w, t_s), ODOM)))
+        elif kind == b"I":
+            t_s, fx, width, height = struct.unpack_from("<2d2I", body)
+            pixels = np.frombuffer(body, np.uint8, offset=24).reshape(height, width, 3)
+            send(
+                "image",
+                bytes(TS.serialize_cdr(image_msg(pixels, t_s), IMAGE)),
+                bytes(TS.serialize_cdr(camera_info_msg(width, height, fx, t_s), INFO)),
+            )
+        elif kind == b"F":
+            frozen.set()
+        else:
+            raise SystemExit(f"unknown record {kind!r}")
 
 
 def main() -> None:
@@ -145,8 +268,12 @@ def main() -> None:
     ap.add_argument("--freeze-stamps-after-s", type=float)
     ap.add_argument("--odom-type", default="nav_msgs/msg/Odometry")
     ap.add_argument("--run-s", type=float, default=30.0)
+    ap.add_argument("--world", action="store_true", help="the sim's base and camera, from stdin")
     args = ap.parse_args()
     net = Zenoh(args.listen) if args.transport == "zenoh" else Dds()
+    if args.world:
+        serve_world(net)
+        return
     lock = threading.Lock()
     cmd = [0.0, 0.0]
 
@@ -198,26 +325,7 @@ def main() -> None:
         yaw += om * dt
         if "odom" in pubs:
             if args.odom_type == "nav_msgs/msg/Odometry":
-                odom = TS.types["nav_msgs/msg/Odometry"](
-                    header=header(stamp_s, "odom"),
-                    child_frame_id="base_link",
-                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
-                        pose=T["geometry_msgs/msg/Pose"](
-                            position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-                            orientation=T["geometry_msgs/msg/Quaternion"](
-                                x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
-                            ),
-                        ),
-                        covariance=np.zeros(36),
-                    ),
-                    twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                        twist=T["geometry_msgs/msg/Twist"](
-                            linear=T["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
-                            angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=om),
-                        ),
-                        covariance=np.zeros(36),
-                    ),
-                )
+                odom = odometry_msg(x, y, yaw, v, om, stamp_s)
             else:
                 odom = T["geometry_msgs/msg/Twist"](
                     linear=T["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),

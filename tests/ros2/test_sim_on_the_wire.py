@@ -1,7 +1,9 @@
-"""A whole escort of the closed-loop simulator driven through ``ros2://`` base and camera:
-the world's base and camera speak ROS 2 (zenoh, peer mode, tcp/127.0.0.1, no scouting)
-from a fake written against rmw_zenoh's key layout (ros_peer.py's), and the escort ends
-as it does on ``mock://``.
+"""A whole escort of the closed-loop simulator driven through ``ros2://`` base and camera
+against the world's base and camera speaking ROS 2 from a second process (ros_peer.py
+``--world``): over zenoh (peer mode, tcp/127.0.0.1, no scouting; rmw_zenoh's key layout
+written with raw zenoh and rosbags) and over Cyclone DDS (loopback, multicast off). The
+escort ends as it does on ``mock://``; a base that vanishes or whose stamps freeze
+mid-escort faults it, one line, a controlled stop.
 
 The loop runs on the simulator's fake clock; the wiring waits, in real time, for each
 message (odometry before a tick, the command after it, each camera frame), so the run
@@ -10,11 +12,11 @@ is the same every time and the same as the one without a wire.
 
 from __future__ import annotations
 
-import math
+import logging
+import struct
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,13 +28,11 @@ from escort_robot.clock import FakeClock
 from escort_robot.hardware import Frame, MockBase, MotorDriver, open_base, open_camera
 from escort_robot.hardware.camera import Camera
 from escort_robot.records import TickRecord
-from escort_robot.sim.closed_loop import run_scenario
-from escort_robot.sim.scenario import load_scenario
-from escort_robot.types import Odometry
+from escort_robot.sim.closed_loop import SimRun, run_scenario
+from escort_robot.sim.scenario import Scenario, load_scenario
+from escort_robot.types import Mode, Odometry, Twist
 
-from .conftest import free_port
-from .ros_peer import TS, Zenoh, camera_info_msg, header, image_msg, key
-from .ros_peer import T as RosTypes
+from .conftest import Peer, free_port
 
 # A short walk to the goal: the escortee follows, two passers-by.
 ESCORT = """
@@ -47,17 +47,20 @@ duration_s: 30
 seed: 1
 expect: {outcome: arrived}
 """
+RENDER_WH = (320, 180)  # the oracle's own size: the frames the robot perceives in the sim
 # The base and camera stamp on their own clock, started long before the controller's
 # (a zero stamp would mean "unset" to the drivers); the drivers map it onto ours.
 EPOCH_S = 1000.0
 WAIT_S = 5.0  # longest a message may take on loopback before the test gives up
+CONNECT_S = 10.0  # longest the drivers may take to find the world (DDS discovery)
+FAULT_AT_S = 3.0  # the injected faults: the robot is under way by then
 
 
-def wait_for(pred: Callable[[], bool], what: str) -> None:
-    end = time.monotonic() + WAIT_S
+def wait_for(pred: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
+    end = time.monotonic() + timeout_s
     while not pred():
         if time.monotonic() > end:
-            raise AssertionError(f"over the wire: {what} did not arrive in {WAIT_S:g} s")
+            raise AssertionError(f"over the wire: {what} did not arrive in {timeout_s:g} s")
         time.sleep(0.0002)
 
 
@@ -74,134 +77,100 @@ class WireClock:
         return self.fake.now_s()
 
     def sleep_until(self, t_s: float) -> None:
-        if self.slept_s > WAIT_S:
+        if self.slept_s > CONNECT_S:
             raise AssertionError("over the wire: a driver waited too long to connect")
         time.sleep(0.005)
         self.slept_s += 0.005
 
 
 class FakeRosWorld:
-    """The simulated world's base and camera as a ROS 2 robot shows them: ``/cmd_vel``
-    (Twist) drives the world's mock base, whose odometry goes out on ``/odom``
-    (nav_msgs/Odometry); frames go out on ``/image_raw`` (bgr8) with ``/camera_info``."""
+    """The simulated world's base and camera as a ROS 2 robot shows them, published by a
+    second process: the commands it hears on ``/cmd_vel`` (Twist) drive the world's mock
+    base here, whose odometry it publishes on ``/odom`` (nav_msgs/Odometry); the rendered
+    frames go out on ``/image_raw`` (bgr8) with ``/camera_info``."""
 
-    def __init__(self, port: int, base: MockBase) -> None:
+    def __init__(
+        self, start_peer: Callable[..., Peer], args: list[str], env: dict[str, str], base: MockBase
+    ) -> None:
         self.base = base
-        self.net = Zenoh(f"tcp/127.0.0.1:{port}")
         self.commands: list[tuple[float, float]] = []
-        self._pub_odom = self._publisher("odom", "nav_msgs/msg/Odometry")
-        self._pub_image = self._publisher("image_raw", "sensor_msgs/msg/Image")
-        self._pub_info = self._publisher("camera_info", "sensor_msgs/msg/CameraInfo")
-        self.net.subscribe("cmd_vel", "geometry_msgs/msg/Twist", self._on_cmd)
-        self._announcing = threading.Event()
-        self._thread: threading.Thread | None = None
+        self.peer = start_peer("--world", *args, env=env, on_command=self._on_cmd)
 
-    def _publisher(self, topic: str, typename: str) -> Callable[[object], None]:
-        """As ros_peer's, but blocking rather than dropping when the link is busy: the
-        loop waits for every message, and a dropped one would stall it (loopback TCP
-        delivers all that is sent)."""
-        import zenoh
-
-        self.net.publisher(topic, typename)  # the liveliness token rmw_zenoh shows
-        pub = self.net.session.declare_publisher(
-            key(topic, typename), congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        self.net.tokens.append(pub)
-        return lambda msg: pub.put(bytes(TS.serialize_cdr(msg, typename)))
-
-    def _on_cmd(self, msg: object) -> None:
-        from escort_robot.types import Twist
-
-        v, w = float(msg.linear.x), float(msg.angular.z)  # type: ignore[attr-defined]
+    def _on_cmd(self, v: float, w: float) -> None:
         self.base.send(Twist(v, w))  # on the fake clock's now: the loop waits for it
         self.commands.append((v, w))
 
     def odometry(self, odom: Odometry) -> None:
-        yaw = odom.yaw_rad
-        vec, cov = RosTypes["geometry_msgs/msg/Vector3"], np.zeros(36)
-        self._pub_odom(
-            TS.types["nav_msgs/msg/Odometry"](
-                header=header(EPOCH_S + odom.stamp_s, "odom"),
-                child_frame_id="base_link",
-                pose=RosTypes["geometry_msgs/msg/PoseWithCovariance"](
-                    pose=RosTypes["geometry_msgs/msg/Pose"](
-                        position=RosTypes["geometry_msgs/msg/Point"](x=odom.x_m, y=odom.y_m, z=0.0),
-                        orientation=RosTypes["geometry_msgs/msg/Quaternion"](
-                            x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
-                        ),
-                    ),
-                    covariance=cov,
-                ),
-                twist=RosTypes["geometry_msgs/msg/TwistWithCovariance"](
-                    twist=RosTypes["geometry_msgs/msg/Twist"](
-                        linear=vec(x=odom.linear_mps, y=0.0, z=0.0),
-                        angular=vec(x=0.0, y=0.0, z=odom.angular_radps),
-                    ),
-                    covariance=cov,
-                ),
-            )
-        )
+        values = (odom.x_m, odom.y_m, odom.yaw_rad, odom.linear_mps, odom.angular_radps)
+        self.peer.send(b"O", struct.pack("<6d", EPOCH_S + odom.stamp_s, *values))
 
     def image(self, image: np.ndarray, stamp_s: float) -> None:
         h, w = image.shape[:2]
-        self._pub_image(image_msg(image, EPOCH_S + stamp_s))
-        self._pub_info(camera_info_msg(w, h, w / 2, EPOCH_S + stamp_s))
+        head = struct.pack("<2d2I", EPOCH_S + stamp_s, w / 2, w, h)  # fx: 90 degrees across
+        self.peer.send(b"I", head + np.ascontiguousarray(image).tobytes())
 
-    def announce(self, image_wh: tuple[int, int]) -> None:
-        """Until :meth:`quiet`: odometry of the base at rest and a blank frame, every 10 ms
-        (what a robot's drivers publish before anyone listens)."""
-        blank = np.zeros((image_wh[1], image_wh[0], 3), np.uint8)
-        first = self.base.odometry()  # at rest, at the start (no noise: no draw)
+    def freeze_stamps(self) -> None:
+        self.peer.send(b"F")
 
-        def run() -> None:
-            while not self._announcing.wait(0.01):
-                self.odometry(first)
-                self.image(blank, first.stamp_s)
-
-        self._thread = threading.Thread(target=run, name="fake-ros-announce", daemon=True)
-        self._thread.start()
-
-    def quiet(self) -> None:
-        self._announcing.set()
-        if self._thread is not None:
-            self._thread.join()
-
-    def close(self) -> None:
-        self.quiet()
-        for item in self.net.tokens:
-            item.undeclare()
-        self.net.session.close()
+    def vanish(self) -> None:
+        self.peer.kill()  # as a crash: no goodbye
 
 
 class RosWiring:
-    """:class:`~escort_robot.sim.wiring.SimWiring` through ``ros2://`` base and camera."""
+    """:class:`~escort_robot.sim.wiring.SimWiring` through ``ros2://`` base and camera,
+    over ``transport``; ``fault`` ("vanish", "freeze") is done to the world's base at
+    :data:`FAULT_AT_S`, after which no odometry is waited for (none comes fresh)."""
 
-    def __init__(self, image_wh: tuple[int, int]) -> None:
-        self.port = free_port()
-        self.image_wh = image_wh
+    def __init__(
+        self, transport: str, start_peer: Callable[..., Peer], env: dict[str, str], fault: str = ""
+    ) -> None:
+        self.transport = transport
+        self.start_peer = start_peer
+        self.env = env
+        self.fault = fault
+        self.faulted = False
         self.world: FakeRosWorld | None = None
         self.driver: MotorDriver | None = None
         self.camera: Camera | None = None
         self.frames = 0
+        self._sent_before = 0  # commands the driver sent before the world could hear
 
     def connect(self, base: MockBase, clock: FakeClock) -> MotorDriver:
-        self.world = world = FakeRosWorld(self.port, base)
-        world.announce(self.image_wh)
-        link = f"transport=zenoh&connect=tcp/127.0.0.1:{self.port}&mode=peer"
+        if self.transport == "zenoh":
+            port = free_port()
+            args = ["--listen", f"tcp/127.0.0.1:{port}"]
+            link = f"transport=zenoh&connect=tcp/127.0.0.1:{port}&mode=peer"
+        else:
+            args = ["--transport", "dds"]
+            link = f"transport=dds&connect_timeout_s={CONNECT_S:g}"
+        self.world = world = FakeRosWorld(self.start_peer, args, self.env, base)
+        # What a robot's drivers publish before anyone listens: the base at rest, a frame.
+        world.odometry(base.odometry())
+        world.image(np.zeros((RENDER_WH[1], RENDER_WH[0], 3), np.uint8), 0.0)
         wire_clock = WireClock(clock)
-        self.driver = open_base(f"ros2://cmd_vel?odom=odom&{link}", wire_clock)
+        self.driver = driver = open_base(f"ros2://cmd_vel?odom=odom&{link}", wire_clock)
         self.camera = open_camera(f"ros2://image_raw?{link}&timeout_ms=2000", wire_clock)
-        self.driver.connect()  # it waits for odometry, then commands zero
+        driver.connect()  # it waits for odometry, then commands zero
         self.camera.connect()  # it waits for an image and CameraInfo
-        world.quiet()
-        wait_for(lambda: len(world.commands) >= 1, "the driver's first (zero) command")
-        return self.driver
+        # That zero may go out before the world's subscription is matched (volatile, as
+        # ROS's): stop again until the world hears one, then count from there.
+        for _ in range(int(CONNECT_S)):
+            try:
+                wait_for(lambda: bool(world.commands), "the driver's first (zero) command", 1.0)
+                break
+            except AssertionError:
+                driver.stop()
+        wait_for(lambda: bool(world.commands), "the driver's first (zero) command", 1.0)
+        self._sent_before = driver.stats["commands"] - len(world.commands)  # type: ignore[attr-defined]
+        return driver
 
     def frame(self, frame: Frame) -> Frame:
         assert self.world is not None and self.camera is not None
+        if self.faulted and self.fault == "vanish":
+            return frame  # the camera went with the base: the escort is over by now
         self.world.image(frame.image, frame.stamp_s)
         got = self.camera.read()
-        while not np.array_equal(got.image, frame.image):  # an announcement still arriving
+        while not np.array_equal(got.image, frame.image):  # an earlier frame still arriving
             got = self.camera.read()
         assert abs(got.stamp_s - frame.stamp_s) < 1e-6  # the header's stamp, on our clock
         self.frames += 1
@@ -209,13 +178,23 @@ class RosWiring:
 
     def before_tick(self, t_s: float) -> None:
         assert self.world is not None and self.driver is not None
+        if self.fault and not self.faulted and t_s >= FAULT_AT_S:
+            self.faulted = True
+            self.world.freeze_stamps() if self.fault == "freeze" else self.world.vanish()
+        if self.faulted:
+            if self.fault == "freeze":
+                self.world.odometry(self.world.base.odometry())  # new poses, the old stamp
+            return  # nothing fresh will come: the driver must see it go stale
         self.world.odometry(self.world.base.odometry())
         driver = self.driver
         wait_for(lambda: driver.odometry().stamp_s >= t_s - 1e-6, f"odometry of {t_s:.2f} s")
 
     def after_tick(self, record: TickRecord) -> None:
         assert self.world is not None and self.driver is not None
-        world, sent = self.world, self.driver.stats["commands"]  # type: ignore[attr-defined]
+        if self.faulted and self.fault == "vanish":
+            return  # nobody hears it
+        world = self.world
+        sent = self.driver.stats["commands"] - self._sent_before  # type: ignore[attr-defined]
         wait_for(lambda: len(world.commands) >= sent, f"the command of {record.stamp_s:.2f} s")
 
     def close(self) -> None:
@@ -223,16 +202,41 @@ class RosWiring:
             if device is not None:
                 device.disconnect()
         if self.world is not None:
-            self.world.close()
+            self.world.peer.kill()
 
 
-def test_a_sim_escort_through_ros2_base_and_camera_ends_as_on_the_mock(tmp_path: Path) -> None:
-    path = tmp_path / "escort.yaml"
+@pytest.fixture(params=["zenoh", "dds"])
+def transport_env(request: pytest.FixtureRequest) -> tuple[str, dict[str, str]]:
+    """The transport, and the environment of a peer on it (DDS: loopback only)."""
+    if request.param == "dds":
+        pytest.importorskip("cyclonedds")
+        return "dds", request.getfixturevalue("dds_env")
+    import os
+
+    return "zenoh", dict(os.environ)
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory: pytest.TempPathFactory) -> Scenario:
+    path = tmp_path_factory.mktemp("sim") / "escort.yaml"
     path.write_text(ESCORT)
-    scenario, _ = load_scenario(path)
-    on_mock = run_scenario(scenario)
-    wiring = RosWiring(image_wh=(320, 180))
-    on_wire = run_scenario(scenario, wiring=wiring)
+    return load_scenario(path)[0]
+
+
+@pytest.fixture(scope="module")
+def on_mock(scenario: Scenario) -> SimRun:
+    """The escort without a wire (the simulator is deterministic: run once)."""
+    return run_scenario(scenario, render_wh=RENDER_WH)
+
+
+def test_a_sim_escort_through_ros2_base_and_camera_ends_as_on_the_mock(
+    scenario: Scenario,
+    on_mock: SimRun,
+    transport_env: tuple[str, dict[str, str]],
+    start_peer: Callable[..., Peer],
+) -> None:
+    wiring = RosWiring(transport_env[0], start_peer, transport_env[1])
+    on_wire = run_scenario(scenario, render_wh=RENDER_WH, wiring=wiring)
 
     assert on_mock.outcome == "arrived"
     assert on_wire.outcome == on_mock.outcome
@@ -248,10 +252,47 @@ def test_a_sim_escort_through_ros2_base_and_camera_ends_as_on_the_mock(tmp_path:
     mock_sent = [(t.command.twist.linear_mps, t.command.twist.angular_radps) for t in on_mock.ticks]
     assert np.allclose(sent, mock_sent, atol=1e-6)
     assert on_wire.true_gap_m == pytest.approx(on_mock.true_gap_m, abs=1e-5)
-    # The zenoh sessions are closed: no thread of theirs keeps the process alive. (A
+    # The transports are closed: no thread of theirs keeps the process alive. (A
     # callback thread of a closed session may take a moment to end; one of a session
     # left open never does, and hung pytest at exit.)
     others = [t for t in threading.enumerate() if not t.daemon and t is not threading.main_thread()]
     for t in others:
         t.join(timeout=2.0)
     assert [t.name for t in others if t.is_alive()] == []
+
+
+@pytest.mark.parametrize("fault", ["vanish", "freeze"])
+def test_a_base_that_vanishes_or_goes_stale_mid_escort_faults_it_to_a_stop(
+    fault: str,
+    scenario: Scenario,
+    on_mock: SimRun,
+    transport_env: tuple[str, dict[str, str]],
+    start_peer: Callable[..., Peer],
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """The world's base process killed (publisher vanishes), or its odometry stamps
+    frozen (stale odometry), 3 s into the escort: the controller faults on the driver
+    with one line naming the stale odometry, and commands only zero from then on."""
+    caplog.set_level(logging.WARNING)
+    wiring = RosWiring(transport_env[0], start_peer, transport_env[1], fault=fault)
+    on_wire = run_scenario(scenario, render_wh=RENDER_WH, wiring=wiring)
+
+    assert on_wire.outcome == "fault" and on_mock.outcome == "arrived"
+    at = next(i for i, t in enumerate(on_wire.ticks) if t.stamp_s >= FAULT_AT_S)
+    moving = [t.command.twist.linear_mps for t in on_wire.ticks[:at]]
+    assert max(moving) > 0.3  # under way when it happened
+    # Until then the same escort as on the mock.
+    assert [t.decision.mode for t in on_wire.ticks[:at]] == [
+        t.decision.mode for t in on_mock.ticks[:at]
+    ]
+    faulted = next(i for i, t in enumerate(on_wire.ticks) if t.decision.mode is Mode.FAULT)
+    # Found within the odometry timeout (250 ms) and a tick or two of its own.
+    assert on_wire.ticks[faulted].stamp_s - FAULT_AT_S < 0.3
+    faults = [f for t in on_wire.ticks for f in t.faults if f.source == "driver"]
+    assert faults and "odometry on /odom is stale" in faults[0].message
+    lines = [r.getMessage() for r in caplog.records if "fault from driver" in r.getMessage()]
+    assert len(lines) == 1 and "\n" not in lines[0]
+    assert all(t.command.twist.linear_mps == 0.0 for t in on_wire.ticks[faulted + 1 :])
+    assert wiring.world is not None
+    if fault == "freeze":  # the base still listens: the last it heard was zero
+        assert wiring.world.commands[-1] == (0.0, 0.0)
