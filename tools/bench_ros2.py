@@ -12,9 +12,7 @@ time on the same host's wall clock. ``mock://`` camera and base run the same loo
 one process (capture stamp to send returned): the baseline.
 
 Cases: zenoh (peer mode, tcp/127.0.0.1, no scouting) and DDS (Cyclone, loopback, no
-multicast), with a 640x360 bgr8 ``Image`` (zenoh) and a JPEG ``CompressedImage``.
-Raw images over DDS (case ``dds``) are not run by default: Cyclone's Python binding
-converts a 691 kB sequence element by element (~70 ms a frame).
+multicast), each with a 640x360 bgr8 ``Image`` and a JPEG ``CompressedImage``.
 """
 
 from __future__ import annotations
@@ -239,7 +237,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", type=Path, required=True, help="write the figures here")
     ap.add_argument("--frames", type=int, default=300, help="frames per case (30 per second)")
-    ap.add_argument("--cases", default="mock,zenoh,zenoh-jpeg,dds-jpeg")
+    ap.add_argument("--cases", default="mock,zenoh,zenoh-jpeg,dds,dds-jpeg")
     args = ap.parse_args()
     if args.frames < 10:
         print("bench_ros2: --frames must be at least 10", file=sys.stderr)

@@ -14,9 +14,13 @@ Cyclone's Python finalisers (seen when a publisher vanished mid-run).
 Network settings come from Cyclone's own ``CYCLONEDDS_URI`` (interfaces, multicast,
 peers), as for a ROS 2 node with ``RMW_IMPLEMENTATION=rmw_cyclonedds_cpp``.
 
-Large images pay Cyclone's per-element conversion of ``sequence<uint8>`` (~70 ms for a
-640x360 ``bgr8`` frame; its ``bytes`` fast path has no XTypes type object, which a
-topic needs); prefer zenoh, or a ``CompressedImage``, for cameras over DDS.
+Cyclone's Python objects cost: converting a ``sequence<uint8>`` element by element took
+~70 ms for a 640x360 ``bgr8`` frame each way. So samples go in and out as the CDR bytes
+themselves, through the binding's own C layer (``ddspy_write``, ``ddspy_take``, what
+``DataWriter.write`` and ``DataReader.take`` call after converting): the bytes Cyclone
+would have written are the ones rosbags writes (checked in the tests). A received
+sample in another representation than plain CDR (XCDR2, from a writer that asked for
+it) takes the converting path, so the drivers always get plain CDR.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import types as pytypes
 from typing import Any
 
 import cyclonedds.idl.types as idl_types
+from cyclonedds._clayer import ddspy_take, ddspy_write
 from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
 from cyclonedds.core import (
     DDSException,
@@ -124,16 +129,34 @@ def _qos(qos: RosQos) -> Qos:
     return Qos(reliability, durability, Policy.History.KeepLast(qos.depth))
 
 
+# The encapsulation of plain CDR, big and little endian (XCDR1; rosbags writes 00 01).
+_PLAIN_CDR = (b"\x00\x00", b"\x00\x01")
+_TAKE_MASK = SampleState.Any | ViewState.Any | InstanceState.Any  # as DataReader.take
+
+
 class _DdsPublisher(Publisher):
-    def __init__(self, writer: DataWriter, cls: type) -> None:
+    def __init__(self, writer: DataWriter) -> None:
         self._writer = writer
-        self._cls = cls
 
     def put(self, data: bytes) -> None:
-        try:
-            self._writer.write(self._cls.deserialize(data))  # type: ignore[attr-defined]
-        except DDSException as exc:
-            raise Ros2Error(f"DDS write failed: {exc}") from None
+        # Padded to 4 bytes, as DataWriter.write pads what it serialised.
+        ret = ddspy_write(self._writer._ref, data.ljust((len(data) + 3) & ~3, b"\0"))
+        if ret < 0:
+            raise Ros2Error(f"DDS write failed: {DDSException(ret, 'write')}")
+
+
+def _take_cdr(reader: DataReader, cls: Any, n: int) -> list[bytes]:
+    """Up to ``n`` unread samples of ``reader`` as plain CDR (see the module docstring)."""
+    got = ddspy_take(reader._ref, _TAKE_MASK, n)
+    if isinstance(got, int):
+        raise DDSException(got, "take")
+    out = []
+    for data, info in got:
+        if not info.valid_data:
+            continue  # an invalid sample (a writer's disposal) carries no data
+        raw = bytes(data)
+        out.append(raw if raw[:2] in _PLAIN_CDR else cls.deserialize(raw).serialize())
+    return out
 
 
 class DdsTransport(Transport):
@@ -145,7 +168,7 @@ class DdsTransport(Transport):
         self._graph: BuiltinDataReader | None = None
         self._seen: dict[str, set[str]] = {}
         self._lock = threading.Lock()
-        self._readers: list[tuple[DataReader, Callback]] = []
+        self._readers: list[tuple[DataReader, type, Callback]] = []
         self._waitset: WaitSet | None = None
         self._wake: GuardCondition | None = None
         self._closing = threading.Event()
@@ -179,16 +202,14 @@ class DdsTransport(Transport):
                 return
             with self._lock:
                 readers = list(self._readers)
-            for reader, callback in readers:
+            for reader, cls, callback in readers:
                 try:
-                    samples = reader.take(16)
+                    samples = _take_cdr(reader, cls, 16)
                 except DDSException as exc:
                     log.debug("DDS take failed: %s", exc)
                     continue
-                for sample in samples:
-                    if sample is None or not hasattr(sample, "serialize"):
-                        continue  # an invalid sample (a writer's disposal) carries no data
-                    callback(sample.serialize(), 0.0)
+                for data in samples:
+                    callback(data, 0.0)
 
     def close(self) -> None:
         participant, self._participant = self._participant, None
@@ -232,7 +253,7 @@ class DdsTransport(Transport):
         except DDSException as exc:
             raise Ros2Error(f"DDS writer on {topic}: {exc}") from None
         self._entities.append(writer)
-        return _DdsPublisher(writer, idl_class(typename))
+        return _DdsPublisher(writer)
 
     def subscribe(self, topic: str, typename: str, qos: RosQos, callback: Callback) -> None:
         tp = self._topic(topic, typename)
@@ -248,7 +269,7 @@ class DdsTransport(Transport):
             raise Ros2Error(f"DDS reader on {topic}: {exc}") from None
         self._entities += [reader, condition]
         with self._lock:
-            self._readers.append((reader, callback))
+            self._readers.append((reader, idl_class(typename), callback))
 
     def publisher_types(self, topic: str) -> set[str]:
         if self._graph is not None:

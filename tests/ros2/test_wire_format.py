@@ -101,6 +101,55 @@ def test_dds_twist_bytes_equal_rosbags_and_cross_loopback(
         base.disconnect()
 
 
+def test_dds_samples_come_as_plain_cdr_whatever_the_writer_chose(dds_env: dict[str, str]) -> None:
+    """The transport hands over the CDR bytes it takes (no per-element conversion); a
+    writer that chose XCDR2 (another layout for the same Twist) still reaches the
+    drivers as the plain CDR rosbags reads, and an Image's bytes arrive unchanged."""
+    pytest.importorskip("cyclonedds")
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+
+    from escort_robot.hardware.ros2.dds_transport import DdsTransport, idl_class
+    from escort_robot.hardware.ros2.names import COMMAND_QOS
+    from escort_robot.hardware.ros2.transport import LinkOptions
+
+    got: dict[str, list[bytes]] = {"twist": [], "image": []}
+    ours = DdsTransport(LinkOptions(transport="dds"))
+    ours.open()
+    try:
+        ours.subscribe("probe", m.TWIST, COMMAND_QOS, lambda b, _s: got["twist"].append(b))
+        ours.subscribe("picture", m.IMAGE, COMMAND_QOS, lambda b, _s: got["image"].append(b))
+        other = DomainParticipant(0)
+        cls = idl_class(m.TWIST)
+        xcdr2 = Qos(
+            Policy.Reliability.Reliable(0),
+            Policy.DataRepresentation(use_xcdrv2_representation=True),
+        )
+        writer = DataWriter(other, Topic(other, "rt/probe", cls), qos=xcdr2)
+        cdr = m.encode(m.twist(0.4, -0.2), m.TWIST)
+        sample = cls.deserialize(cdr)  # type: ignore[attr-defined]
+        assert sample.serialize(use_version_2=True)[:2] == b"\x00\x07"  # not plain CDR
+        image = m.msg_class(m.IMAGE)(
+            header=m.header(1.0, "camera"), height=90, width=160, encoding="bgr8",
+            is_bigendian=0, step=480, data=np.arange(90 * 480, dtype=np.uint8),
+        )  # fmt: skip
+        image_cdr = m.encode(image, m.IMAGE)
+        pub = ours.publisher("picture", m.IMAGE, COMMAND_QOS)
+        end = time.monotonic() + 5.0
+        while not (got["twist"] and got["image"]) and time.monotonic() < end:
+            writer.write(sample)
+            pub.put(image_cdr)
+            time.sleep(0.05)
+        assert got["twist"] and got["twist"][0] == cdr
+        assert got["image"] and m.decode(got["image"][0], m.IMAGE).data.tobytes() == bytes(
+            image.data
+        )
+    finally:
+        ours.close()
+
+
 def test_the_camera_refuses_intrinsics_that_disagree_with_the_robot_file(
     start_peer: Callable,
 ) -> None:
