@@ -193,3 +193,24 @@ def test_no_router_no_publisher_and_a_wrong_type_are_one_line_each(
     )
     for exc in (no_router.value, silent.value, wrong.value):
         assert "\n" not in str(exc)
+
+
+def test_a_camera_with_no_publisher_or_a_wrong_type_is_one_line_each(
+    start_peer: Callable,
+) -> None:
+    from escort_robot.hardware import CameraError
+
+    clock = MonotonicClock()
+    port = free_port()
+    start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base")  # odometry, no camera
+    quick = f"{link(port)}&connect_timeout_ms=500"
+    with pytest.raises(CameraError) as silent:
+        open_camera(f"ros2://image_raw?{quick}", clock).connect()
+    assert "no image on /image_raw within 0.5 s" in str(silent.value)
+    with pytest.raises(CameraError) as wrong:  # a topic that carries something else
+        open_camera(f"ros2://odom?{quick}&info=none", clock).connect()
+    assert "/odom is published as nav_msgs/msg/Odometry, expected sensor_msgs/msg/Image" in str(
+        wrong.value
+    )
+    for exc in (silent.value, wrong.value):
+        assert "\n" not in str(exc)

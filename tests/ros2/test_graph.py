@@ -3,6 +3,7 @@ list` reads over rmw_zenoh), /diagnostics at 1 Hz, the escortee in odom, the mod
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import threading
@@ -40,7 +41,12 @@ def listener(port: int) -> tuple[object, dict[str, list], list[str]]:
     conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
-    got: dict[str, list] = {"diagnostics": [], "escort/escortee": [], "escort/mode": []}
+    got: dict[str, list] = {
+        "diagnostics": [],
+        "escort/escortee": [],
+        "escort/mode": [],
+        "escort/prompt": [],
+    }
     tokens: list[str] = []
     lock = threading.Lock()
 
@@ -81,6 +87,12 @@ def test_an_escort_publishes_diagnostics_the_escortee_and_the_mode() -> None:
     try:
         runtime.start()
         time.sleep(2.6)
+        # A prompt as the behaviours say one (a record the tick hands over, with it).
+        said = dataclasses.replace(ticks[-1].decision, prompt="please stay close")
+        graph.on_tick(dataclasses.replace(ticks[-1], decision=said))
+        end = time.monotonic() + 2.0
+        while not got["escort/prompt"] and time.monotonic() < end:
+            time.sleep(0.01)
     finally:
         runtime.close()
         graph.close()
@@ -129,6 +141,8 @@ def test_an_escort_publishes_diagnostics_the_escortee_and_the_mode() -> None:
 
     modes = [m.decode(p, m.STRING).data for _, _, p in got["escort/mode"]]
     assert "escorting" in modes
+    prompts = [m.decode(p, m.STRING).data for _, _, p in got["escort/prompt"]]
+    assert prompts == ["please stay close"]
 
 
 ROBOT_YAML = "name: test\ncamera:\n  width_px: 160\n  height_px: 120\n"

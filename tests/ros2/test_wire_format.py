@@ -150,6 +150,54 @@ def test_dds_samples_come_as_plain_cdr_whatever_the_writer_chose(dds_env: dict[s
         ours.close()
 
 
+def test_a_stamped_base_publishes_twist_stamped_on_the_base_clock() -> None:
+    """``stamped=1`` (Jazzy's diff_drive_controller wants it): the command goes out as
+    TwistStamped under rmw_zenoh's key for that type, in ``frame_id``, stamped on the
+    base's own clock (its odometry's), not the controller's."""
+    import threading
+
+    from .ros_peer import Zenoh, odometry_msg
+
+    port = free_port()
+    far = Zenoh(f"tcp/127.0.0.1:{port}")  # the base driver, in this process
+    got: list[object] = []
+    far.subscribe("cmd_vel", m.TWIST_STAMPED, got.append)
+    odom = far.publisher("odom", m.ODOMETRY)
+    base_epoch_s = 5000.0 - time.monotonic()  # the base's clock: far from ours
+    quit_ = threading.Event()
+
+    def publish() -> None:
+        while not quit_.wait(0.02):
+            odom(odometry_msg(0.0, 0.0, 0.0, 0.0, 0.0, base_epoch_s + time.monotonic()))
+
+    threading.Thread(target=publish, daemon=True).start()
+    spec = (
+        f"ros2://cmd_vel?connect=tcp/127.0.0.1:{port}&stamped=1&frame_id=base_footprint"
+        "&connect_timeout_s=5"
+    )
+    base = open_base(spec, MonotonicClock())
+    try:
+        base.connect()
+        end = time.monotonic() + 5.0
+        while not any(g.twist.linear.x == 0.3 for g in got) and time.monotonic() < end:  # type: ignore[attr-defined]
+            base.send(Twist(0.3, 0.1))
+            time.sleep(0.02)
+        sent_on_base_clock_s = base_epoch_s + time.monotonic()
+    finally:
+        base.disconnect()
+        quit_.set()
+    moving = [g for g in got if g.twist.linear.x == 0.3]  # type: ignore[attr-defined]
+    assert moving, "no TwistStamped arrived"
+    cmd = moving[-1]
+    assert cmd.twist.angular.z == pytest.approx(0.1)  # type: ignore[attr-defined]
+    assert cmd.header.frame_id == "base_footprint"  # type: ignore[attr-defined]
+    assert abs(m.stamp_of(cmd.header) - sent_on_base_clock_s) < 0.5  # type: ignore[attr-defined]
+    assert got[-1].twist.linear.x == 0.0  # type: ignore[attr-defined]  # disconnect stops it
+    for item in far.tokens:
+        item.undeclare()
+    far.session.close()
+
+
 def test_the_camera_refuses_intrinsics_that_disagree_with_the_robot_file(
     start_peer: Callable,
 ) -> None:
