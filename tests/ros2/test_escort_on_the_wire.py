@@ -137,19 +137,31 @@ def test_an_escort_over_dds_goes_as_on_the_mock(
     assert_goes_as_on_the_mock(on_wire, peer)
 
 
+@pytest.mark.parametrize("transport", ["zenoh", "dds"])
 @pytest.mark.parametrize("fault", ["vanish", "frozen_stamps"])
 def test_a_base_whose_odometry_stops_or_goes_stale_faults_and_brakes(
-    fault: str, start_peer: Callable, caplog: pytest.LogCaptureFixture
+    fault: str,
+    transport: str,
+    start_peer: Callable,
+    caplog: pytest.LogCaptureFixture,
+    request: pytest.FixtureRequest,
 ) -> None:
     caplog.set_level(logging.WARNING)
-    port = free_port()
-    cam_port = free_port()
-    start_peer("--listen", f"tcp/127.0.0.1:{cam_port}", "--camera")
     flag = "--vanish-after-s" if fault == "vanish" else "--freeze-stamps-after-s"
-    base_peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", flag, "3.0")
+    if transport == "zenoh":
+        port, cam_port = free_port(), free_port()
+        base_link, cam_link = link(port), link(cam_port)
+        start_peer("--listen", f"tcp/127.0.0.1:{cam_port}", "--camera")
+        base_peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", flag, "3.0")
+    else:  # one DDS domain, camera and base from two processes
+        pytest.importorskip("cyclonedds")
+        env = request.getfixturevalue("dds_env")
+        base_link = cam_link = "transport=dds&connect_timeout_s=5"
+        start_peer("--transport", "dds", "--camera", env=env)
+        base_peer = start_peer("--transport", "dds", "--base", flag, "3.0", env=env)
     run = escort(
-        lambda clock: open_base(f"ros2://cmd_vel?{link(port)}&odom_timeout_ms=200", clock),
-        f"ros2://image_raw?{link(cam_port)}",
+        lambda clock: open_base(f"ros2://cmd_vel?{base_link}&odom_timeout_ms=200", clock),
+        f"ros2://image_raw?{cam_link}",
         inject=lambda: None,  # the peer times its own fault, 3 s in
     )
     faults = [f for f in run.result.faults if f.source == "driver"]
