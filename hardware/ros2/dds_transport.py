@@ -17,10 +17,11 @@ peers), as for a ROS 2 node with ``RMW_IMPLEMENTATION=rmw_cyclonedds_cpp``.
 Cyclone's Python objects cost: converting a ``sequence<uint8>`` element by element took
 ~70 ms for a 640x360 ``bgr8`` frame each way. So samples go in and out as the CDR bytes
 themselves, through the binding's own C layer (``ddspy_write``, ``ddspy_take``, what
-``DataWriter.write`` and ``DataReader.take`` call after converting): the bytes Cyclone
-would have written are the ones rosbags writes (checked in the tests). A received
-sample in another representation than plain CDR (XCDR2, from a writer that asked for
-it) takes the converting path, so the drivers always get plain CDR.
+``DataWriter.write`` and ``DataReader.take`` call after converting; a private module,
+hence the extra's pin on cyclonedds 11): the bytes Cyclone would have written are the
+ones rosbags writes (checked in the tests). A received sample in another representation
+than plain CDR (XCDR2, from a writer that asked for it) takes the converting path, so
+the drivers always get plain CDR.
 """
 
 from __future__ import annotations
