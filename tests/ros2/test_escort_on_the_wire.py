@@ -9,6 +9,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -226,3 +227,32 @@ def test_a_camera_with_no_publisher_or_a_wrong_type_is_one_line_each(
     )
     for exc in (silent.value, wrong.value):
         assert "\n" not in str(exc)
+
+
+def test_run_refuses_an_unreachable_ros_base_and_a_camera_the_robot_file_disagrees_with(
+    start_peer: Callable, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """`escort-robot run`: one line and exit 4 (the device), as docs/ros2.md says; the
+    camera's CameraInfo is checked against the robot file's intrinsics, which `run` fills
+    in as the camera's expect_* options."""
+    from escort_robot import cli
+
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("name: test\ncamera:\n  width_px: 160\n  height_px: 120\n  fx_px: 100\n")
+    args = ["run", "--robot", str(robot), "--perception", "scripted", "--max-frames", "30"]
+    caplog.set_level(logging.ERROR)
+    nobody = free_port()
+    no_router = f"ros2://cmd_vel?{link(nobody)}&connect_timeout_ms=200"
+    mock_camera = "mock://?fps=30&width=160&height=120"
+    assert cli.main([*args, "--camera", mock_camera, "--base", no_router]) == 4
+    port = free_port()
+    start_peer("--listen", f"tcp/127.0.0.1:{port}", "--camera")  # CameraInfo says fx=80
+    camera = f"ros2://image_raw?{link(port)}"
+    assert cli.main([*args, "--camera", camera, "--base", "mock://"]) == 4
+    lines = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("refusing to start: ")
+    assert f"no zenoh router or peer at tcp/127.0.0.1:{nobody} within 0.2 s" in lines[0]
+    assert lines[1].startswith("refusing to start: ")
+    assert "CameraInfo on /camera_info says fx=80, the robot file's camera 100" in lines[1]
+    assert all("\n" not in line for line in lines)
