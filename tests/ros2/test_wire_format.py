@@ -17,6 +17,7 @@ from escort_robot.clock import MonotonicClock
 from escort_robot.hardware import CameraError, open_base, open_camera
 from escort_robot.hardware.ros2 import messages as m
 from escort_robot.hardware.ros2.names import (
+    COMMAND_QOS,
     SENSOR_QOS,
     Entity,
     decode_attachment,
@@ -112,7 +113,6 @@ def test_dds_samples_come_as_plain_cdr_whatever_the_writer_chose(dds_env: dict[s
     from cyclonedds.topic import Topic
 
     from escort_robot.hardware.ros2.dds_transport import DdsTransport, idl_class
-    from escort_robot.hardware.ros2.names import COMMAND_QOS
     from escort_robot.hardware.ros2.transport import LinkOptions
 
     got: dict[str, list[bytes]] = {"twist": [], "image": []}
@@ -153,7 +153,8 @@ def test_dds_samples_come_as_plain_cdr_whatever_the_writer_chose(dds_env: dict[s
 def test_a_stamped_base_publishes_twist_stamped_on_the_base_clock() -> None:
     """``stamped=1`` (Jazzy's diff_drive_controller wants it): the command goes out as
     TwistStamped under rmw_zenoh's key for that type, in ``frame_id``, stamped on the
-    base's own clock (its odometry's), not the controller's."""
+    base's own clock (its odometry's), not the controller's. The graph sees the base's
+    publisher (reliable, depth 1) and odometry subscription (best effort, depth 5)."""
     import threading
 
     from .ros_peer import Zenoh, odometry_msg
@@ -162,6 +163,12 @@ def test_a_stamped_base_publishes_twist_stamped_on_the_base_clock() -> None:
     far = Zenoh(f"tcp/127.0.0.1:{port}")  # the base driver, in this process
     got: list[object] = []
     far.subscribe("cmd_vel", m.TWIST_STAMPED, got.append)
+    tokens: list[str] = []
+    far.tokens.append(
+        far.session.liveliness().declare_subscriber(
+            "@ros2_lv/0/**", lambda s: tokens.append(str(s.key_expr)), history=True
+        )
+    )
     odom = far.publisher("odom", m.ODOMETRY)
     base_epoch_s = 5000.0 - time.monotonic()  # the base's clock: far from ours
     quit_ = threading.Event()
@@ -193,6 +200,14 @@ def test_a_stamped_base_publishes_twist_stamped_on_the_base_clock() -> None:
     assert cmd.header.frame_id == "base_footprint"  # type: ignore[attr-defined]
     assert abs(m.stamp_of(cmd.header) - sent_on_base_clock_s) < 0.5  # type: ignore[attr-defined]
     assert got[-1].twist.linear.x == 0.0  # type: ignore[attr-defined]  # disconnect stops it
+    seen = {(e.kind, e.topic): e for t in tokens if (e := parse_liveliness_key(t)) is not None}
+    cmd_pub, odom_sub = seen[("MP", "/cmd_vel")], seen[("MS", "/odom")]
+    assert (cmd_pub.node, cmd_pub.typename, cmd_pub.qos) == (
+        "escort_base",
+        m.TWIST_STAMPED,
+        COMMAND_QOS,
+    )
+    assert (odom_sub.typename, odom_sub.qos) == (m.ODOMETRY, SENSOR_QOS)
     for item in far.tokens:
         item.undeclare()
     far.session.close()
