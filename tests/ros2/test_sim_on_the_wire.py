@@ -149,7 +149,9 @@ class RosWiring:
         world.image(np.zeros((RENDER_WH[1], RENDER_WH[0], 3), np.uint8), 0.0)
         wire_clock = WireClock(clock)
         self.driver = driver = open_base(f"ros2://cmd_vel?odom=odom&{link}", wire_clock)
-        self.camera = open_camera(f"ros2://image_raw?{link}&timeout_ms=2000", wire_clock)
+        w, h = RENDER_WH  # as `run` fills them in from the robot file
+        expect = f"expect_width={w}&expect_height={h}&expect_fx={w / 2:g}"
+        self.camera = open_camera(f"ros2://image_raw?{link}&timeout_ms=2000&{expect}", wire_clock)
         driver.connect()  # it waits for odometry, then commands zero
         self.camera.connect()  # it waits for an image and CameraInfo
         # That zero may go out before the world's subscription is matched (volatile, as
