@@ -17,6 +17,7 @@ from escort_robot.clock import MonotonicClock
 from escort_robot.hardware import CameraError, open_base, open_camera
 from escort_robot.hardware.ros2 import messages as m
 from escort_robot.hardware.ros2.names import (
+    COMMAND_QOS,
     SENSOR_QOS,
     Entity,
     decode_attachment,
@@ -99,6 +100,117 @@ def test_dds_twist_bytes_equal_rosbags_and_cross_loopback(
         assert base.odometry().linear_mps == pytest.approx(0.25)
     finally:
         base.disconnect()
+
+
+def test_dds_samples_come_as_plain_cdr_whatever_the_writer_chose(dds_env: dict[str, str]) -> None:
+    """The transport hands over the CDR bytes it takes (no per-element conversion); a
+    writer that chose XCDR2 (another layout for the same Twist) still reaches the
+    drivers as the plain CDR rosbags reads, and an Image's bytes arrive unchanged."""
+    pytest.importorskip("cyclonedds")
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+
+    from escort_robot.hardware.ros2.dds_transport import DdsTransport, idl_class
+    from escort_robot.hardware.ros2.transport import LinkOptions
+
+    got: dict[str, list[bytes]] = {"twist": [], "image": []}
+    ours = DdsTransport(LinkOptions(transport="dds"))
+    ours.open()
+    try:
+        ours.subscribe("probe", m.TWIST, COMMAND_QOS, lambda b, _s: got["twist"].append(b))
+        ours.subscribe("picture", m.IMAGE, COMMAND_QOS, lambda b, _s: got["image"].append(b))
+        other = DomainParticipant(0)
+        cls = idl_class(m.TWIST)
+        xcdr2 = Qos(
+            Policy.Reliability.Reliable(0),
+            Policy.DataRepresentation(use_xcdrv2_representation=True),
+        )
+        writer = DataWriter(other, Topic(other, "rt/probe", cls), qos=xcdr2)
+        cdr = m.encode(m.twist(0.4, -0.2), m.TWIST)
+        sample = cls.deserialize(cdr)  # type: ignore[attr-defined]
+        assert sample.serialize(use_version_2=True)[:2] == b"\x00\x07"  # not plain CDR
+        image = m.msg_class(m.IMAGE)(
+            header=m.header(1.0, "camera"), height=90, width=160, encoding="bgr8",
+            is_bigendian=0, step=480, data=np.arange(90 * 480, dtype=np.uint8),
+        )  # fmt: skip
+        image_cdr = m.encode(image, m.IMAGE)
+        pub = ours.publisher("picture", m.IMAGE, COMMAND_QOS)
+        end = time.monotonic() + 5.0
+        while not (got["twist"] and got["image"]) and time.monotonic() < end:
+            writer.write(sample)
+            pub.put(image_cdr)
+            time.sleep(0.05)
+        assert got["twist"] and got["twist"][0] == cdr
+        assert got["image"] and m.decode(got["image"][0], m.IMAGE).data.tobytes() == bytes(
+            image.data
+        )
+    finally:
+        ours.close()
+
+
+def test_a_stamped_base_publishes_twist_stamped_on_the_base_clock() -> None:
+    """``stamped=1`` (Jazzy's diff_drive_controller wants it): the command goes out as
+    TwistStamped under rmw_zenoh's key for that type, in ``frame_id``, stamped on the
+    base's own clock (its odometry's), not the controller's. The graph sees the base's
+    publisher (reliable, depth 1) and odometry subscription (best effort, depth 5)."""
+    import threading
+
+    from .ros_peer import Zenoh, odometry_msg
+
+    port = free_port()
+    far = Zenoh(f"tcp/127.0.0.1:{port}")  # the base driver, in this process
+    got: list[object] = []
+    far.subscribe("cmd_vel", m.TWIST_STAMPED, got.append)
+    tokens: list[str] = []
+    far.tokens.append(
+        far.session.liveliness().declare_subscriber(
+            "@ros2_lv/0/**", lambda s: tokens.append(str(s.key_expr)), history=True
+        )
+    )
+    odom = far.publisher("odom", m.ODOMETRY)
+    base_epoch_s = 5000.0 - time.monotonic()  # the base's clock: far from ours
+    quit_ = threading.Event()
+
+    def publish() -> None:
+        while not quit_.wait(0.02):
+            odom(odometry_msg(0.0, 0.0, 0.0, 0.0, 0.0, base_epoch_s + time.monotonic()))
+
+    threading.Thread(target=publish, daemon=True).start()
+    spec = (
+        f"ros2://cmd_vel?connect=tcp/127.0.0.1:{port}&stamped=1&frame_id=base_footprint"
+        "&connect_timeout_s=5"
+    )
+    base = open_base(spec, MonotonicClock())
+    try:
+        base.connect()
+        end = time.monotonic() + 5.0
+        while not any(g.twist.linear.x == 0.3 for g in got) and time.monotonic() < end:  # type: ignore[attr-defined]
+            base.send(Twist(0.3, 0.1))
+            time.sleep(0.02)
+        sent_on_base_clock_s = base_epoch_s + time.monotonic()
+    finally:
+        base.disconnect()
+        quit_.set()
+    moving = [g for g in got if g.twist.linear.x == 0.3]  # type: ignore[attr-defined]
+    assert moving, "no TwistStamped arrived"
+    cmd = moving[-1]
+    assert cmd.twist.angular.z == pytest.approx(0.1)  # type: ignore[attr-defined]
+    assert cmd.header.frame_id == "base_footprint"  # type: ignore[attr-defined]
+    assert abs(m.stamp_of(cmd.header) - sent_on_base_clock_s) < 0.5  # type: ignore[attr-defined]
+    assert got[-1].twist.linear.x == 0.0  # type: ignore[attr-defined]  # disconnect stops it
+    seen = {(e.kind, e.topic): e for t in tokens if (e := parse_liveliness_key(t)) is not None}
+    cmd_pub, odom_sub = seen[("MP", "/cmd_vel")], seen[("MS", "/odom")]
+    assert (cmd_pub.node, cmd_pub.typename, cmd_pub.qos) == (
+        "escort_base",
+        m.TWIST_STAMPED,
+        COMMAND_QOS,
+    )
+    assert (odom_sub.typename, odom_sub.qos) == (m.ODOMETRY, SENSOR_QOS)
+    for item in far.tokens:
+        item.undeclare()
+    far.session.close()
 
 
 def test_the_camera_refuses_intrinsics_that_disagree_with_the_robot_file(
