@@ -9,6 +9,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -137,19 +138,31 @@ def test_an_escort_over_dds_goes_as_on_the_mock(
     assert_goes_as_on_the_mock(on_wire, peer)
 
 
+@pytest.mark.parametrize("transport", ["zenoh", "dds"])
 @pytest.mark.parametrize("fault", ["vanish", "frozen_stamps"])
 def test_a_base_whose_odometry_stops_or_goes_stale_faults_and_brakes(
-    fault: str, start_peer: Callable, caplog: pytest.LogCaptureFixture
+    fault: str,
+    transport: str,
+    start_peer: Callable,
+    caplog: pytest.LogCaptureFixture,
+    request: pytest.FixtureRequest,
 ) -> None:
     caplog.set_level(logging.WARNING)
-    port = free_port()
-    cam_port = free_port()
-    start_peer("--listen", f"tcp/127.0.0.1:{cam_port}", "--camera")
     flag = "--vanish-after-s" if fault == "vanish" else "--freeze-stamps-after-s"
-    base_peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", flag, "3.0")
+    if transport == "zenoh":
+        port, cam_port = free_port(), free_port()
+        base_link, cam_link = link(port), link(cam_port)
+        start_peer("--listen", f"tcp/127.0.0.1:{cam_port}", "--camera")
+        base_peer = start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base", flag, "3.0")
+    else:  # one DDS domain, camera and base from two processes
+        pytest.importorskip("cyclonedds")
+        env = request.getfixturevalue("dds_env")
+        base_link = cam_link = "transport=dds&connect_timeout_s=5"
+        start_peer("--transport", "dds", "--camera", env=env)
+        base_peer = start_peer("--transport", "dds", "--base", flag, "3.0", env=env)
     run = escort(
-        lambda clock: open_base(f"ros2://cmd_vel?{link(port)}&odom_timeout_ms=200", clock),
-        f"ros2://image_raw?{link(cam_port)}",
+        lambda clock: open_base(f"ros2://cmd_vel?{base_link}&odom_timeout_ms=200", clock),
+        f"ros2://image_raw?{cam_link}",
         inject=lambda: None,  # the peer times its own fault, 3 s in
     )
     faults = [f for f in run.result.faults if f.source == "driver"]
@@ -193,3 +206,53 @@ def test_no_router_no_publisher_and_a_wrong_type_are_one_line_each(
     )
     for exc in (no_router.value, silent.value, wrong.value):
         assert "\n" not in str(exc)
+
+
+def test_a_camera_with_no_publisher_or_a_wrong_type_is_one_line_each(
+    start_peer: Callable,
+) -> None:
+    from escort_robot.hardware import CameraError
+
+    clock = MonotonicClock()
+    port = free_port()
+    start_peer("--listen", f"tcp/127.0.0.1:{port}", "--base")  # odometry, no camera
+    quick = f"{link(port)}&connect_timeout_ms=500"
+    with pytest.raises(CameraError) as silent:
+        open_camera(f"ros2://image_raw?{quick}", clock).connect()
+    assert "no image on /image_raw within 0.5 s" in str(silent.value)
+    with pytest.raises(CameraError) as wrong:  # a topic that carries something else
+        open_camera(f"ros2://odom?{quick}&info=none", clock).connect()
+    assert "/odom is published as nav_msgs/msg/Odometry, expected sensor_msgs/msg/Image" in str(
+        wrong.value
+    )
+    for exc in (silent.value, wrong.value):
+        assert "\n" not in str(exc)
+
+
+def test_run_refuses_an_unreachable_ros_base_and_a_camera_the_robot_file_disagrees_with(
+    start_peer: Callable, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """`escort-robot run`: one line and exit 4 (the device), as docs/ros2.md says; the
+    camera's CameraInfo is checked against the robot file's intrinsics, which `run` fills
+    in as the camera's expect_* options."""
+    from escort_robot import cli
+
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("name: test\ncamera:\n  width_px: 160\n  height_px: 120\n  fx_px: 100\n")
+    args = ["run", "--robot", str(robot), "--perception", "scripted", "--max-frames", "30"]
+    caplog.set_level(logging.ERROR)
+    nobody = free_port()
+    no_router = f"ros2://cmd_vel?{link(nobody)}&connect_timeout_ms=200"
+    mock_camera = "mock://?fps=30&width=160&height=120"
+    assert cli.main([*args, "--camera", mock_camera, "--base", no_router]) == 4
+    port = free_port()
+    start_peer("--listen", f"tcp/127.0.0.1:{port}", "--camera")  # CameraInfo says fx=80
+    camera = f"ros2://image_raw?{link(port)}"
+    assert cli.main([*args, "--camera", camera, "--base", "mock://"]) == 4
+    lines = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("refusing to start: ")
+    assert f"no zenoh router or peer at tcp/127.0.0.1:{nobody} within 0.2 s" in lines[0]
+    assert lines[1].startswith("refusing to start: ")
+    assert "CameraInfo on /camera_info says fx=80, the robot file's camera 100" in lines[1]
+    assert all("\n" not in line for line in lines)

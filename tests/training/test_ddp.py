@@ -8,14 +8,14 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from escort_robot.training.launch import spawn_local
+from escort_robot.commands.train_launch import spawn_local
 
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from escort_robot.sim.dataset_writer import render_dataset
+    from escort_robot.world.dataset_writer import render_dataset
 
     root = tmp_path_factory.mktemp("escort_ddp") / "data"
     render_dataset(
