@@ -101,6 +101,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from escort_robot.perception.checkpoint import CheckpointError
     from escort_robot.perception.pipeline import EscortPerception
     from escort_robot.sim.dataset_format import DatasetFormatError
+    from escort_robot.tracking.calibration import read_box_calibration
 
     for name in ("threads", "max_sequences", "max_frames", "gru_sequences"):
         value = getattr(args, name)
@@ -132,6 +133,7 @@ def run_eval(args: argparse.Namespace) -> int:
             gru_sequences=args.gru_sequences,
             work_dir=out_dir,
             plots_dir=args.plots,
+            box_calibration=read_box_calibration(args.model),
         )
     except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from exc

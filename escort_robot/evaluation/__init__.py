@@ -15,7 +15,7 @@ from escort_robot.evaluation.baselines import (
     train_gru_action,
 )
 from escort_robot.evaluation.evaluate import evaluate, prepare_gru
-from escort_robot.evaluation.harness import BoxPredictor, EvalConfig, Records, run_split
+from escort_robot.evaluation.harness import EvalConfig, Records, TrackedBox, run_split
 from escort_robot.evaluation.metrics import (
     JointFrame,
     MapResult,
@@ -28,7 +28,6 @@ from escort_robot.evaluation.plots import plot_confusions
 from escort_robot.evaluation.summary import summarise
 
 __all__ = [
-    "BoxPredictor",
     "BoxRuleAction",
     "EvalConfig",
     "GruActionHead",
@@ -38,6 +37,7 @@ __all__ = [
     "JointFrame",
     "MapResult",
     "Records",
+    "TrackedBox",
     "class_average_precision",
     "evaluate",
     "inference_time_s",

@@ -34,7 +34,7 @@ from escort_robot.perception.checkpoint import (
     save_checkpoint,
 )
 from escort_robot.perception.export import features_from_json, features_to_json
-from escort_robot.perception.pipeline import SubjectChoice, choose_paper
+from escort_robot.tracking.associator import SubjectChoice, choose_paper
 from escort_robot.types import N_ACTIONS, Action, BoxPx
 
 # Hellinger-normalised histograms have unit norm, so distances lie in [0, sqrt(2)].

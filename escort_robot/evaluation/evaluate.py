@@ -23,6 +23,7 @@ from escort_robot.evaluation.plots import plot_confusions
 from escort_robot.evaluation.summary import ACTION_METHODS, summarise
 from escort_robot.perception.export import ModelParts
 from escort_robot.perception.pipeline import EscortPerception
+from escort_robot.tracking.calibration import BoxCalibration, read_box_calibration
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +100,11 @@ def evaluate(
     gru_sequences: int | None = GRU_SEQUENCES,
     work_dir: Path | None = None,
     plots_dir: Path | None = None,
+    box_calibration: BoxCalibration | None = None,
 ) -> dict[str, Any]:
     """Run the harness; returns the JSON-ready result (see docs/evaluation.md).
+    ``box_calibration``: the model folder's, which the robot's tracker ranges with (the
+    gated method's predicted box).
 
     ``gru``: a trained GRU head or its checkpoint; without one, ``gru_steps`` > 0 trains
     it on the train split first (saved to ``work_dir/gru_action.safetensors``).
@@ -126,7 +130,7 @@ def evaluate(
     else:
         head = None
     with torch.no_grad():
-        records = run_split(perception, root, config, head)
+        records = run_split(perception, root, config, head, box_calibration=box_calibration)
     result = summarise(records, PAPER_WINDOW, PAPER_FPS)
     result.update(
         {
@@ -178,7 +182,9 @@ def compare_backends(
         # fp32 for the torch row: the deltas are against the unquantised network.
         settings = PipelineConfig(backend=backend, precision="fp32", threads=threads)
         perception = EscortPerception.load(model_dir, settings)
-        row = evaluate(perception, data_root, config)["table"].get("escorte", {})
+        calibration = read_box_calibration(model_dir)
+        result = evaluate(perception, data_root, config, box_calibration=calibration)
+        row = result["table"].get("escorte", {})
         rows[backend] = {k: row.get(k) for k in (*HEADLINE, "t_r_s", "t_a_s")}
     base = rows[backends[0]]
     delta = {

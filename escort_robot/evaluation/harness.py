@@ -9,8 +9,10 @@ Per sequence of the split (docs/evaluation.md has the definitions):
 
    - ``escorte``: the paper's rule (nearest to the reference under the threshold), the
      EscortE action head on its subject;
-   - ``escorte_gated``: the gated rule with a gallery, fed the box a constant-velocity
-     Kalman filter expects from its own previous answers (standing in for the tracker);
+   - ``escorte_gated``: the robot's associator (tracking.associator: the gated rule with
+     a gallery), fed the box the robot's own tracker (tracking.SubjectTracker, the robot's
+     default configuration, the dataset's camera and the robot's labelled pose) predicts
+     from this method's previous answers -- the frame as the robot runs it;
    - ``histogram_reid``: colour histograms instead of the ReID head, EscortE actions;
    - ``box_rule_action`` / ``gru_action``: the paper's subject, another action method.
 
@@ -20,7 +22,6 @@ Per sequence of the split (docs/evaluation.md has the definitions):
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from escort_robot.config import CameraMount, Config
 from escort_robot.evaluation.baselines import (
     HISTOGRAM_THRESHOLD,
     BoxRuleAction,
@@ -40,8 +42,10 @@ from escort_robot.evaluation.baselines import (
 from escort_robot.evaluation.metrics import JointFrame, truth_index
 from escort_robot.perception.action_head import ActionHead, ActionStream
 from escort_robot.perception.pipeline import EscortPerception, FrameDetections
+from escort_robot.tracking.calibration import BoxCalibration
+from escort_robot.tracking.tracker import SubjectTracker
 from escort_robot.training.metrics import ImageDetections, ImageTruth, ReidFrame
-from escort_robot.types import BoxPx
+from escort_robot.types import BoxPx, Observation, Odometry
 
 ENROL_MIN_VISIBLE = 0.6  # as training's ReID evaluation
 SEEN_FRACTION = 0.3  # the escortee counts as in view from here (training's MIN_SEEN_FRACTION)
@@ -54,102 +58,56 @@ class EvalConfig:
     ap_min_score: float = 0.05  # detections kept for AP50 (the PR curve's tail)
     histogram_threshold: float = HISTOGRAM_THRESHOLD
     boxes: str = "detected"  # "truth": ReID and actions on the labelled boxes instead
-    lost_after_frames: int = 15  # the box predictor gives up after this many misses
     max_sequences: int | None = None
     max_frames: int | None = None  # per sequence
     show_progress: bool = False
 
 
-class BoxPredictor:
-    """Where the method's subject box should be next: a constant-velocity Kalman filter
-    (filterpy) on the box centre and log size, frame by frame, fed the method's own
-    subject boxes; None before the first and more than ``lost_after_frames`` after the
-    last.
-
-    A stand-in for the robot's tracker, which smooths the escortee's floor position the
-    same way (tracking.kalman). Extrapolating the last two boxes instead turned one
-    loose box into a size trend: a few frames on, the escortee's own box was more than
-    the height gate away from the prediction (97 of the 270 misses on dev).
+class TrackedBox:
+    """The box the robot's associator gates with: the robot's tracker (its configuration's
+    ``tracking`` and ``control.max_perception_age_s``, the dataset's camera, the model's
+    box calibration), fed the gated method's own subjects, predicted to each frame's
+    stamp and projected through the one camera model
+    (:meth:`SubjectTracker.predicted_box`), as the robot's perception thread is given it.
     """
 
-    CENTRE_SIGMA = 0.05  # measurement noise of the centre, in box heights
-    LOG_SIZE_SIGMA = 0.08  # ... of log height and log width (~8 %)
-    CENTRE_ACCEL = 0.01  # process noise: centre acceleration, box heights per frame^2
-    LOG_SIZE_ACCEL = 0.002  # ... of log size per frame^2
-    CENTRE_SPEED = 0.05  # initial velocity uncertainty, box heights per frame
-    LOG_SIZE_SPEED = 0.01  # ... log size per frame
+    def __init__(
+        self,
+        camera: CameraMount,
+        config: Config | None = None,
+        box_calibration: BoxCalibration | None = None,
+    ) -> None:
+        cfg = config or Config()
+        self.tracker = SubjectTracker(
+            cfg.tracking, camera, cfg.control.max_perception_age_s, box_calibration
+        )
 
-    def __init__(self, lost_after_frames: int) -> None:
-        from filterpy.kalman import KalmanFilter
+    def predict(self, stamp_s: float, pose: Odometry) -> BoxPx | None:
+        """Where the track expects the escortee at ``stamp_s`` (None: not tracking)."""
+        return self.tracker.predicted_box(self.tracker.estimate(stamp_s, pose))
 
-        self.lost_after_frames = lost_after_frames
-        self._kf = KalmanFilter(dim_x=8, dim_z=4)
-        self._kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
-        self._last_seen: int | None = None  # the frame of the last box, the state's time
+    def update(self, obs: Observation, pose: Odometry) -> None:
+        """The method's answer for a frame (``pose``: the robot's at its stamp)."""
+        self.tracker.observe(obs, pose)
 
-    def predict(self, frame_index: int) -> BoxPx | None:
-        dt = self._elapsed(frame_index)
-        if dt is None:
-            return None
-        x = self._transition(dt) @ self._kf.x
-        return self._box(x.reshape(8))
 
-    def update(self, frame_index: int, box: BoxPx | None) -> None:
-        if box is None:
-            return
-        z = self._measurement(box)
-        height = math.exp(float(z[2]))
-        dt = self._elapsed(frame_index)
-        if dt is None:
-            self._start(z, height, frame_index)
-            return
-        if dt > 0:
-            self._kf.predict(F=self._transition(dt), Q=self._process_noise(dt, height))
-        self._kf.update(z.reshape(4, 1), R=self._measurement_noise(height))
-        self._last_seen = frame_index
-
-    def _elapsed(self, frame_index: int) -> int | None:
-        """Frames since the last box; None before the first or past lost_after_frames."""
-        if self._last_seen is None or frame_index - self._last_seen > self.lost_after_frames:
-            return None
-        return frame_index - self._last_seen
-
-    # --- the model ---------------------------------------------------------------------
-
-    def _start(self, z: np.ndarray, height: float, frame_index: int) -> None:
-        self._kf.x = np.concatenate([z, np.zeros(4)]).reshape(8, 1)
-        speeds = np.array([self.CENTRE_SPEED * height] * 2 + [self.LOG_SIZE_SPEED] * 2)
-        self._kf.P = np.diag(np.concatenate([np.diag(self._measurement_noise(height)), speeds**2]))
-        self._last_seen = frame_index
-
-    @staticmethod
-    def _transition(dt: int) -> np.ndarray:
-        f = np.eye(8)
-        f[:4, 4:] = dt * np.eye(4)
-        return f
-
-    def _process_noise(self, dt: int, height: float) -> np.ndarray:
-        """White acceleration (as tracking.kalman), per coordinate."""
-        accel = np.array([self.CENTRE_ACCEL * height] * 2 + [self.LOG_SIZE_ACCEL] * 2)
-        q = np.diag(accel**2)
-        return np.block([[dt**3 / 3.0 * q, dt**2 / 2.0 * q], [dt**2 / 2.0 * q, dt * q]])
-
-    def _measurement_noise(self, height: float) -> np.ndarray:
-        sigma = np.array([self.CENTRE_SIGMA * height] * 2 + [self.LOG_SIZE_SIGMA] * 2)
-        return np.diag(sigma**2)
-
-    @staticmethod
-    def _measurement(box: BoxPx) -> np.ndarray:
-        w = max(box.x2_px - box.x1_px, 1.0)
-        h = max(box.y2_px - box.y1_px, 1.0)
-        cx, cy = 0.5 * (box.x1_px + box.x2_px), 0.5 * (box.y1_px + box.y2_px)
-        return np.array([cx, cy, math.log(h), math.log(w)])
-
-    @staticmethod
-    def _box(x: np.ndarray) -> BoxPx:
-        cx, cy = float(x[0]), float(x[1])
-        h, w = math.exp(float(x[2])), math.exp(float(x[3]))
-        return BoxPx(cx - 0.5 * w, cy - 0.5 * h, cx + 0.5 * w, cy + 0.5 * h)
+def camera_mount(record: Any, width_px: int, height_px: int) -> CameraMount:
+    """The dataset's camera (its manifest's ``camera``), or the robot's default camera at
+    the frames' size when the manifest has none."""
+    if record is None:
+        return CameraMount(width_px=width_px, height_px=height_px)
+    return CameraMount(
+        width_px=record.width_px,
+        height_px=record.height_px,
+        hfov_deg=record.hfov_deg,
+        fx_px=record.fx_px,
+        fy_px=record.fy_px,
+        cx_px=record.cx_px,
+        cy_px=record.cy_px,
+        height_m=record.height_m,
+        pitch_deg=record.pitch_deg,
+        offset_x_m=record.offset_x_m,
+    )
 
 
 @dataclass
@@ -185,6 +143,9 @@ class Truth:
     escortee_visible: float
     action: int
     ego_speed_mps: float | None = None  # the robot's speed (a dataset may leave it out)
+    stamp_s: float = 0.0  # the frame's capture time
+    # The robot's pose at the frame (a dataset without one: standing at the origin).
+    pose: Odometry = field(default_factory=lambda: Odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     @property
     def escortee_in_view(self) -> int | None:
@@ -207,6 +168,10 @@ def truth_of(frame: Any) -> Truth:
     boxes = torch.tensor([list(p.box) for p in people], dtype=torch.float32).reshape(-1, 4)
     rows = [i for i, p in enumerate(people) if p.is_escortee]
     escortee = rows[0] if rows else None
+    robot = frame.robot
+    pose = Odometry(frame.stamp_s, 0.0, 0.0, 0.0, 0.0, 0.0)
+    if robot is not None:
+        pose = Odometry(frame.stamp_s, robot.x_m, robot.y_m, robot.yaw_rad, robot.speed_mps, 0.0)
     return Truth(
         boxes_px=boxes,
         visible=torch.tensor([p.visible_fraction for p in people], dtype=torch.float32),
@@ -214,6 +179,8 @@ def truth_of(frame: Any) -> Truth:
         escortee_visible=float(people[escortee].visible_fraction) if escortee is not None else 0.0,
         action=ACTION_NAMES.index(frame.action),
         ego_speed_mps=frame.robot.speed_mps if frame.robot is not None else None,
+        stamp_s=frame.stamp_s,
+        pose=pose,
     )
 
 
@@ -229,12 +196,13 @@ class SequenceRun:
         fps: float,
         config: EvalConfig,
         timer: Callable[[], float],
+        tracked: TrackedBox,
     ) -> None:
         head = perception.parts.action_head
         self.perception, self.gated, self.timer = perception, gated, timer
         self.histogram = HistogramReidentifier(config.histogram_threshold)
         self.histogram_stream = ActionStream(head)
-        self.predictor = BoxPredictor(config.lost_after_frames)
+        self.tracked = tracked  # the robot's tracker, for the gated method's predicted box
         self.gt_streams = {"escorte": ActionStream(head)}
         self.rules = {"gt": BoxRuleAction(fy_px, fps), "escorte": BoxRuleAction(fy_px, fps)}
         self.gru_streams: dict[str, ActionStream] = {}
@@ -270,10 +238,14 @@ class SequenceRun:
         chosen["escorte"], actions["escorte"] = self._index(obs.subject, truth), obs.action_probs
         paper_index = None if obs.subject is None else obs.people.index(obs.subject)
 
-        predicted = self.predictor.predict(t)
-        gated_obs = self.gated.observe(found, 0.0, t, predicted_box=predicted, ego_speed_mps=ego)
+        # As the robot's perception worker: the track's box for this frame, the associator's
+        # choice on it (EscortPerception.observe), the answer back into the track.
+        predicted = self.tracked.predict(truth.stamp_s, truth.pose)
+        gated_obs = self.gated.observe(
+            found, truth.stamp_s, t, predicted_box=predicted, ego_speed_mps=ego
+        )
         rec.time("escorte_gated_reid", self.gated.last_timing.reid_s)
-        self.predictor.update(t, gated_obs.subject.box if gated_obs.subject else None)
+        self.tracked.update(gated_obs, truth.pose)
         chosen["escorte_gated"] = self._index(gated_obs.subject, truth)
         actions["escorte_gated"] = gated_obs.action_probs
 
@@ -405,8 +377,10 @@ def run_split(
     config: EvalConfig,
     gru: GruActionHead | None = None,
     timer: Callable[[], float] = time.perf_counter,
+    box_calibration: BoxCalibration | None = None,
 ) -> Records:
-    """Run every method over ``config.split`` of a dataset in the escort format."""
+    """Run every method over ``config.split`` of a dataset in the escort format.
+    ``box_calibration``: the model folder's (the robot's tracker ranges with it)."""
     from escort_robot.sim.dataset_format import load_frame
 
     if config.boxes not in ("detected", "truth"):
@@ -417,7 +391,9 @@ def run_split(
     paper = perception.with_config(use_motion_gate=False)
     for name, ann, manifest in iterate_split(root, config.split, config):
         fy = manifest.camera.fy_px if manifest.camera is not None else 0.5 * ann.width_px
-        run = SequenceRun(paper, gated, gru, fy, ann.fps, config, timer)
+        mount = camera_mount(manifest.camera, ann.width_px, ann.height_px)
+        tracked = TrackedBox(mount, box_calibration=box_calibration)
+        run = SequenceRun(paper, gated, gru, fy, ann.fps, config, timer, tracked)
         paper.reset()
         gated.reset()
         frames = ann.frames[: config.max_frames]

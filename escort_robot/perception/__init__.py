@@ -1,6 +1,7 @@
 """Perception: the EscortE network (YOLOS backbone, dense person head, ReID, action head).
 
-Torch lives here and below; nothing outside perception needs to import it.
+Torch lives here and below, and in the associator that matches the people perception
+finds against the track (``escort_robot.tracking.associator``, on their embeddings).
 """
 
 from escort_robot.perception.action_head import (
@@ -41,15 +42,10 @@ from escort_robot.perception.export import (
 from escort_robot.perception.losses import DetectionTarget, SetLoss, SetLossWeights, set_loss
 from escort_robot.perception.onnx_backend import export_model_dir, export_onnx
 from escort_robot.perception.pipeline import (
-    AppearanceGallery,
     EscortPerception,
     FrameDetections,
     FrameTiming,
     PipelineConfig,
-    SubjectChoice,
-    choose_gated,
-    choose_paper,
-    motion_costs,
 )
 from escort_robot.perception.reid import (
     DEFAULT_THRESHOLD,
@@ -75,7 +71,6 @@ __all__ = [
     "ActionHeadOutput",
     "ActionHeadSpec",
     "ActionStream",
-    "AppearanceGallery",
     "CheckpointError",
     "DenseDetections",
     "DenseHeadSpec",
@@ -95,7 +90,6 @@ __all__ = [
     "ReidMatch",
     "SetLoss",
     "SetLossWeights",
-    "SubjectChoice",
     "SubjectMatcher",
     "TokenPeople",
     "YolosBackbone",
@@ -103,8 +97,6 @@ __all__ = [
     "YolosSpec",
     "assemble_model_dir",
     "batch_hard_triplet_loss",
-    "choose_gated",
-    "choose_paper",
     "choose_reference_person",
     "colour_descriptor",
     "decode_maps",
@@ -116,7 +108,6 @@ __all__ = [
     "giou_box_loss",
     "interpolate_position_embeddings",
     "load_checkpoint",
-    "motion_costs",
     "normalise_pixels",
     "people_from_tokens",
     "person_vectors",

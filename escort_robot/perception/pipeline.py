@@ -6,40 +6,20 @@ Per frame (docs/model-format.md has the model folder it loads):
 2. one network pass: YOLOS backbone + dense person head (or detection tokens);
 3. people = the decoded boxes (docs/model-format.md) scoring at least the person score
    (the model's, or ``min_person_score``); their person vectors;
-4. ReID: each person's embedding, its L2 distance to the reference; the subject is
-   chosen by the paper's rule (nearest under the threshold) or, when the tracker's
-   predicted box is given, by the gated rule below;
+4. ReID: each person's embedding; the subject is chosen by the associator
+   (:class:`escort_robot.tracking.associator.Associator`: the appearance gallery, the
+   paper's rule or, given the tracker's predicted box for the frame, the gated rule),
+   which this object holds for its escort;
 5. the subject's action vector (None when absent) goes into the action window
    (ActionStream, w frames), whose head gives the action probabilities;
 6. boxes are mapped back to the input frame's pixels.
 
-The gated rule (beyond the paper; evaluated side by side in docs/evaluation.md).
-Appearance alone follows the wrong person after a crossing with a look-alike, and a
-single reference goes stale as lighting and pose change along a route. With the
-tracker's predicted box P for this frame:
-
-    motion_i = |c_i - c_P| / h_P + |log(h_i / h_P)|          (centre offset in body heights)
-    a_i      = min over the gallery of |e_i - g|            (gallery: reference + recent)
-    cost_i   = a_i + motion_weight * motion_i,   only for a_i < threshold, motion_i <= gate
-                                                  and h_i / h_P within 1/height_gate..height_gate
-
-Candidates must also satisfy a_i < track threshold = min(threshold,
-max(track_floor * threshold, track_factor * median a of the subject's recent matches)):
-the escortee matches their own gallery closely frame after frame (median ~0.45 against
-a threshold of 2.27 in `lookalike_crossing`), while a look-alike crossing right in front
-of them fits the prediction and passes the threshold at 1.6-1.9. The bound also holds
-for the first track_memory_frames frames after the last match, prediction or not
-(someone stepping in just as the track is dropped); after that it is learnt afresh, so
-an escortee whose look changed while unseen is re-found under the full threshold.
-
-The subject is the cheapest candidate; without a prediction (before the track starts,
-or once it is lost) it is the one with the smallest a_i under the threshold, so the
-recent views re-find an escortee whose look has drifted from the enrolment. Its
-embedding joins the gallery (FIFO of ``gallery_size``, the enrolment reference is never
-evicted) only when the match is confident: a_i well under the threshold, still near the
-original reference, near the prediction, clearly nearer than anyone else, and not too
-soon after the last addition.
-A far-away person never enters the gallery: the motion gate rules them out first.
+What stays here is what belongs to the network: the person vectors, the ReID head, the
+action window on the chosen subject's vectors, the real-image detector's schedule and
+the vote on which detector leads the fusion (:class:`PrimaryVote`, fed whether the
+chosen subject's box came from the real detector: it steers the fusion of the next
+frames' boxes, a perception decision). The matching itself, and its state, live in
+``tracking/``, so that the evaluation harness runs the robot's associator.
 """
 
 from __future__ import annotations
@@ -47,7 +27,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
@@ -82,6 +61,8 @@ from escort_robot.perception.real_detector import (
 from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.supply import SupplyError
 from escort_robot.perception.yolos import YolosOutput, normalise_pixels
+from escort_robot.tracking.associator import Associator, AssociatorConfig, SubjectChoice
+from escort_robot.tracking.gallery import AppearanceGallery
 from escort_robot.types import BoxPx, Observation, PersonDetection
 
 REAL_DETECTOR_MODES = ("auto", "on", "off")
@@ -103,25 +84,20 @@ class PipelineConfig:
     # (its dense head's person_score, DEFAULT_PERSON_SCORE for detection tokens).
     min_person_score: float | None = _SECTION.min_person_score
     max_people: int = _SECTION.max_people
+    # The matcher's values, carried for tracking.associator.AssociatorConfig (which says
+    # what each does): the section keeps them so that `replay --set perception.KEY` and
+    # the YAML stay as they were.
     use_motion_gate: bool = _SECTION.use_motion_gate  # use the tracker's predicted box if given
-    gallery_size: int = _SECTION.gallery_size  # recent confident embeddings beside the reference
-    motion_weight: float = _SECTION.motion_weight  # cost (L2) of one body height of offset
-    motion_gate: float = _SECTION.motion_gate  # offset (body heights): not the subject beyond
-    # A box this many times shorter or taller than the predicted one is not the subject:
-    # a part of the escortee's body (a torso boxed alone when they are too close to be
-    # boxed whole), or someone at another range.
+    gallery_size: int = _SECTION.gallery_size
+    motion_weight: float = _SECTION.motion_weight
+    motion_gate: float = _SECTION.motion_gate
     height_gate: float = _SECTION.height_gate
-    confident_fraction: float = _SECTION.confident_fraction  # gallery: a_i under this x threshold
-    confident_margin: float = _SECTION.confident_margin  # ... everyone else this much farther
-    confident_motion: float = _SECTION.confident_motion  # ... within this many body heights
-    gallery_anchor_factor: float = _SECTION.gallery_anchor_factor  # ... of the reference
-    gallery_every_frames: int = _SECTION.gallery_every_frames  # one addition per this many
-    # A candidate must also be under track_factor times the median a_i of the subject's
-    # last track_history_frames matches (never under track_floor times the threshold):
-    # someone crossing right in front of the escortee fits the prediction but not how
-    # closely the escortee has been matching. Forgotten after track_memory_frames frames
-    # without a match; 0: off.
-    track_factor: float = _SECTION.track_reid_factor
+    confident_fraction: float = _SECTION.confident_fraction
+    confident_margin: float = _SECTION.confident_margin
+    confident_motion: float = _SECTION.confident_motion
+    gallery_anchor_factor: float = _SECTION.gallery_anchor_factor
+    gallery_every_frames: int = _SECTION.gallery_every_frames
+    track_factor: float = _SECTION.track_reid_factor  # the section's track_reid_factor
     track_floor: float = _SECTION.track_floor
     track_history_frames: int = _SECTION.track_history_frames
     track_min_history: int = _SECTION.track_min_history
@@ -152,8 +128,8 @@ class PipelineConfig:
             raise ValueError(f"backend {self.backend!r}: choose one of {', '.join(BACKENDS)}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision {self.precision!r}: choose auto, fp32 or bf16")
-        if self.gallery_size < 1 or self.max_people < 1 or self.gallery_every_frames < 1:
-            raise ValueError("gallery_size, max_people and gallery_every_frames must be >= 1")
+        if self.max_people < 1:
+            raise ValueError(f"max_people = {self.max_people}: must be >= 1")
         if self.min_person_score is not None and not 0.0 <= self.min_person_score < 1.0:
             raise ValueError(f"min_person_score = {self.min_person_score}: must be in [0, 1)")
         if self.real_detector not in REAL_DETECTOR_MODES:
@@ -167,21 +143,11 @@ class PipelineConfig:
             )
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads = {self.threads}: must be >= 1")
-        if not 1 <= self.track_min_history <= self.track_history_frames:
-            raise ValueError(
-                f"track_min_history = {self.track_min_history}, track_history_frames = "
-                f"{self.track_history_frames}: need 1 <= track_min_history <= history"
-            )
-        if self.track_memory_frames < 1:
-            raise ValueError(f"track_memory_frames = {self.track_memory_frames}: must be >= 1")
-        if not 0.0 <= self.track_floor <= 1.0:
-            raise ValueError(f"track_floor = {self.track_floor}: must be in [0, 1]")
-        names = ("motion_weight", "motion_gate", "confident_margin", "confident_motion")
-        for name in (*names, "track_factor"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} = {getattr(self, name)}: must be >= 0")
-        if not self.height_gate > 1.0:
-            raise ValueError(f"height_gate = {self.height_gate}: must be > 1 (a ratio)")
+        self.associator_config()  # the matcher's values are checked there
+
+    def associator_config(self) -> AssociatorConfig:
+        """The matcher's values (tracking.associator), which this section carries."""
+        return AssociatorConfig(**{name: getattr(self, name) for name in AssociatorConfig.names()})
 
     @classmethod
     def from_config(cls, perception: Any, **overrides: Any) -> PipelineConfig:
@@ -247,115 +213,6 @@ class FrameDetections:
             vectors=self.vectors[keep],
             from_real=self.from_real[keep] if self.from_real is not None else None,
         )
-
-
-class AppearanceGallery:
-    """The reference (mean of the enrolment embeddings) and recent confident embeddings."""
-
-    def __init__(self, size: int) -> None:
-        self.size = size
-        self._enrolled: list[torch.Tensor] = []
-        self._recent: deque[torch.Tensor] = deque(maxlen=size)
-        self.additions = 0
-
-    @property
-    def enrolled(self) -> bool:
-        return bool(self._enrolled)
-
-    @property
-    def reference(self) -> torch.Tensor:
-        if not self._enrolled:
-            raise RuntimeError("no reference enrolled")
-        return torch.stack(self._enrolled).mean(0)
-
-    def __len__(self) -> int:
-        return len(self._recent)
-
-    def enrol(self, embedding: torch.Tensor) -> None:
-        self._enrolled.append(embedding.detach().float())
-
-    def add(self, embedding: torch.Tensor) -> None:
-        self._recent.append(embedding.detach().float())
-        self.additions += 1
-
-    def clear(self, keep_reference: bool = False) -> None:
-        if not keep_reference:
-            self._enrolled.clear()
-        self._recent.clear()
-        self.additions = 0
-
-    def reference_distances(self, embeddings: torch.Tensor) -> torch.Tensor:
-        """[N, e] -> [N]: the paper's distance, to the reference."""
-        return (embeddings.float() - self.reference).norm(dim=-1)
-
-    def gallery_distances(self, embeddings: torch.Tensor) -> torch.Tensor:
-        """[N, e] -> [N]: the distance to the nearest of reference and recent embeddings."""
-        gallery = torch.stack([self.reference, *self._recent])  # [G, e]
-        return torch.cdist(embeddings.float(), gallery).min(dim=1).values
-
-
-def motion_costs(boxes_px: torch.Tensor, predicted: BoxPx) -> torch.Tensor:
-    """[N, 4] xyxy pixels -> [N]: centre offset in predicted-box heights + |log height ratio|."""
-    h_pred = max(predicted.height_px, 1.0)
-    centre = torch.tensor([predicted.centre_x_px, 0.5 * (predicted.y1_px + predicted.y2_px)])
-    centres = 0.5 * (boxes_px[:, :2] + boxes_px[:, 2:])  # [N, 2]
-    heights = (boxes_px[:, 3] - boxes_px[:, 1]).clamp(min=1.0)
-    return (centres - centre).norm(dim=-1) / h_pred + (heights / h_pred).log().abs()
-
-
-def gated_motion_costs(
-    boxes_px: torch.Tensor, predicted: BoxPx, height_gate: float
-) -> torch.Tensor:
-    """motion_costs, infinite (never the subject) where a box's height is off the
-    predicted one's by more than the factor ``height_gate``."""
-    heights = (boxes_px[:, 3] - boxes_px[:, 1]).clamp(min=1.0)
-    off = (heights / max(predicted.height_px, 1.0)).log().abs()
-    motion = motion_costs(boxes_px, predicted)
-    return torch.where(off > math.log(height_gate), torch.inf, motion)
-
-
-@dataclass(frozen=True)
-class SubjectChoice:
-    index: int | None  # into the frame's people; None: absent
-    distances: torch.Tensor  # [N] the appearance distance the rule used
-    confident: bool = False  # gated rule: the match may join the gallery
-
-
-def choose_paper(reference_distances: torch.Tensor, threshold: float) -> SubjectChoice:
-    """The paper's rule: nearest to the reference, if under the threshold."""
-    if reference_distances.numel() == 0:
-        return SubjectChoice(None, reference_distances)
-    best = int(reference_distances.argmin())
-    ok = float(reference_distances[best]) < threshold
-    return SubjectChoice(best if ok else None, reference_distances)
-
-
-def choose_gated(
-    gallery_d: torch.Tensor,
-    reference_d: torch.Tensor,
-    motion: torch.Tensor,
-    threshold: float,
-    config: PipelineConfig,
-    accept_below: float | None = None,
-) -> SubjectChoice:
-    """The gated rule of the module docstring (a_i = gallery_d). ``accept_below``: a
-    stricter bound on a_i while tracking (the track threshold); the gallery's confidence
-    tests stay relative to ``threshold``."""
-    bound = threshold if accept_below is None else min(threshold, accept_below)
-    candidates = (gallery_d < bound) & (motion <= config.motion_gate)
-    if not bool(candidates.any()):
-        return SubjectChoice(None, gallery_d)
-    cost = torch.where(candidates, gallery_d + config.motion_weight * motion, torch.inf)
-    best = int(cost.argmin())
-    a = float(gallery_d[best])
-    others = torch.cat((gallery_d[:best], gallery_d[best + 1 :]))
-    confident = (
-        a < config.confident_fraction * threshold
-        and float(reference_d[best]) < config.gallery_anchor_factor * threshold
-        and float(motion[best]) <= config.confident_motion
-        and bool((others >= a + config.confident_margin).all())
-    )
-    return SubjectChoice(best, gallery_d, confident)
 
 
 class EscortPerception:
@@ -428,10 +285,9 @@ class EscortPerception:
                 f"head was trained on windows of {window} frames"
             )
         self.stream = ActionStream(action_head, config.action_min_valid_frames)
-        self.gallery = AppearanceGallery(config.gallery_size)
-        self._last_addition_frame: int | None = None
-        self._subject_distances: deque[float] = deque(maxlen=config.track_history_frames)
-        self._last_match_frame: int | None = None
+        # The matcher and its state (tracking.associator): this escort's gallery and match
+        # level, fed each frame's embeddings and the tracker's predicted box.
+        self.associator = Associator(self.threshold, config.associator_config())
         self.last_timing = FrameTiming(0.0, 0.0, 0.0, 0.0)
         self.real_detector = self._real_detector(parts, config)
         # The real-image detector runs on its own thread beside the frame network (both
@@ -490,10 +346,7 @@ class EscortPerception:
         """A new escort: forget the action window, the gallery and (unless kept) the
         reference."""
         self.stream.reset()
-        self.gallery.clear(keep_reference)
-        self._last_addition_frame = None
-        self._subject_distances.clear()
-        self._last_match_frame = None
+        self.associator.reset(keep_reference)
         if self.vote is not None:
             self.vote.reset()
         self.forget_frames()
@@ -516,15 +369,14 @@ class EscortPerception:
         return self.vote.primary
 
     @property
+    def gallery(self) -> AppearanceGallery:
+        """The associator's appearance gallery (reference and recent views)."""
+        return self.associator.gallery
+
+    @property
     def track_threshold(self) -> float | None:
-        """The bound on a_i from the subject's recent matches (module docstring); None
-        until they have matched track_min_history times since the bound was last
-        forgotten, or when off."""
-        c = self.config
-        if not c.track_factor or len(self._subject_distances) < c.track_min_history:
-            return None
-        median = float(np.median(self._subject_distances))
-        return min(self.threshold, max(c.track_floor * self.threshold, c.track_factor * median))
+        """The associator's bound from the subject's recent matches (None: not yet)."""
+        return self.associator.track_threshold
 
     @property
     def person_score(self) -> float:
@@ -535,7 +387,7 @@ class EscortPerception:
 
     @property
     def enrolled(self) -> bool:
-        return self.gallery.enrolled
+        return self.associator.enrolled
 
     @property
     def needs_ego_speed(self) -> bool:
@@ -575,7 +427,7 @@ class EscortPerception:
             given = torch.tensor([box.x1_px, box.y1_px, box.x2_px, box.y2_px])
         index = choose_reference_person(found.boxes_px, given)
         if index is not None:
-            self.gallery.enrol(self._embed(found.vectors[index : index + 1])[0])
+            self.associator.enrol(self._embed(found.vectors[index : index + 1])[0])
             if found.from_real is not None and self.vote is not None:
                 for _ in range(self.vote.spec.vote_min):
                     self.vote.record(bool(found.from_real[index]))
@@ -856,44 +708,7 @@ class EscortPerception:
         predicted_box: BoxPx | None,
         frame_index: int,
     ) -> SubjectChoice:
-        if not self.enrolled or vectors.shape[0] == 0:
+        """The associator's choice on this frame's people (no ReID pass before enrolment)."""
+        if not self.associator.enrolled or vectors.shape[0] == 0:
             return SubjectChoice(None, torch.zeros(0))
-        emb = self._embed(vectors)
-        reference_d = self.gallery.reference_distances(emb)
-        if not self.config.use_motion_gate:
-            return choose_paper(reference_d, self.threshold)
-        gallery_d = self.gallery.gallery_distances(emb)
-        # Right after a loss the recent match level still holds (someone stepping in as
-        # the track drops out); track_memory_frames later it is learnt afresh.
-        bound = self._bound(frame_index)
-        if predicted_box is None or not predicted_box.is_finite():
-            # No prediction (not tracking yet, or the track was lost): the nearest under
-            # the threshold to any gallery view. The recent views are what re-finds an
-            # escortee whose appearance has drifted from the enrolment (light, pose,
-            # range); they joined the gallery only as confident, motion-consistent matches.
-            choice = choose_paper(gallery_d, bound)
-            self._matched(choice, gallery_d, frame_index)
-            return choice
-        motion = gated_motion_costs(boxes_px, predicted_box, self.config.height_gate)
-        choice = choose_gated(gallery_d, reference_d, motion, self.threshold, self.config, bound)
-        self._matched(choice, gallery_d, frame_index)
-        last = self._last_addition_frame
-        spaced = last is None or frame_index - last >= self.config.gallery_every_frames
-        if choice.confident and choice.index is not None and spaced:
-            self.gallery.add(emb[choice.index])
-            self._last_addition_frame = frame_index
-        return choice
-
-    def _bound(self, frame_index: int) -> float:
-        """The ReID bound for this frame: the track threshold while it holds."""
-        last = self._last_match_frame
-        if last is not None and not 0 <= frame_index - last <= self.config.track_memory_frames:
-            # Too long without a match (or the frame count restarted): learn it afresh.
-            self._subject_distances.clear()
-        bound = self.track_threshold
-        return self.threshold if bound is None else bound
-
-    def _matched(self, choice: SubjectChoice, distances: torch.Tensor, frame_index: int) -> None:
-        if choice.index is not None:
-            self._subject_distances.append(float(distances[choice.index]))
-            self._last_match_frame = frame_index
+        return self.associator.choose(self._embed(vectors), boxes_px, predicted_box, frame_index)

@@ -24,7 +24,6 @@ from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.pose_history import PoseHistory
 from escort_robot.safety import SafetyLayer
 from escort_robot.tracking.calibration import BoxCalibration
-from escort_robot.tracking.geometry import GeometryError
 from escort_robot.tracking.tracker import SubjectTracker
 from escort_robot.types import (
     MOVING_MODES,
@@ -123,18 +122,9 @@ class ControlStack:
         None when not tracking. Perception's motion gate takes it."""
         last = self.last_record
         est = None if last is None else last.estimate
-        if est is None or not est.seen or not self.reference_captured:
+        if est is None or not self.reference_captured:
             return None
-        tracker = self.tracker
-        camera = tracker.camera
-        try:  # a box shows the near side, range_offset_m short of the centre
-            # The escortee's own height once learned (the tracker ranges with it too).
-            box = camera.project_person(
-                est.x_m, est.y_m, tracker.person_height_m, self.cfg.tracking.range_offset_m
-            )
-        except GeometryError:
-            return None
-        return camera.clip(box)
+        return self.tracker.predicted_box(est)
 
     def _last_commanded_mps(self) -> float:
         last = self.last_record

@@ -274,6 +274,21 @@ class SubjectTracker:
         z_world = np.array([pose.x_m + c * x_r - s * y_r, pose.y_m + s * x_r + c * y_r])
         return z_world, r_world
 
+    def predicted_box(self, estimate: Estimate) -> BoxPx | None:
+        """Where ``estimate`` (this tracker's, robot frame) puts the escortee in the camera
+        image (camera pixels, the one camera model): the box the associator gates with.
+        None when the estimate has not seen them or the box falls off the image."""
+        if not estimate.seen:
+            return None
+        try:  # a box shows the near side, range_offset_m short of the centre
+            # The escortee's own height once learned (the tracker ranges with it too).
+            box = self.camera.project_person(
+                estimate.x_m, estimate.y_m, self.person_height_m, self.tracking.range_offset_m
+            )
+        except GeometryError:
+            return None
+        return self.camera.clip(box)
+
     # ------------------------------------------------------------------ per tick
 
     def _position_when_lost(self, now_s: float) -> tuple[float, float]:

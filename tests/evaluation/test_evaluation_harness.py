@@ -6,7 +6,6 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
@@ -17,7 +16,6 @@ from escort_robot.evaluation.evaluate import compare_backends
 from escort_robot.evaluation.harness import (
     ENROL_MIN_VISIBLE,
     SEEN_FRACTION,
-    BoxPredictor,
     iterate_split,
 )
 from escort_robot.perception.box_features import PersonFeatureSpec
@@ -26,7 +24,6 @@ from escort_robot.perception.onnx_backend import export_model_dir
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos_spec import YolosSpec
 from escort_robot.sim.dataset_writer import render_dataset
-from escort_robot.types import BoxPx
 
 torch.set_num_threads(1)
 
@@ -147,37 +144,6 @@ def test_threshold_zero_scores_exactly_the_frames_without_the_escortee(dataset: 
         assert row["reid_missed"] == 0
         assert row["reid_correct_absent"] + row["reid_wrong_person"] >= absent
         assert row["reid_correct_absent"] <= absent
-
-
-def test_box_predictor_follows_a_walk_and_gives_up_after_a_gap() -> None:
-    p = BoxPredictor(lost_after_frames=5)
-    assert p.predict(0) is None
-    for t in range(20):  # 2 px per frame to the right
-        p.update(t, BoxPx(2.0 * t, 0.0, 2.0 * t + 40.0, 100.0))
-    box = p.predict(22)
-    assert box is not None
-    assert box.centre_x_px == pytest.approx(20.0 + 2.0 * 22, abs=1.0)
-    assert box.height_px == pytest.approx(100.0, rel=0.02)
-    assert p.predict(24) is not None and p.predict(25) is None  # last seen at 19
-    p.update(40, BoxPx(200.0, 0.0, 240.0, 100.0))  # seen again: a fresh start there
-    again = p.predict(41)
-    assert again is not None and again.centre_x_px == pytest.approx(220.0)
-
-
-def test_box_predictor_is_not_thrown_off_by_one_loose_box() -> None:
-    """A detector box twice too tall for one frame, then the person unseen: the
-    prediction stays near their size (the pipeline's height gate is 1.8x), where a
-    straight line through the last two boxes would not."""
-    p = BoxPredictor(lost_after_frames=15)
-    rng = np.random.default_rng(0)
-    for t in range(30):
-        h = 200.0 * (1.0 + 0.05 * rng.standard_normal())
-        p.update(t, BoxPx(300.0, 100.0, 380.0, 100.0 + h))
-    p.update(30, BoxPx(290.0, 0.0, 390.0, 400.0))  # loose: 400 px
-    for t in range(31, 46):
-        box = p.predict(t)
-        assert box is not None and 200.0 / 1.8 < box.height_px < 200.0 * 1.8, t
-        assert abs(box.centre_x_px - 340.0) < 0.5 * 200.0
 
 
 def _eval_args(**overrides: object) -> argparse.Namespace:

@@ -19,13 +19,7 @@ from escort_robot.perception.export import (
     read_model_dir,
     write_model_dir,
 )
-from escort_robot.perception.pipeline import (
-    EscortPerception,
-    PipelineConfig,
-    choose_gated,
-    choose_paper,
-    motion_costs,
-)
+from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos_spec import YolosSpec
 from escort_robot.types import BoxPx
 
@@ -170,46 +164,6 @@ def test_without_a_box_enrolment_takes_the_largest_person() -> None:
     obs = perception.process(image, 0.0, 0)
     assert obs.subject is not None
     assert obs.subject.box.centre_x_px == pytest.approx(_box_in_input(big_b).centre_x_px)
-
-
-def test_paper_rule_picks_the_nearest_under_the_threshold() -> None:
-    d = torch.tensor([0.9, 0.4, 2.0])
-    assert choose_paper(d, 1.5).index == 1
-    assert choose_paper(d, 0.3).index is None
-    assert choose_paper(torch.zeros(0), 1.5).index is None
-
-
-def test_gated_rule_prefers_the_look_alike_near_the_prediction() -> None:
-    config = PipelineConfig()
-    appearance = torch.tensor([0.50, 0.45])  # person 1 looks a little more like the reference
-    motion = torch.tensor([0.1, 1.2])  # ... but person 0 is where the tracker expects
-    choice = choose_gated(appearance, appearance, motion, 1.5, config)
-    assert choice.index == 0
-    assert choose_paper(appearance, 1.5).index == 1
-    assert not choice.confident  # the two are too close in appearance to trust
-    alone = choose_gated(torch.tensor([0.3]), torch.tensor([0.3]), torch.tensor([0.1]), 1.5, config)
-    assert alone.index == 0 and alone.confident
-
-
-def test_gated_rule_never_takes_someone_beyond_the_gate_or_the_threshold() -> None:
-    config = PipelineConfig(motion_gate=1.0)
-    far = choose_gated(torch.tensor([0.1]), torch.tensor([0.1]), torch.tensor([3.0]), 1.5, config)
-    assert far.index is None
-    unlike = choose_gated(
-        torch.tensor([1.6]), torch.tensor([1.6]), torch.tensor([0.0]), 1.5, config
-    )
-    assert unlike.index is None
-
-
-def test_motion_cost_is_zero_on_the_prediction_and_grows_with_offset_and_scale() -> None:
-    pred = BoxPx(100.0, 50.0, 140.0, 150.0)  # 100 px tall
-    boxes = torch.tensor(
-        [[100.0, 50.0, 140.0, 150.0], [150.0, 50.0, 190.0, 150.0], [110.0, 75.0, 130.0, 125.0]]
-    )
-    cost = motion_costs(boxes, pred)
-    assert cost[0] == pytest.approx(0.0)
-    assert cost[1] == pytest.approx(0.5)  # 50 px right = half a body height
-    assert cost[2] == pytest.approx(float(np.log(2.0)))  # same centre, half the height
 
 
 def test_gallery_never_absorbs_a_far_away_person() -> None:
@@ -462,27 +416,6 @@ def test_the_thread_setting_also_holds_opencv_to_it() -> None:
     finally:
         cv2.setNumThreads(before_cv)
         torch.set_num_threads(before_torch)
-
-
-def test_gated_rule_does_not_take_a_part_of_the_escortee_for_them() -> None:
-    """Too close to be boxed whole, the escortee may be found only as a torso box inside
-    the predicted box: half its height, and no measurement of them."""
-    from escort_robot.perception.pipeline import gated_motion_costs
-
-    config = PipelineConfig()
-    predicted = BoxPx(100.0, 0.0, 260.0, 360.0)
-    boxes = torch.tensor([[150.0, 80.0, 220.0, 250.0], [105.0, 5.0, 255.0, 355.0]])
-    appearance = torch.tensor([0.4, 0.5])  # the torso even looks a little more like them
-    motion = gated_motion_costs(boxes, predicted, config.height_gate)
-    assert bool(torch.isinf(motion[0])) and float(motion[1]) < 0.1
-    assert choose_gated(appearance, appearance, motion, 2.0, config).index == 1
-    part_only = choose_gated(appearance[:1], appearance[:1], motion[:1], 2.0, config)
-    assert part_only.index is None
-    # Without the height gate (ungated motion) the torso would have been taken.
-    ungated = motion_costs(boxes[:1], predicted)
-    assert choose_gated(appearance[:1], appearance[:1], ungated, 2.0, config).index == 0
-    with pytest.raises(ValueError, match="height_gate"):
-        PipelineConfig(height_gate=1.0)
 
 
 class FaintSecondPerson(FixedPeople):
