@@ -83,8 +83,9 @@ perception:
   threads: 1                   # torch / ORT / OpenCV threads; 1 is fastest end to end on 2
                                # cores beside the capture and control threads; null: all
   max_people: 20               # people per frame given person vectors (best scores first)
-  # Which person is the escortee (the gated rule): offsets in body heights (the predicted
-  # box's height), distances in L2 units of the ReID embedding.
+  # Which person is the escortee (the associator's gated rule, tracking/associator.py):
+  # offsets in body heights (the predicted box's height), distances in L2 units of the
+  # ReID embedding.
   motion_weight: 0.5           # matching cost of one body height of offset from the prediction
   motion_gate: 1.5             # body heights off the predicted box: not the escortee
   height_gate: 1.8             # ratio: a box 1.8x shorter or taller than predicted is not them

@@ -356,7 +356,8 @@ class PerceptionConfig(_Section):
     max_people: int = Field(
         20, ge=1, le=64, description="people per frame given person vectors, best scores first"
     )
-    # Which detected person is the escortee: the gated rule (perception/pipeline.py). An
+    # Which detected person is the escortee: the associator's gated rule (tracking/
+    # associator.py; the section keeps its keys, perception hands it the people). An
     # offset is measured in body heights (the predicted box's height), a distance in
     # L2 units of the ReID embedding.
     motion_weight: float = Field(
