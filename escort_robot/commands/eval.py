@@ -100,6 +100,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from escort_robot.evaluation.harness import EvalConfig
     from escort_robot.perception.checkpoint import CheckpointError
     from escort_robot.perception.pipeline import EscortPerception
+    from escort_robot.tracking.calibration import read_box_calibration
     from escort_robot.world.dataset_format import DatasetFormatError
 
     for name in ("threads", "max_sequences", "max_frames", "gru_sequences"):
@@ -132,6 +133,7 @@ def run_eval(args: argparse.Namespace) -> int:
             gru_sequences=args.gru_sequences,
             work_dir=out_dir,
             plots_dir=args.plots,
+            box_calibration=read_box_calibration(args.model),
         )
     except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from exc
