@@ -202,6 +202,15 @@ def label_footage(
         elif size != (w, h):
             raise ValueError(f"frame {k} is {w}x{h}, the first was {size[0]}x{size[1]}")
         scale = torch.tensor([w, h, w, h], dtype=torch.float32)
+        # The teachers label the pixels the dataset keeps: the JPEG, decoded as training
+        # and evaluation will read it. A person the decoded video scores at the teacher's
+        # threshold can fall just below it after JPEG (measured: 0.40 -> 0.37-0.38 on a
+        # distant person, docs/real-footage.md), so labels from the raw frame would count
+        # a box the stored frame does not hold.
+        ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
+        if not ok:
+            raise OSError(f"frame {k}: cannot encode it as JPEG")
+        image = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
         found = [teacher(image) for teacher in teachers.values()]
         fused = fuse_teachers(found, config)
         boxes_px = [(box * scale).numpy() for box, _, _ in fused]
@@ -213,11 +222,10 @@ def label_footage(
             ]
         )
         stamps.append(stamp_s)
-        ok = cv2.imwrite(
-            str(staging / f"{k:08d}.jpg"), image, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality]
-        )
-        if not ok:
-            raise OSError(f"{staging}: cannot write frame {k}")
+        try:
+            (staging / f"{k:08d}.jpg").write_bytes(jpeg.tobytes())
+        except OSError as exc:
+            raise OSError(f"{staging}: cannot write frame {k}: {exc}") from exc
     if size is None:
         raise ValueError("the input has no frames")
     n = len(per_frame)

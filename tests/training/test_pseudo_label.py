@@ -97,6 +97,25 @@ def test_label_footage_writes_a_readable_people_only_dataset(tmp_path: Path) -> 
     assert json.loads((tmp_path / "ds" / "labels.json").read_text())["people"] == report.people
 
 
+def test_the_teachers_label_the_pixels_the_dataset_keeps(tmp_path: Path) -> None:
+    """Labels describe the stored JPEG frames that training and `eval` read, not the
+    decoded video: a teacher's score at its threshold can move across it with JPEG."""
+    seen: list[np.ndarray] = []
+
+    def teacher(image: np.ndarray):
+        seen.append(image.copy())
+        return torch.tensor([[0.1, 0.1, 0.3, 0.9]]), torch.tensor([0.9])
+
+    rng = np.random.default_rng(0)
+    noisy = [(k, k / 10.0, rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)) for k in range(3)]
+    label_footage(noisy, {"fake": teacher}, tmp_path / "ds", 10.0, LabelConfig(sequence_frames=3))
+    stored = sorted((tmp_path / "ds").glob("real_*/frames/*.jpg"))
+    assert len(stored) == 3
+    for image, path in zip(seen, stored, strict=True):
+        assert np.array_equal(image, cv2.imread(str(path)))
+    assert not np.array_equal(seen[0], noisy[0][2])  # JPEG changed the noise: a real test
+
+
 def test_label_command_refuses_without_teachers_and_on_a_used_folder(tmp_path, capsys) -> None:
     out = tmp_path / "ds"
     assert main(["dataset", "label", "--input", str(REAL_CLIP), "--out", str(out)]) == 2
