@@ -210,7 +210,10 @@ def label_footage(
         ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
         if not ok:
             raise OSError(f"frame {k}: cannot encode it as JPEG")
-        image = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+        decoded = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+        if decoded is None:
+            raise OSError(f"frame {k}: cannot decode its own JPEG")
+        image = decoded
         found = [teacher(image) for teacher in teachers.values()]
         fused = fuse_teachers(found, config)
         boxes_px = [(box * scale).numpy() for box, _, _ in fused]
