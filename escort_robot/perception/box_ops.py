@@ -27,11 +27,16 @@ def box_area(boxes_xyxy: torch.Tensor) -> torch.Tensor:
     return wh[..., 0] * wh[..., 1]
 
 
-def pairwise_iou(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """IoU and union of every pair: a [N, 4], b [M, 4] xyxy -> ([N, M], [N, M])."""
+def pairwise_intersection(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Area common to every pair: a [N, 4], b [M, 4] xyxy -> [N, M]."""
     lt = torch.max(a[:, None, :2], b[None, :, :2])  # [N, M, 2]
     rb = torch.min(a[:, None, 2:], b[None, :, 2:])
-    inter = (rb - lt).clamp(min=0).prod(-1)  # [N, M]
+    return (rb - lt).clamp(min=0).prod(-1)
+
+
+def pairwise_iou(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """IoU and union of every pair: a [N, 4], b [M, 4] xyxy -> ([N, M], [N, M])."""
+    inter = pairwise_intersection(a, b)  # [N, M]
     union = box_area(a)[:, None] + box_area(b)[None, :] - inter
     return inter / union.clamp(min=1e-9), union
 

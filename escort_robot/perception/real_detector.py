@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 import torch
 
-from escort_robot.perception.box_ops import box_area, pairwise_iou
+from escort_robot.perception.box_ops import box_area, pairwise_intersection, pairwise_iou
 from escort_robot.perception.supply import fetched_path
 
 INPUT = "image_tensor:0"
@@ -185,9 +185,7 @@ def holds_a_person(
     person's box within it, and that person at least ``min_height`` of box n's height."""
     if not boxes.numel() or not people.numel():
         return torch.zeros(boxes.shape[0], dtype=torch.bool)
-    lt = torch.maximum(boxes[:, None, :2], people[None, :, :2])
-    rb = torch.minimum(boxes[:, None, 2:], people[None, :, 2:])
-    common = (rb - lt).clamp(min=0).prod(dim=-1)  # [N, P]
+    common = pairwise_intersection(boxes, people)  # [N, P]
     area = box_area(people).clamp(min=1e-12)[None, :]
     tall = (people[None, :, 3] - people[None, :, 1]) >= min_height * (
         boxes[:, None, 3] - boxes[:, None, 1]

@@ -16,40 +16,19 @@ from escort_robot.config import CameraMount, Config
 from escort_robot.evaluation.harness import EvalConfig, Records, SequenceRun, TrackedBox, Truth
 from escort_robot.evaluation.metrics import truth_index
 from escort_robot.hardware import Frame
-from escort_robot.perception.box_features import PersonFeatureSpec
-from escort_robot.perception.dense_head import DenseHeadSpec, DenseOutput, DensePersonHead
 from escort_robot.perception.export import random_parts
 from escort_robot.perception.pipeline import EscortPerception
-from escort_robot.perception.yolos_spec import YolosSpec
 from escort_robot.runtime.mailbox import Latest
 from escort_robot.runtime.perception_worker import PerceptionWorker
 from escort_robot.runtime.stack_factory import build_control_stack, mock_base
 from escort_robot.types import BoxPx, Observation, Odometry, PersonDetection
+from tests.perception.fixed_heads import FEATURES, STRIDE_PX, TINY, FixedPeople
 
 torch.set_num_threads(1)
 
-TINY = YolosSpec(hidden_size=32, num_layers=1, num_heads=2, mlp_size=64, image_size_hw=(64, 96))
-FEATURES = PersonFeatureSpec(colour_bins=2, colour_samples_hw=(8, 4), token_samples_hw=(4, 2))
-STRIDE_PX, SCALE = 8, 2.0  # dense cells of the 64x96 input; the frames are 128x192
+SCALE = 2.0  # the frames are 128x192, twice the 64x96 input
 FPS = 30.0
 FRAMES = 40
-
-
-class MovingPeople(DensePersonHead):
-    """People at the cells set before each frame: (row, column, half size in cells)."""
-
-    def __init__(self) -> None:
-        super().__init__(DenseHeadSpec(in_size=TINY.hidden_size, patch_size=TINY.patch_size))
-        self.cells: list[tuple[int, int, float]] = []
-
-    def forward(self, patch_tokens: torch.Tensor, fine: torch.Tensor | None = None) -> DenseOutput:
-        b, gh, gw, _ = patch_tokens.shape
-        heat = torch.full((b, 1, 2 * gh, 2 * gw), -10.0)
-        ltrb = torch.ones(b, 4, 2 * gh, 2 * gw)
-        for r, c, half in self.cells:
-            heat[:, 0, r, c] = 10.0
-            ltrb[:, :, r, c] = half
-        return DenseOutput(heat_logits=heat, ltrb_cells=ltrb, stride_px=STRIDE_PX)
 
 
 def _cells(k: int) -> list[tuple[int, int, float]]:
@@ -87,7 +66,7 @@ def _index(subject: PersonDetection | None, boxes: torch.Tensor) -> int | None:
 
 def test_the_harness_and_the_robot_s_worker_choose_the_same_subject_on_the_same_box() -> None:
     cfg = _config()
-    head = MovingPeople()
+    head = FixedPeople()
     parts = random_parts(TINY, features=FEATURES, window=8, seed=0)
     parts.dense_head = head
     image = _image()

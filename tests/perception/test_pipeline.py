@@ -11,7 +11,7 @@ import torch
 
 from escort_robot.perception.box_features import PersonFeatureSpec
 from escort_robot.perception.checkpoint import CheckpointError
-from escort_robot.perception.dense_head import DenseHeadSpec, DenseOutput, DensePersonHead
+from escort_robot.perception.dense_head import DenseOutput, DensePersonHead
 from escort_robot.perception.export import (
     MODEL_FILE,
     ModelParts,
@@ -22,30 +22,11 @@ from escort_robot.perception.export import (
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos_spec import YolosSpec
 from escort_robot.types import BoxPx
+from tests.perception.fixed_heads import FEATURES, STRIDE_PX, TINY, FixedPeople
 
 torch.set_num_threads(1)
 
-TINY = YolosSpec(hidden_size=32, num_layers=1, num_heads=2, mlp_size=64, image_size_hw=(64, 96))
-FEATURES = PersonFeatureSpec(colour_bins=2, colour_samples_hw=(8, 4), token_samples_hw=(4, 2))
 WINDOW = 8
-STRIDE_PX = 8  # dense maps of a 16 px patch, upsampled twice
-
-
-class FixedPeople(DensePersonHead):
-    """A dense head whose output is fixed: people at given cells with given boxes."""
-
-    def __init__(self, cells: list[tuple[int, int, float]]) -> None:
-        super().__init__(DenseHeadSpec(in_size=TINY.hidden_size, patch_size=TINY.patch_size))
-        self.cells = cells  # (row, column, half size in cells)
-
-    def forward(self, patch_tokens: torch.Tensor, fine: torch.Tensor | None = None) -> DenseOutput:
-        b, gh, gw, _ = patch_tokens.shape
-        heat = torch.full((b, 1, 2 * gh, 2 * gw), -10.0)
-        ltrb = torch.ones(b, 4, 2 * gh, 2 * gw)
-        for r, c, half in self.cells:
-            heat[:, 0, r, c] = 10.0
-            ltrb[:, :, r, c] = half
-        return DenseOutput(heat_logits=heat, ltrb_cells=ltrb, stride_px=STRIDE_PX)
 
 
 def _parts(head: DensePersonHead | None = None, seed: int = 0) -> ModelParts:
