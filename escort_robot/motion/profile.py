@@ -210,6 +210,13 @@ class SpeedProfiler:
         self._inp.control_interface = ControlInterface.Velocity
         self._inp.synchronization = Synchronization.No
         self._inp.target_acceleration = [0.0, 0.0]
+        # Position is irrelevant to the velocity interface; update() never changes it.
+        self._inp.current_position = [0.0, 0.0]
+        # The per-axis limits a tick plans with: these two tuples unless a hand-over runs,
+        # so the limits are handed to ruckig again only when they change.
+        self._normal_axes = (limits.normal.linear, limits.normal.angular)
+        self._emergency_axes = (limits.emergency.linear, limits.emergency.angular)
+        self._planned_axes: tuple[AxisLimits, AxisLimits] | None = None
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -271,14 +278,14 @@ class SpeedProfiler:
             goal[i] = _clamp(goal[i], axis_limits[i].velocity)
 
         inp = self._inp
-        # Position is irrelevant to the velocity interface; keep it from growing.
-        inp.current_position = [0.0, 0.0]
-        inp.current_velocity = list(self._v)
-        inp.current_acceleration = list(self._a)
+        inp.current_velocity = self._v  # copied into ruckig's own arrays
+        inp.current_acceleration = self._a
         inp.target_velocity = goal
-        inp.max_velocity = [lim.velocity for lim in axis_limits]
-        inp.max_acceleration = [lim.acceleration for lim in axis_limits]
-        inp.max_jerk = [lim.jerk for lim in axis_limits]
+        if axis_limits is not self._planned_axes:
+            inp.max_velocity = [lim.velocity for lim in axis_limits]
+            inp.max_acceleration = [lim.acceleration for lim in axis_limits]
+            inp.max_jerk = [lim.jerk for lim in axis_limits]
+            self._planned_axes = axis_limits
         try:
             result = self._otg.update(inp, self._out)
             new_v = list(self._out.new_velocity)
@@ -312,6 +319,12 @@ class SpeedProfiler:
 
     def _axis_limits(self, emergency: bool) -> tuple[AxisLimits, AxisLimits]:
         """Per-axis limits for this tick, starting or ending hand-overs (module doc)."""
+        flags = self._emergency_axis
+        if emergency:
+            flags[0] = flags[1] = True
+            return self._emergency_axes
+        if not (flags[0] or flags[1]):  # normal, no hand-over running
+            return self._normal_axes
         normal: ProfileLimits = self.limits.normal
         emerg: ProfileLimits = self.limits.emergency
         out: list[AxisLimits] = []

@@ -2,8 +2,20 @@
 
 The stack owns no thread and reads no wall clock: :class:`ControlLoop` calls
 :meth:`ControlStack.tick` at a fixed rate on an injected clock, perception hands
-observations in through a newest-wins mailbox, and every tick's inputs and outputs
+observations in with :meth:`ControlStack.submit`, and every tick's inputs and outputs
 are published as a :class:`TickRecord` to listeners (recorder, operator view, tests).
+
+Where a frame is fused. The tracker's update (association already done, a Kalman
+update, the action filter: 0.1-0.4 ms in Python) runs in ``submit``, on the caller's
+thread (the perception thread on the robot), whenever the pose history already covers
+the frame's capture time, which it does for any real camera (capture to observation
+takes 20-45 ms, a tick 10 ms). The tick then only reads the estimate, and costs the same
+with or without a frame. An observation the poses do not cover yet (newer than the
+newest odometry, or before any), or one arriving while the last fused one is still
+unread by a tick, waits in a newest-wins mailbox and the next tick fuses it, as every
+tick once did. Either way each tick records at most one observation, the one it saw,
+and a frame covered by the poses is placed with the same pose wherever it is fused:
+the two paths give the same estimates, and a recording replays exactly.
 """
 
 from __future__ import annotations
@@ -51,6 +63,9 @@ class StackCounters:
     ticks: int = 0
     observations: int = 0
     observations_rejected: int = 0
+    # Of the observations, those the tick fused itself (the poses did not cover them
+    # when they were handed in): ControlStack's docstring, "where a frame is fused".
+    observations_fused_by_tick: int = 0
     driver_errors: int = 0
     faults: int = 0
     prompts: int = 0
@@ -85,9 +100,13 @@ class ControlStack:
         self.behaviour = EscortStateMachine(cfg.escort)
         self.profiler = SpeedProfiler(limits, period_s, cfg.control.odometry_resync_mps)
         self.safety = SafetyLayer(limits, period_s, cfg.control.driver_ack_timeout_s)
+        # Observations the next tick fuses itself (module docstring: where a frame is fused).
         self.observations: Latest[Observation] = Latest()
         self.poses = PoseHistory()
         self._poses_lock = threading.Lock()  # poses: written by the tick, read by perception
+        # The tracker: fed by submit() (perception's thread), read and reset by the tick.
+        self._track_lock = threading.RLock()
+        self._fused: tuple[Observation, bool] | None = None  # fused in submit, not yet ticked
         self.counters = StackCounters()
         self.listeners: list[Callable[[TickRecord], None]] = []
         # Faults reported from outside the tick (camera, perception), as they arrive.
@@ -124,15 +143,34 @@ class ControlStack:
         est = None if last is None else last.estimate
         if est is None or not self.reference_captured:
             return None
-        return self.tracker.predicted_box(est)
+        with self._track_lock:
+            return self.tracker.predicted_box(est)
 
     def _last_commanded_mps(self) -> float:
         last = self.last_record
         return 0.0 if last is None else last.command.twist.linear_mps
 
     def submit(self, obs: Observation) -> None:
-        """Perception's hand-off: newest wins, older unread ones are counted as dropped."""
-        self.observations.put(obs)
+        """Perception's hand-off (thread-safe): fused into the tracker now when the pose
+        history covers its capture time and nothing older is waiting for a tick; otherwise
+        it waits for the next tick (newest wins, an overwritten one counts as dropped)."""
+        with self._track_lock:
+            if self._fused is None and not self.observations.fresh:
+                with self._poses_lock:
+                    covered = self.poses.covers(obs.stamp_s)
+                    at_capture = self.poses.at(obs.stamp_s) if covered else None
+                if at_capture is not None:
+                    self._fused = (obs, self._fuse(obs, at_capture))
+                    return
+            self.observations.put(obs)
+
+    def _fuse(self, obs: Observation, at_capture: Odometry) -> bool:
+        """One observation into the tracker (the caller holds the tracker's lock)."""
+        accepted = self.tracker.observe(obs, at_capture)
+        self.counters.observations += 1
+        if not accepted and obs.subject is not None:
+            self.counters.observations_rejected += 1
+        return accepted
 
     def operator(self, command: OperatorCommand) -> None:
         """Queue an operator command for the next tick (thread-safe)."""
@@ -170,16 +208,18 @@ class ControlStack:
             self._last_odom = odom
         pose = odom or self._last_odom
 
-        obs = self.observations.take()
+        obs: Observation | None
         accepted: bool | None = None
-        if obs is not None and pose is not None:
-            at_capture = self.poses.at(obs.stamp_s) or pose
-            accepted = self.tracker.observe(obs, at_capture)
-            self.counters.observations += 1
-            if not accepted and obs.subject is not None:
-                self.counters.observations_rejected += 1
-
-        estimate = self.tracker.estimate(now, pose) if pose is not None else None
+        with self._track_lock:
+            fused, self._fused = self._fused, None
+            if fused is not None:  # fused by submit() since the last tick
+                obs, accepted = fused
+            else:
+                obs = self.observations.take()
+                if obs is not None and pose is not None:
+                    accepted = self._fuse(obs, self.poses.at(obs.stamp_s) or pose)
+                    self.counters.observations_fused_by_tick += 1
+            estimate = self.tracker.estimate(now, pose) if pose is not None else None
 
         # A disabled driver is sent nothing, so there is nothing to acknowledge.
         last_ack_s = self.driver.last_ack_s
@@ -191,7 +231,7 @@ class ControlStack:
         if op is OperatorCommand.RESET:
             if self.safety.reset():
                 self.profiler.reset()
-                self.tracker.reset()
+                self._reset_tracker()
                 self.reference_captured = False
                 self._driver_disabled = False
                 self.driver_latched = None
@@ -201,7 +241,7 @@ class ControlStack:
                 log.warning("reset refused at %.3f s: still braking to a stop", now)
                 op = None
         elif op is OperatorCommand.START:
-            self.tracker.reset()
+            self._reset_tracker()
             self._at_goal = False
 
         fault_text = "; ".join(f"{f.source}: {f.message}" for f in carried + faults) or None
@@ -297,6 +337,12 @@ class ControlStack:
         return record
 
     # --------------------------------------------------------------- helpers
+
+    def _reset_tracker(self) -> None:
+        """Forget the escortee's track, and any frame fused into it but not yet ticked."""
+        with self._track_lock:
+            self.tracker.reset()
+            self._fused = None
 
     def _next_operator(self) -> OperatorCommand | None:
         with self._op_lock:

@@ -4,10 +4,20 @@ With a :class:`~escort_robot.clock.FakeClock` a minute of escort runs in
 milliseconds and gives the same answer twice; with the monotonic clock it is the
 robot's real-time loop. Deadlines are absolute (``start + k * period``), so the
 loop does not drift; a tick that overruns a whole period skips ahead and is counted.
+
+Garbage collection in the slack. Python's cyclic collector runs whenever enough
+objects have been allocated, which is as likely to be inside a tick as anywhere; a
+young-generation pass costs a tick 0.1-0.3 ms on this project's 2-core machines. With
+``collect_in_slack`` the loop turns automatic collection off for its run and collects
+after each tick, in the time left before the next deadline, the generations the
+collector's own thresholds say are due; the objects alive at the start are frozen
+(``gc.freeze``) for the run, so a full pass does not walk the loaded model again.
+Both are undone when the loop ends, however it ends.
 """
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections.abc import Callable
@@ -49,6 +59,9 @@ class ControlLoop:
 
     ``before_tick(t_s)`` runs before each tick with the tick's deadline: simulators
     use it to advance the world and hand in the camera frames due by then.
+    ``after_tick(record)`` runs after it, outside the measured tick cost: the world's
+    own bookkeeping (a simulator's ground truth), not the controller's.
+    ``collect_in_slack``: garbage collection between ticks (module docstring).
     """
 
     def __init__(
@@ -58,12 +71,16 @@ class ControlLoop:
         rate_hz: float,
         before_tick: Callable[[float], None] | None = None,
         measure: bool = False,
+        after_tick: Callable[[TickRecord], None] | None = None,
+        collect_in_slack: bool = False,
     ) -> None:
         self.stack = stack
         self.clock = clock
         self.period_s = 1.0 / rate_hz
         self.before_tick = before_tick
+        self.after_tick = after_tick
         self.measure = measure
+        self.collect_in_slack = collect_in_slack
         self.stats = LoopStats()
         self.stop_event = threading.Event()
         self._tick_index = 0
@@ -86,6 +103,10 @@ class ControlLoop:
         if self.measure:
             self.stats.tick_compute_s.append(time.perf_counter() - cpu0)
             self.stats.start_jitter_s.append(started - deadline)
+        if self.after_tick is not None:
+            self.after_tick(record)
+        if self.collect_in_slack:
+            _collect_due()
         self._tick_index += 1
         # Overran a whole period: skip the missed deadlines rather than burst.
         now = self.clock.now_s()
@@ -102,19 +123,45 @@ class ControlLoop:
         until: Callable[[TickRecord], bool] | None = None,
     ) -> TickRecord | None:
         """Tick until ``duration_s`` of clock time, ``max_ticks``, ``until(record)`` or stop()."""
+        automatic = gc.isenabled()
+        if self.collect_in_slack:
+            # Not a full collection first: with the model loaded one takes 50-300 ms, the
+            # camera's thread waiting behind it. What is garbage now is kept until the end.
+            gc.freeze()
+            gc.disable()
         end = None if duration_s is None else self.next_deadline_s() + duration_s
         record: TickRecord | None = None
         ticks = 0
-        while not self.stop_event.is_set():
-            if max_ticks is not None and ticks >= max_ticks:
-                break
-            if end is not None and self.next_deadline_s() > end + 1e-9:
-                break
-            record = self.step()
-            ticks += 1
-            if until is not None and until(record):
-                break
+        try:
+            while not self.stop_event.is_set():
+                if max_ticks is not None and ticks >= max_ticks:
+                    break
+                if end is not None and self.next_deadline_s() > end + 1e-9:
+                    break
+                record = self.step()
+                ticks += 1
+                if until is not None and until(record):
+                    break
+        finally:
+            if self.collect_in_slack:
+                gc.unfreeze()  # back to the oldest generation, collectable as before
+                if automatic:
+                    gc.enable()
         return record
 
     def stop(self) -> None:
         self.stop_event.set()
+
+
+def _collect_due() -> None:
+    """The collection the collector would have run by now: the oldest generation whose
+    count has reached its threshold (a pass over generation g counts once towards g + 1)."""
+    counts, thresholds = gc.get_count(), gc.get_threshold()
+    due = -1
+    for generation in range(3):
+        if thresholds[generation] > 0 and counts[generation] >= thresholds[generation]:
+            due = generation
+        else:
+            break
+    if due >= 0:
+        gc.collect(due)

@@ -37,6 +37,12 @@ class Latest(Generic[T]):
             self._event.clear()
             return self._item
 
+    @property
+    def fresh(self) -> bool:
+        """An item is waiting that nobody has taken yet."""
+        with self._lock:
+            return self._fresh
+
     def peek(self) -> T | None:
         """The newest item, read or not."""
         with self._lock:

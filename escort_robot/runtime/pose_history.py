@@ -27,6 +27,15 @@ class PoseHistory:
             self._stamps.popleft()
             self._poses.popleft()
 
+    def covers(self, stamp_s: float, margin_s: float = 0.1) -> bool:
+        """Whether ``stamp_s`` lies inside the history, before its newest pose, and at
+        least ``margin_s`` inside the horizon: the next pose added (newer, trimming the
+        ones older than its horizon) cannot change what :meth:`at` says of it."""
+        if not self._stamps:
+            return False
+        newest = self._stamps[-1]
+        return self._stamps[0] <= stamp_s < newest and stamp_s >= newest - self.horizon_s + margin_s
+
     def at(self, stamp_s: float) -> Odometry | None:
         """Pose at ``stamp_s``, linearly interpolated; clamped to the ends of the history."""
         if not self._stamps:

@@ -152,7 +152,12 @@ class Runtime:
             stages=stages,
         )
         self.loop = ControlLoop(
-            stack, self.clock, cfg.control.rate_hz, self.camera_watch.check, opts.measure
+            stack,
+            self.clock,
+            cfg.control.rate_hz,
+            self.camera_watch.check,
+            opts.measure,
+            collect_in_slack=True,  # garbage collection between ticks, not inside them
         )
         self._hurry = False
         self._reason = ""

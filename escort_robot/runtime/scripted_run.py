@@ -7,6 +7,8 @@ well under a second and gives the same answer twice.
 from __future__ import annotations
 
 import math
+import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,7 +23,7 @@ from escort_robot.records import TickRecord
 from escort_robot.runtime.control_stack import ControlStack
 from escort_robot.runtime.loop import ControlLoop
 from escort_robot.runtime.stack_factory import build_control_stack
-from escort_robot.types import Mode, OperatorCommand
+from escort_robot.types import Mode, Observation, OperatorCommand
 from escort_robot.world.scripted import Phase, ScriptedSubject, ScriptNoise
 
 LONG_ROUTE: tuple[tuple[float, float], ...] = ((0.0, 0.0), (400.0, 0.0))
@@ -37,6 +39,9 @@ class ScriptedRun:
     loop: ControlLoop
     ticks: list[TickRecord] = field(default_factory=list)
     gaps_m: list[float] = field(default_factory=list)  # true gap at each tick
+    # With measure=True: wall time of each hand-off (stack.submit), which fuses the frame
+    # when the poses cover it (ControlStack's docstring).
+    submit_s: list[float] = field(default_factory=list)
 
     # Columns a test or a plot wants.
     def array(self, name: str) -> np.ndarray:
@@ -79,8 +84,16 @@ def run_scripted(
     route: Sequence[tuple[float, float]] = LONG_ROUTE,
     measure: bool = False,
     listeners: Sequence[Callable[[TickRecord], None]] = (),
+    latency_s: float = 0.0,
+    collect_in_slack: bool = False,
 ) -> ScriptedRun:
-    """Escort the scripted subject for ``duration_s`` of clock time."""
+    """Escort the scripted subject for ``duration_s`` of clock time.
+
+    ``latency_s``: each frame's observation reaches the stack this long after its capture
+    (a real camera and network take 20-45 ms; 0 hands it in at the capture instant).
+    ``collect_in_slack``: garbage collection between ticks, as the robot's loop does."""
+    if not (math.isfinite(latency_s) and latency_s >= 0.0):
+        raise ValueError(f"latency_s must be finite and >= 0, got {latency_s}")
     cfg = load_config(venue, overrides=overrides)
     clock = clock or FakeClock()
     base = MockBase(MockBaseConfig(**(base_options or {})), clock)
@@ -96,19 +109,28 @@ def run_scripted(
     )
     prompter = RecordingPrompter()
     stack = build_control_stack(cfg, base, clock, route=route, prompter=prompter)
-    loop = ControlLoop(stack, clock, cfg.control.rate_hz, measure=measure)
+    loop = ControlLoop(
+        stack, clock, cfg.control.rate_hz, measure=measure, collect_in_slack=collect_in_slack
+    )
     run = ScriptedRun(cfg, stack, base, subject, prompter, loop)
     frame_period_s = 1.0 / cfg.robot.camera.fps
     next_frame_s = [t0]
     pending_ops = sorted(operator_at, key=lambda p: p[0])
+    in_flight: deque[Observation] = deque()  # captured, not yet handed in (latency_s)
 
     def before_tick(t_s: float) -> None:
-        # The camera at its own rate; the newest observation waits in the mailbox.
+        # The camera at its own rate; each observation handed in latency_s after capture.
         odom = base.true_odometry()  # ground truth drives the world, not the noisy report
         subject.step(t_s, odom)
         while t_s >= next_frame_s[0] - 1e-9:
-            stack.submit(subject.observe(t_s, odom))
+            in_flight.append(subject.observe(t_s, odom))
             next_frame_s[0] += frame_period_s
+        while in_flight and in_flight[0].stamp_s + latency_s <= t_s + 1e-9:
+            obs = in_flight.popleft()
+            started = time.perf_counter()
+            stack.submit(obs)
+            if measure:
+                run.submit_s.append(time.perf_counter() - started)
         while pending_ops and pending_ops[0][0] <= t_s - t0 + 1e-9:
             stack.operator(pending_ops.pop(0)[1])
 
@@ -116,11 +138,12 @@ def run_scripted(
     stack.operator(OperatorCommand.START)
     stack.set_reference_captured(True)
 
-    def on_tick(record: TickRecord) -> None:
+    def after_tick(record: TickRecord) -> None:
+        # The world's ground truth: outside the tick, which a benchmark times.
         run.ticks.append(record)
         run.gaps_m.append(subject.gap_m(base.true_odometry()))
 
-    stack.listeners.append(on_tick)
+    loop.after_tick = after_tick
     stack.listeners.extend(listeners)
     loop.run(duration_s=duration_s)
     return run
