@@ -109,8 +109,17 @@ _UNSEEN = _Subject(False, math.nan, 0.0, math.nan, 0.0, None, None)
 
 
 def _usable(est: Estimate) -> bool:
-    numbers = (est.gap_m, est.bearing_rad, est.gap_rate_mps, est.x_m, est.y_m, est.gap_sigma_m)
-    numbers_ok = all(math.isfinite(v) for v in (*numbers, est.confidence, *est.action_probs))
+    fin = math.isfinite  # written out (every tick): a generator under all() costs ~4x
+    numbers_ok = (
+        fin(est.gap_m)
+        and fin(est.bearing_rad)
+        and fin(est.gap_rate_mps)
+        and fin(est.x_m)
+        and fin(est.y_m)
+        and fin(est.gap_sigma_m)
+        and fin(est.confidence)
+        and all(map(fin, est.action_probs))
+    )
     # measurement_age_s may be inf ("never measured"), but not NaN.
     return numbers_ok and not math.isnan(est.measurement_age_s)
 

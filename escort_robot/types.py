@@ -67,7 +67,8 @@ class BoxPx:
         return 0.5 * (self.x1_px + self.x2_px)
 
     def is_finite(self) -> bool:
-        return all(math.isfinite(v) for v in (self.x1_px, self.y1_px, self.x2_px, self.y2_px))
+        fin = math.isfinite
+        return fin(self.x1_px) and fin(self.y1_px) and fin(self.x2_px) and fin(self.y2_px)
 
 
 @dataclass(frozen=True, slots=True)

@@ -292,7 +292,8 @@ class SpeedProfiler:
             new_a = list(self._out.new_acceleration)
             if result not in (Result.Working, Result.Finished):
                 raise RuckigError(f"ruckig returned {result}")
-            if not all(math.isfinite(x) for x in (*new_v, *new_a)):
+            fin = math.isfinite  # written out: a generator costs ~4x, every tick
+            if not (fin(new_v[0]) and fin(new_v[1]) and fin(new_a[0]) and fin(new_a[1])):
                 raise RuckigError(f"ruckig returned a non-finite state v={new_v} a={new_a}")
         except Exception as exc:
             # RuckigError, or anything else from the binding: a failed plan cannot be

@@ -355,9 +355,13 @@ class ControlStack:
             self._latch_driver(f"odometry failed: {exc}")
             faults.append(Fault(now, "driver", f"odometry failed: {exc}"))
             return None
-        if not all(
-            math.isfinite(v)
-            for v in (odom.x_m, odom.y_m, odom.yaw_rad, odom.linear_mps, odom.angular_radps)
+        fin = math.isfinite  # written out: all() over a generator costs ~4x, every tick
+        if not (
+            fin(odom.x_m)
+            and fin(odom.y_m)
+            and fin(odom.yaw_rad)
+            and fin(odom.linear_mps)
+            and fin(odom.angular_radps)
         ):
             faults.append(Fault(now, "driver", "odometry is not finite"))
             return None
