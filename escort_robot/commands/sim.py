@@ -63,6 +63,12 @@ def register(sub: Any) -> None:
     parser.add_argument("--video", action="store_true", help="also write video.mp4 with overlays")
     parser.add_argument("--record", type=Path, help="record the run to this MCAP file")
     parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="--fuzz: continue the fuzz whose fuzz.json --out holds (same --fuzz, --seed, "
+        "--perception, --model): its finished runs are kept, only the missing ones run",
+    )
+    parser.add_argument(
         "--check", action="store_true", help="exit 1 when an expectation is not met"
     )
     parser.add_argument("--live", action="store_true", help="print transitions as they happen")
@@ -95,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--seed must be >= 0")
     if args.fuzz is not None:
         return run_fuzz(args)
+    if args.resume:
+        raise UsageError("--resume continues a fuzz: it needs --fuzz N and --out DIR")
     if args.scenario is None:
         raise UsageError("give --scenario NAME (or --fuzz N)")
     if args.video and args.out is None:
@@ -217,6 +225,7 @@ def run_fuzz(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from escort_robot.sim.fuzz import MAX_ESCORTS, fuzz
+    from escort_robot.sim.fuzz_resume import Previous, ResumeError
 
     clashing = [
         flag
@@ -241,6 +250,8 @@ def run_fuzz(args: argparse.Namespace) -> int:
         raise UsageError(f"--fuzz {args.fuzz}: must be in [1, {MAX_ESCORTS}]")
     if args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be >= 1")
+    if args.resume and args.out is None:
+        raise UsageError("--resume continues the fuzz in --out DIR: give --out")
     seed = 0 if args.seed is None else args.seed
     model = None
     if args.perception == "network":
@@ -253,16 +264,31 @@ def run_fuzz(args: argparse.Namespace) -> int:
         f"{args.jobs} at a time",
         flush=True,
     )
-    with tqdm(total=args.fuzz, unit="escort", dynamic_ncols=True) as bar:
+    bars: list[Any] = []  # made once the runs to do are known (a resumed fuzz has some)
 
-        def done(row: dict[str, Any]) -> None:
-            bar.update(1)
-            if row["violations"]:
-                bar.write(
-                    f"  {row['name']} ({row['venue']}, {row['outcome']}): "
-                    f"{', '.join(row['violations'])}"
-                )
+    def start(previous: Previous | None) -> None:
+        kept = 0 if previous is None else len(previous.rows)
+        if previous is not None:
+            again = f", {previous.error_rows} that raised run again" if previous.error_rows else ""
+            print(
+                f"resuming {args.out}/fuzz.json: {kept} of {args.fuzz} escorts kept{again}, "
+                f"{args.fuzz - kept} to run",
+                flush=True,
+            )
+        elif args.resume:
+            print(f"nothing to resume in {args.out}: a new fuzz", flush=True)
+        bars.append(tqdm(total=args.fuzz, initial=kept, unit="escort", dynamic_ncols=True))
 
+    def done(row: dict[str, Any]) -> None:
+        bar = bars[0]
+        bar.update(1)
+        if row["violations"]:
+            bar.write(
+                f"  {row['name']} ({row['venue']}, {row['outcome']}): "
+                f"{', '.join(row['violations'])}"
+            )
+
+    try:
         record = fuzz(
             args.fuzz,
             seed,
@@ -270,8 +296,17 @@ def run_fuzz(args: argparse.Namespace) -> int:
             model=model,
             out=args.out,
             jobs=args.jobs,
+            resume=args.resume,
+            on_start=start,
             on_done=done,
         )
+    except ResumeError as exc:  # before any run: the file is left as it is
+        raise UsageError(str(exc)) from None
+    finally:
+        for bar in bars:
+            bar.close()
+    if record["resumed_runs"]:
+        print(f"{record['resumed_runs']} of them kept from the fuzz.json resumed")
     by = record["violations_by_invariant"]
     print(f"{record['violating_runs']} of {args.fuzz} escorts broke an invariant")
     for name, count in by.items():

@@ -15,13 +15,16 @@ mocked base); sim.invariants then judges the run. The outputs, in ``out``:
   regression test.
 
 Runs are independent and deterministic: with ``jobs`` > 1 they run in worker processes
-(spawned), each giving the same result as in turn.
+(spawned), each giving the same result as in turn; and an interrupted fuzz can be
+resumed (``resume``, sim.fuzz_resume): the runs fuzz.json holds are kept, the missing
+ones run.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -34,6 +37,13 @@ from typing import Any
 import yaml
 
 from escort_robot.sim.fuzz_draw import draw_scenario
+from escort_robot.sim.fuzz_resume import (
+    FUZZ_JSON,
+    Previous,
+    escortee_brief,
+    load_previous,
+    refuse_overwrite,
+)
 from escort_robot.sim.invariants import INVARIANTS, check
 from escort_robot.sim.scenario import Scenario
 from escort_robot.sim.sim_report import json_default
@@ -83,8 +93,6 @@ def run_escort(spec: FuzzSpec) -> dict[str, Any]:
     wall_s, cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
     verdicts = check(run)
     sim_s = run.ticks[-1].stamp_s if run.ticks else 0.0
-    b = scenario.escortee.behaviour
-    assert b is not None
     return {
         "index": spec.index,
         "name": scenario.name,
@@ -94,12 +102,7 @@ def run_escort(spec: FuzzSpec) -> dict[str, Any]:
         "wall_s": wall_s,
         "cpu_s": cpu_s,
         "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
-        "escortee": {
-            "preferred_gap_m": b.preferred_gap_m,
-            "preferred_speed_mps": b.preferred_speed_mps,
-            "reaction_time_s": b.reaction_time_s,
-            "episodes": [e.kind for e in b.episodes],
-        },
+        "escortee": escortee_brief(scenario),
         "violations": [v.name for v in verdicts if not v.ok],
         "verdicts": [v.to_json() for v in verdicts],
         "scenario": scenario_yaml(scenario),
@@ -129,18 +132,39 @@ def fuzz(
     model: Path | None = None,
     out: Path | None = None,
     jobs: int = 1,
+    resume: bool = False,
+    on_start: Callable[[Previous | None], None] | None = None,
     on_done: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Run escorts 0..n-1 of the fuzz with ``seed``; the fuzz.json record (also written
-    to ``out`` with the violating scenarios). ``on_done(row)`` as each run finishes."""
+    to ``out`` with the violating scenarios). ``on_done(row)`` as each run finishes.
+
+    ``resume``: continue the fuzz whose fuzz.json ``out`` holds (sim.fuzz_resume): its
+    finished runs are kept, only the missing ones run. Without it an existing fuzz.json
+    is not overwritten. Either way a ResumeError is raised before any run starts;
+    ``on_start(previous)`` is called once the runs to do are known."""
     if not 1 <= n <= MAX_ESCORTS:
         raise ValueError(f"N = {n}: must be in [1, {MAX_ESCORTS}]")
     if seed < 0:
         raise ValueError(f"seed {seed}: must be >= 0")
     if jobs < 1:
         raise ValueError(f"jobs = {jobs}: must be >= 1")
-    specs = [FuzzSpec(seed, i, perception, model) for i in range(n)]
-    rows: dict[int, dict[str, Any]] = {}
+    previous = None
+    if out is not None:
+        if resume:
+            previous = load_previous(
+                out, n=n, seed=seed, perception=perception, model=model, draw=draw_scenario
+            )
+        else:
+            refuse_overwrite(out)
+    rows: dict[int, dict[str, Any]] = {} if previous is None else dict(previous.rows)
+    resumed = len(rows)
+    earlier_wall_s = 0.0 if previous is None else previous.wall_s
+    if out is not None and previous is not None:
+        _restore_violation_files(out, seed, previous)
+    specs = [FuzzSpec(seed, i, perception, model) for i in range(n) if i not in rows]
+    if on_start is not None:
+        on_start(previous)
     started = time.perf_counter()
 
     def record() -> dict[str, Any]:
@@ -156,10 +180,12 @@ def fuzz(
             "model": None if model is None else str(model),
             "jobs": jobs,
             "complete": len(done) == n,
-            "wall_s": time.perf_counter() - started,
+            # Every session's: the earlier ones' (resumed) and this one's so far.
+            "wall_s": earlier_wall_s + time.perf_counter() - started,
             "sim_s": sim_s,
             "cpu_s": cpu_s,
             "realtime_factor_per_core": sim_s / cpu_s if cpu_s > 0 else None,
+            "resumed_runs": resumed,  # rows this session kept from the fuzz.json it resumed
             "violating_runs": sum(1 for r in done if r["violations"]),
             "violations_by_invariant": {k: by_invariant.get(k, 0) for k in (*INVARIANTS, "error")},
             "runs": [{k: v for k, v in r.items() if k != "scenario"} for r in done],
@@ -169,12 +195,13 @@ def fuzz(
         rows[spec.index] = row
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
+            scenario_file = out / "violations" / f"{row['name']}.yaml"
             if row["violations"]:
-                folder = out / "violations"
-                folder.mkdir(exist_ok=True)
-                (folder / f"{row['name']}.yaml").write_text(row["scenario"])
-            text = json.dumps(record(), indent=2, default=json_default)
-            (out / "fuzz.json").write_text(text)
+                scenario_file.parent.mkdir(exist_ok=True)
+                scenario_file.write_text(row["scenario"])
+            else:  # run again on resuming (it had raised) and kept every invariant now
+                scenario_file.unlink(missing_ok=True)
+            _write_atomically(out / FUZZ_JSON, json.dumps(record(), indent=2, default=json_default))
         if on_done is not None:
             on_done(row)
 
@@ -185,16 +212,37 @@ def fuzz(
             except Exception as exc:  # one broken run is a result, not the fuzz's end
                 result = failed_row(spec, exc)
             finished(spec, result)
-    else:
+    elif specs:
         with ProcessPoolExecutor(
-            max_workers=min(jobs, n), mp_context=get_context("spawn"), initializer=_one_thread
+            max_workers=min(jobs, len(specs)),
+            mp_context=get_context("spawn"),
+            initializer=_one_thread,
         ) as pool:
             futures = {pool.submit(run_escort, spec): spec for spec in specs}
             for future in as_completed(futures):
                 spec = futures[future]
                 error = future.exception()
                 finished(spec, failed_row(spec, error) if error is not None else future.result())
+    if out is not None and not specs:  # all there already: the record, as complete
+        _write_atomically(out / FUZZ_JSON, json.dumps(record(), indent=2, default=json_default))
     return record()
+
+
+def _restore_violation_files(out: Path, seed: int, previous: Previous) -> None:
+    """Each kept violating run's scenario file, drawn again where it is missing (the
+    draw is deterministic, checked against the row by load_previous)."""
+    for index, row in previous.rows.items():
+        path = out / "violations" / f"{row['name']}.yaml"
+        if row["violations"] and not path.exists():
+            path.parent.mkdir(exist_ok=True)
+            path.write_text(scenario_yaml(draw_scenario(seed, index)))
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """A fuzz killed while writing leaves the previous fuzz.json whole, not half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _one_thread() -> None:
