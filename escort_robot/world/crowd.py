@@ -4,7 +4,10 @@ Everyone lives near the robot's rear view, in route coordinates (arc length ``s`
 lateral offset) relative to the robot's progress ``robot_s``:
 
 - walkers go along the route, with or against the robot, in lanes at least ~0.6 m off
-  the centreline; fast ones enter from far behind, slow ones are overtaken;
+  the centreline (the other side where one side has no room); fast ones enter from far
+  behind, slow ones are overtaken; someone in their lane ahead (the robot, the escortee)
+  they pass on the side with room, or, where neither side has any, they hold back
+  HOLD_BACK_M behind them, as people do, rather than queue at arm's length;
 - crossers walk straight across the route at a point timed to pass between the robot
   and the escortee, so the escortee is really occluded;
 - standers stand near walls and shop fronts;
@@ -29,12 +32,20 @@ from escort_robot.world.identity import (
     is_lookalike,
     lookalike_identity,
 )
-from escort_robot.world.people import Walker
+from escort_robot.world.people import PERSONAL_SPACE_M, Walker
 from escort_robot.world.route import Route
 from escort_robot.world.venue import Venue
 
 BEHIND_LIMIT_M = 30.0
 AHEAD_LIMIT_M = 12.0
+BODY_ROOM_M = 0.45  # a lane keeps this far from a wall (a shoulder and a little)
+# A walker who sees someone within PASS_LOOKAHEAD_M ahead, less than PASS_LATERAL_M
+# to the side of its path, moves its lane to pass them PASS_LATERAL_M to the side
+# (clear of PERSONAL_SPACE_M, so the keep-clear rule never stops it); with no room on
+# either side it walks no nearer than HOLD_BACK_M behind them.
+PASS_LOOKAHEAD_M = 3.0
+PASS_LATERAL_M = PERSONAL_SPACE_M + 0.25
+HOLD_BACK_M = 1.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,7 +146,13 @@ class Crowd:
 
     def _lane(self, s_m: float, min_m: float = 0.7) -> float:
         side = 1.0 if self.rng.random() < 0.5 else -1.0
-        room = self._clearance(s_m, side) - 0.45
+        room = self._clearance(s_m, side) - BODY_ROOM_M
+        if room < min_m:
+            # No room for a lane on that side (a pillar, a wall): the other side, else
+            # the walker would spawn on the centreline, the robot's own path.
+            other = self._clearance(s_m, -side) - BODY_ROOM_M
+            if other > room:
+                side, room = -side, other
         lo = min(min_m, max(room - 0.1, 0.0))
         return side * float(self.rng.uniform(lo, max(lo, room)))
 
@@ -250,7 +267,14 @@ class Crowd:
 
     def _step_walker(self, p: Walker, dt_s: float) -> None:
         direction, cruise = p.params["dir"], p.params["cruise"]
-        tx, ty = self.route.offset_point(p.s_m + direction * 2.5, p.lane_m)
+        held_m, in_way = self._steer_round(p)
+        if held_m is not None:
+            # Nowhere to pass: slow down to stand HOLD_BACK_M behind them.
+            cruise = min(cruise, max(0.0, held_m - HOLD_BACK_M))
+        # A sidestep is sharp (aiming 1 m ahead): a person about to walk into someone
+        # steps aside, rather than drifting over 2.5 m and stopping at their back.
+        look_m = 1.0 if in_way and held_m is None else 2.5
+        tx, ty = self.route.offset_point(p.s_m + direction * look_m, p.lane_m)
         dx, dy = tx - p.x, ty - p.y
         # Walk along the current heading, which turns (rate-limited) toward the lane.
         p.turn_toward(math.atan2(dy, dx), dt_s)
@@ -261,6 +285,44 @@ class Crowd:
             p.params["stuck_s"] = p.params.get("stuck_s", 0.0) + dt_s
             if p.params["stuck_s"] > 1.0:
                 self._retire(p, wait_s=0.5)
+
+    def _steer_round(self, p: Walker) -> tuple[float | None, bool]:
+        """Pass whoever is in the walker's way ahead (the robot, the escortee): its lane
+        moves PASS_LATERAL_M to one side of them, the nearest such lane with room from
+        the walls and clear of everyone else ahead. Returns how far ahead the nearest
+        one is when no lane passes (the walker holds back; else None), and whether
+        someone is still in the walker's path as it walks now (it sidesteps).
+
+        Without this a walker on the robot's line (a lane squeezed toward the centreline
+        by a corner or a pillar) caught up with a slow robot and stood at the keep-clear
+        distance, 0.58 m behind it, through every lead-off, hiding the escortee for good
+        (fuzz_s1_0128): nobody walks at arm's length behind a robot for a minute.
+        """
+        c, sn = math.cos(p.heading), math.sin(p.heading)
+        ahead: list[tuple[float, float, float]] = []  # (ahead_m, s_m, lane_m) of each
+        blocked = in_way = False
+        for qx, qy in self._clear:
+            dx, dy = qx - p.x, qy - p.y
+            ahead_m = dx * c + dy * sn
+            if not 0.0 < ahead_m < PASS_LOOKAHEAD_M:
+                continue
+            q_s, q_lane = self.route.project(qx, qy, s_hint_m=p.s_m)
+            ahead.append((ahead_m, q_s, q_lane))
+            blocked = blocked or abs(q_lane - p.lane_m) < PASS_LATERAL_M - 0.05
+            in_way = in_way or abs(dy * c - dx * sn) < PASS_LATERAL_M - 0.05
+        if not blocked:
+            return None, in_way
+        lanes = [q_lane + side * PASS_LATERAL_M for _, _, q_lane in ahead for side in (1, -1)]
+        lanes.sort(key=lambda lane: abs(lane - p.lane_m))
+        for lane in lanes:
+            clear = all(abs(lane - q_lane) >= PASS_LATERAL_M - 0.05 for _, _, q_lane in ahead)
+            if clear and all(
+                abs(lane) + BODY_ROOM_M <= self._clearance(q_s, 1.0 if lane >= 0 else -1.0)
+                for _, q_s, _ in ahead
+            ):
+                p.lane_m = lane
+                return None, in_way
+        return min(a for a, _, _ in ahead), in_way
 
     def _step_shadow(self, p: Walker, dt_s: float, robot_s: float, robot_speed: float) -> None:
         if robot_speed < 0.1:

@@ -18,12 +18,7 @@ from escort_robot.sim.scenario import load_scenario
 
 CASES = sorted((config_dir() / "scenarios" / "fuzz").glob("*.yaml"))
 # file stem -> why it fails today (None: it must pass now)
-EXPECTED_TO_FAIL: dict[str, str] = {
-    # Mall: a passer-by stays 0.59 m behind the robot, between it and the escortee,
-    # through every lead-off (visible fraction 0.01-0.03 with the escortee 1.0-1.4 m
-    # behind, following): the crowd model's, not the controller's (docs/fuzzing.md).
-    "fuzz_s1_0128": "a passer-by glued behind the robot hides the escortee for good",
-}
+EXPECTED_TO_FAIL: dict[str, str] = {}
 # Fixed by the guide rules (lead off after a halt, a "not seen" halt ends on
 # re-acquisition), now regression tests: 0031 (hospital, 2.4 m gap, stop-go for 250 s),
 # 0032 (airport, brisk close walker out of view: the deadlock), 0130 (hospital,
@@ -32,6 +27,9 @@ EXPECTED_TO_FAIL: dict[str, str] = {
 # escortee hidden 1.9 m behind) by leading off at a speed a follower is seen walking at,
 # counting a stop's hold from the end of the start grace, and leading off blind for an
 # escortee last measured within lead_off.blind_gap_m (behaviours/state_machine.py).
+# 0128 (mall: a walker on the robot's line stood 0.58 m behind it, between it and the
+# escortee, through every lead-off) by the crowd model: walkers pass someone in their
+# lane, or hold back, rather than queue at the keep-clear distance (world/crowd.py).
 
 
 def _param(path: Path) -> object:
