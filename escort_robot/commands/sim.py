@@ -306,7 +306,7 @@ def run_fuzz(args: argparse.Namespace) -> int:
         for bar in bars:
             bar.close()
     if record["resumed_runs"]:
-        print(f"{record['resumed_runs']} of them kept from the fuzz.json resumed")
+        print(f"({record['resumed_runs']} of the {args.fuzz} kept from the fuzz.json resumed)")
     by = record["violations_by_invariant"]
     print(f"{record['violating_runs']} of {args.fuzz} escorts broke an invariant")
     for name, count in by.items():
