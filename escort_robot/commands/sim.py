@@ -275,6 +275,12 @@ def run_fuzz(args: argparse.Namespace) -> int:
                 f"{args.fuzz - kept} to run",
                 flush=True,
             )
+            if previous.code_unknown:
+                print(
+                    "warning: that fuzz.json does not say which code wrote it (no "
+                    "code_fingerprint): its runs are kept as if this code had run them",
+                    flush=True,
+                )
         elif args.resume:
             print(f"nothing to resume in {args.out}: a new fuzz", flush=True)
         bars.append(tqdm(total=args.fuzz, initial=kept, unit="escort", dynamic_ncols=True))

@@ -36,6 +36,8 @@ from typing import Any
 
 import yaml
 
+from escort_robot.shipped import resolve_model
+from escort_robot.sim.code_fingerprint import code_fingerprint
 from escort_robot.sim.fuzz_draw import draw_scenario
 from escort_robot.sim.fuzz_resume import (
     FUZZ_JSON,
@@ -150,10 +152,18 @@ def fuzz(
     if jobs < 1:
         raise ValueError(f"jobs = {jobs}: must be >= 1")
     previous = None
+    # Which code and model ran these escorts (sim.code_fingerprint): a resume checks it.
+    fingerprint = code_fingerprint(resolve_model(model) if perception == "network" else None)
     if out is not None:
         if resume:
             previous = load_previous(
-                out, n=n, seed=seed, perception=perception, model=model, draw=draw_scenario
+                out,
+                n=n,
+                seed=seed,
+                perception=perception,
+                model=model,
+                draw=draw_scenario,
+                fingerprint=fingerprint,
             )
         else:
             refuse_overwrite(out)
@@ -178,6 +188,7 @@ def fuzz(
             "escorts": n,
             "perception": perception,
             "model": None if model is None else str(model),
+            "code_fingerprint": fingerprint,
             "jobs": jobs,
             "complete": len(done) == n,
             # Every session's: the earlier ones' (resumed) and this one's so far.

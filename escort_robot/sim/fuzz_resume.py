@@ -16,7 +16,11 @@ is wrong; the command exits 2 and the file is left as it is):
 - it must be a fuzz of the same seed, N, perception and model (a union of two different
   fuzzes would count nothing);
 - each kept row must be the escort this code draws at its index (name, venue, the
-  escortee in brief): a draw changed since is another fuzz.
+  escortee in brief): a draw changed since is another fuzz;
+- it must have been written by this code and model (``code_fingerprint``, from
+  sim.code_fingerprint): rows of another controller, world or model and new ones would
+  not be one fuzz. A fuzz.json from before the fingerprint was recorded cannot say; it
+  resumes, and the command says so.
 
 Rows whose run raised (outcome ``error``, e.g. a worker killed under the fuzz) are run
 again; the others are kept. Only today's keys are read, so a fuzz.json written before
@@ -49,6 +53,7 @@ class Previous:
     rows: dict[int, dict[str, Any]]  # index -> row, runs that finished (no error rows)
     wall_s: float  # the wall time the earlier sessions spent
     error_rows: int  # rows that raised: run again
+    code_unknown: bool = False  # written before fuzz.json recorded its code_fingerprint
 
 
 def refuse_overwrite(out: Path) -> None:
@@ -69,13 +74,22 @@ def load_previous(
     perception: str,
     model: Path | None,
     draw: Callable[[int, int], Scenario],
+    fingerprint: str | None = None,
 ) -> Previous | None:
-    """The fuzz.json in ``out`` checked against this fuzz, or None when there is none."""
+    """The fuzz.json in ``out`` checked against this fuzz, or None when there is none.
+    ``fingerprint``: this code's (and model's) code_fingerprint; None skips the check."""
     path = out / FUZZ_JSON
     if not path.exists():
         return None
     data = _read(path)
     _check_same_fuzz(path, data, n=n, seed=seed, perception=perception, model=model)
+    theirs = data.get("code_fingerprint")
+    if fingerprint is not None and theirs is not None and theirs != fingerprint:
+        raise ResumeError(
+            f"{path} was written by other code or another model (code_fingerprint "
+            f"{theirs!r}, this one's {fingerprint!r}): its runs and new ones would not be "
+            "one fuzz; give a new --out"
+        )
     rows: dict[int, dict[str, Any]] = {}
     errors = 0
     seen: set[int] = set()
@@ -93,7 +107,7 @@ def load_previous(
     wall_s = data.get("wall_s", 0.0)
     if not _is_number(wall_s) or wall_s < 0:
         raise ResumeError(f"{path}: wall_s is {wall_s!r}: must be a number >= 0")
-    return Previous(rows=rows, wall_s=float(wall_s), error_rows=errors)
+    return Previous(rows=rows, wall_s=float(wall_s), error_rows=errors, code_unknown=theirs is None)
 
 
 def _read(path: Path) -> dict[str, Any]:

@@ -12,6 +12,7 @@ import pytest
 
 import escort_robot.sim.fuzz as fuzz_module
 from escort_robot.cli import main
+from escort_robot.sim.code_fingerprint import code_fingerprint
 from escort_robot.sim.fuzz import FuzzSpec, fuzz
 from escort_robot.sim.fuzz_draw import draw_scenario
 from escort_robot.sim.fuzz_resume import ResumeError
@@ -262,3 +263,32 @@ def test_resume_without_a_fuzz_to_continue_is_one_clear_line(
 ) -> None:
     assert main(["sim", *argv]) == 2
     assert message in _one_error_line(capsys)
+
+
+def test_a_fuzz_written_by_other_code_is_refused_and_an_old_one_resumes_with_a_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], counted: list[int]
+) -> None:
+    argv = ["sim", "--fuzz", "3", "--seed", "1", "--resume"]
+    other = _a_fuzz_json(tmp_path / "other", code_fingerprint="0123456789abcdef")
+    before = (other / "fuzz.json").read_text()
+    assert main([*argv, "--out", str(other)]) == 2
+    line = _one_error_line(capsys)
+    assert "written by other code or another model" in line and "'0123456789abcdef'" in line
+    assert counted == [] and (other / "fuzz.json").read_text() == before
+
+    old = _a_fuzz_json(tmp_path / "old")  # from before fuzz.json recorded its code
+    assert main([*argv, "--out", str(old)]) == 0
+    assert "does not say which code wrote it" in capsys.readouterr().out
+    assert counted == [1, 2]
+    resumed = json.loads((old / "fuzz.json").read_text())
+    assert resumed["code_fingerprint"] == code_fingerprint()  # this code, from now on
+
+
+def test_the_fingerprint_follows_the_model_files(tmp_path: Path) -> None:
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "weights.bin").write_bytes(b"\x00" * 64)
+    first = code_fingerprint(model)
+    assert code_fingerprint(model) == first and code_fingerprint() != first
+    (model / "weights.bin").write_bytes(b"\x00" * 63 + b"\x01")
+    assert code_fingerprint(model) != first
