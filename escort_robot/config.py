@@ -272,6 +272,15 @@ class TrackingConfig(_Section):
         description="once the escortee has gone unseen (max_perception_age_s), this many "
         "consecutive mutually consistent subject boxes restart the track; 1: the first one",
     )
+    bottom_cut_band_fraction: float = Field(
+        0.15,
+        ge=0.0,
+        le=0.3,
+        description="the bottom of a box cut at the top (a close person) within this "
+        "fraction of the image height of the bottom border counts as cut (the feet out of "
+        "view): a network's box of a close person stops up to ~100 px of 720 short of the "
+        "border (docs/tracking.md); other boxes: 0.1",
+    )
     action_filter: Literal["hmm", "ema"] = "hmm"
     action_stay_probability: float = Field(
         0.97, gt=0.5, lt=1.0, description="HMM: chance per frame that the action persists"

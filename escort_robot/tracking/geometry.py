@@ -42,7 +42,12 @@ Cut or whole. A network's box edge stops short of the image border by a fraction
 cell, so an end within ``NEAR_BORDER_FRACTION`` of the image height of its border counts
 as cut, for every box: the escortee following 1.3-1.5 m behind (head and feet out of
 view with the default mount) is otherwise ranged by its short box as a whole person,
-0.4 m long (docs/tracking.md).
+0.4 m long (docs/tracking.md). A box cut at the top (head out of view: a close person)
+counts as cut at the bottom within the camera's wider ``bottom_band_fraction`` (the
+tracker's ``tracking.bottom_cut_band_fraction``, 15 %): the shipped network's box of that
+close escortee often ends 75-100 px of 720 above the border, and its floor range alone
+(sigma 0.05 m) then read them 0.4 m far. A whole person's box keeps the 10 % band (their
+height is learned from such boxes).
 
 The detector's box (:class:`BoxBias`). A detector need not put its box edges on the
 person's head and feet: the shipped network's boxes at 640x360 stop ~8 % of the
@@ -129,13 +134,26 @@ class RearCamera:
     pitch_rad: float  # downward tilt
     offset_x_m: float  # camera x in the robot frame
     box_bias: BoxBias = BoxBias()  # the detector's box edges against head and feet
+    # The bottom of a box cut at the top within this fraction of the image height of the
+    # bottom border counts as cut (tracking.bottom_cut_band_fraction; module docstring).
+    bottom_band_fraction: float = NEAR_BORDER_FRACTION
 
     @classmethod
-    def from_mount(cls, mount: CameraMount, box_bias: BoxBias | None = None) -> RearCamera:
-        return cls.from_camera(PinholeCamera.from_mount(mount), box_bias)
+    def from_mount(
+        cls,
+        mount: CameraMount,
+        box_bias: BoxBias | None = None,
+        bottom_band_fraction: float = NEAR_BORDER_FRACTION,
+    ) -> RearCamera:
+        return cls.from_camera(PinholeCamera.from_mount(mount), box_bias, bottom_band_fraction)
 
     @classmethod
-    def from_camera(cls, camera: PinholeCamera, box_bias: BoxBias | None = None) -> RearCamera:
+    def from_camera(
+        cls,
+        camera: PinholeCamera,
+        box_bias: BoxBias | None = None,
+        bottom_band_fraction: float = NEAR_BORDER_FRACTION,
+    ) -> RearCamera:
         """The tracker's view of the one camera model (escort_robot/camera_model.py): its
         intrinsics and mount, so that the sim's pixels and the tracker's agree."""
         return cls(
@@ -149,6 +167,7 @@ class RearCamera:
             pitch_rad=camera.pitch_rad,
             offset_x_m=camera.offset_x_m,
             box_bias=box_bias or BoxBias(),
+            bottom_band_fraction=bottom_band_fraction,
         )
 
     # ------------------------------------------------------------------ forward model
@@ -221,11 +240,15 @@ class RearCamera:
         """(left, top, right, bottom): which box edges lie on (or near) the image border.
 
         Sides: within ``BORDER_MARGIN_PX``. Top and bottom: within
-        ``NEAR_BORDER_FRACTION`` of the image height, for every box (module docstring).
+        ``NEAR_BORDER_FRACTION`` of the image height, for every box; the bottom of a box
+        cut at the top within ``bottom_band_fraction`` of it (module docstring).
         """
         m = BORDER_MARGIN_PX
         near = max(NEAR_BORDER_FRACTION * self.height_px, m)
-        top, bottom = box.y1_px <= near, box.y2_px >= self.height_px - near
+        top = box.y1_px <= near
+        if top:  # a close person: the feet are likely out of view too
+            near = max(near, self.bottom_band_fraction * self.height_px)
+        bottom = box.y2_px >= self.height_px - near
         return (box.x1_px <= m, top, box.x2_px >= self.width_px - m, bottom)
 
     def _person_rows(self, depth_m: float, person_height_m: float) -> tuple[float, float]:

@@ -112,7 +112,9 @@ class SubjectTracker:
             raise ValueError(f"max_perception_age_s must be > 0, got {max_perception_age_s}")
         self.tracking = tracking
         # The configuration's tracking.box_* keys, else the model's measured calibration.
-        self.camera = RearCamera.from_mount(camera, box_bias(tracking, box_calibration))
+        self.camera = RearCamera.from_mount(
+            camera, box_bias(tracking, box_calibration), tracking.bottom_cut_band_fraction
+        )
         self.max_perception_age_s = max_perception_age_s
         self._filter = PositionFilter.from_config(tracking)
         self._actions = make_action_filter(tracking)
