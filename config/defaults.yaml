@@ -58,7 +58,7 @@ tracking:
   gate_probability: 0.999      # chi-square gate on the innovation
   max_position_sigma_m: 2.5
   reacquire_frames: 5          # consecutive consistent boxes that restart a track gone unseen
-  bottom_cut_band_fraction: 0.15  # a top-cut box's bottom this close (fraction of image height) to the border counts as cut
+  bottom_cut_band_fraction: 0.1  # a top-cut box's bottom this close (fraction of image height) to the border counts as cut; 0.15: docs/tracking.md
   action_filter: hmm           # hmm | ema (tracking/README in the docs says why hmm)
   action_stay_probability: 0.97
   action_ema_alpha: 0.2

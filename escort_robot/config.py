@@ -273,13 +273,14 @@ class TrackingConfig(_Section):
         "consecutive mutually consistent subject boxes restart the track; 1: the first one",
     )
     bottom_cut_band_fraction: float = Field(
-        0.15,
+        0.1,
         ge=0.0,
         le=0.3,
         description="the bottom of a box cut at the top (a close person) within this "
         "fraction of the image height of the bottom border counts as cut (the feet out of "
         "view): a network's box of a close person stops up to ~100 px of 720 short of the "
-        "border (docs/tracking.md); other boxes: 0.1",
+        "border; 0.15 read it better on recorded frames but was not shown better in the "
+        "closed loop (docs/tracking.md); the other boxes' band is 0.1",
     )
     action_filter: Literal["hmm", "ema"] = "hmm"
     action_stay_probability: float = Field(

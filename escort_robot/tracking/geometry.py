@@ -43,11 +43,12 @@ cell, so an end within ``NEAR_BORDER_FRACTION`` of the image height of its borde
 as cut, for every box: the escortee following 1.3-1.5 m behind (head and feet out of
 view with the default mount) is otherwise ranged by its short box as a whole person,
 0.4 m long (docs/tracking.md). A box cut at the top (head out of view: a close person)
-counts as cut at the bottom within the camera's wider ``bottom_band_fraction`` (the
-tracker's ``tracking.bottom_cut_band_fraction``, 15 %): the shipped network's box of that
-close escortee often ends 75-100 px of 720 above the border, and its floor range alone
-(sigma 0.05 m) then read them 0.4 m far. A whole person's box keeps the 10 % band (their
-height is learned from such boxes).
+counts as cut at the bottom within the camera's ``bottom_band_fraction`` of the image
+height (the tracker's ``tracking.bottom_cut_band_fraction``; 10 % by default, as every
+other end): the shipped network's box of that close escortee often ends 75-100 px of 720
+above the border, and its floor range alone (sigma 0.05 m) then reads them 0.4 m far;
+15 % ranges those boxes by their width, but has not been shown better in the closed
+loop. A whole person's box keeps the 10 % band (their height is learned from such boxes).
 
 The detector's box (:class:`BoxBias`). A detector need not put its box edges on the
 person's head and feet: the shipped network's boxes at 640x360 stop ~8 % of the

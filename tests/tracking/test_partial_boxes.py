@@ -1,7 +1,9 @@
 """The close escortee's box stopping short of the bottom border (issue 29, item 4): the
 shipped network's box of an escortee 1.3-1.5 m behind, head and feet out of view, often
 ends 75-100 px of 720 above the bottom border; counted as whole at the feet, its floor
-range alone read them 0.4 m far, confidently (docs/tracking.md)."""
+range alone reads them 0.4 m far, confidently. ``tracking.bottom_cut_band_fraction``
+(default 0.10, today's band) at 0.15 counts such a box as cut at the feet
+(docs/tracking.md: not shown better in the closed loop, so not the default)."""
 
 from __future__ import annotations
 
@@ -63,8 +65,10 @@ def test_the_whole_figure_stopping_short_of_the_bottom_border_is_cut_at_the_feet
 
 
 def test_the_band_reaches_the_tracker_from_the_configuration() -> None:
-    assert tracker_of().camera.bottom_band_fraction == 0.15
-    assert tracker_of(bottom_cut_band_fraction=0.1).camera.bottom_band_fraction == 0.1
+    """10 % by default (the behaviour before the key; 15 % was not shown better in the
+    closed loop: docs/tracking.md); the configuration's value otherwise."""
+    assert tracker_of().camera.bottom_band_fraction == 0.1
+    assert tracker_of(bottom_cut_band_fraction=0.15).camera.bottom_band_fraction == 0.15
 
 
 def test_the_tracked_gap_stays_put_when_the_box_stops_short_of_the_border() -> None:
