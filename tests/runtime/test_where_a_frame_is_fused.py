@@ -31,15 +31,15 @@ FOLLOW_LAG_STOP = (
 )
 
 
-def _stack() -> tuple[ControlStack, FakeClock, ScriptedSubject, MockBase]:
+def _stack(start_s: float = 0.0) -> tuple[ControlStack, FakeClock, ScriptedSubject, MockBase]:
     cfg = load_config()
-    clock = FakeClock()
+    clock = FakeClock(start_s)
     base = MockBase(MockBaseConfig(), clock)
     base.connect()
     stack = build_control_stack(
         cfg, base, clock, route=((0.0, 0.0), (400.0, 0.0)), prompter=RecordingPrompter()
     )
-    subject = ScriptedSubject([Phase("follow", math.inf)], cfg.robot.camera)
+    subject = ScriptedSubject([Phase("follow", math.inf)], cfg.robot.camera, start_s=start_s)
     stack.operator(OperatorCommand.START)
     stack.set_reference_captured(True)
     return stack, clock, subject, base
@@ -140,16 +140,7 @@ def test_the_robot_behaves_the_same_whichever_path_fuses_the_frames(
 
 
 def test_an_observation_from_before_any_odometry_is_fused_by_the_first_tick() -> None:
-    cfg = load_config()
-    clock = FakeClock(10.0)
-    base = MockBase(MockBaseConfig(), clock)
-    base.connect()
-    stack = build_control_stack(
-        cfg, base, clock, route=((0.0, 0.0), (400.0, 0.0)), prompter=RecordingPrompter()
-    )
-    subject = ScriptedSubject([Phase("follow", math.inf)], cfg.robot.camera, start_s=10.0)
-    stack.operator(OperatorCommand.START)
-    stack.set_reference_captured(True)
+    stack, _, subject, base = _stack(start_s=10.0)
     obs: Observation = replace(subject.observe(9.95, base.true_odometry()), frame_index=1)
     stack.submit(obs)  # no pose history at all yet
     record = stack.tick()
