@@ -49,7 +49,11 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   lead-off speed: someone standing lets it grow at the robot's speed) halts it again
   (``not_following``) *within the same halt*: the prompt count, the prompt times and
   the termination deadline go on from the halt that led off, so leading off never
-  postpones the end of an escort nobody follows.
+  postpones the end of an escort nobody follows. So does any halt within
+  ``lead_off.watch_s`` after a watch that ended with them judged walking, before
+  escorting again (a standing escortee's noisy gap can read as keeping up at the end
+  of the watch, and stop detection halts a moment later: ``stop_never_resume`` with
+  the network, which otherwise restarted the prompts and the deadline).
 - A halt because the subject was not seen ends as soon as the tracker reports them
   again (its ``reacquire_frames`` is the confirmation): within ``follow_gap_m`` it sets
   off (``reacquired``), farther (but within ``halt_gap_m``) it leads off.
@@ -188,6 +192,9 @@ class EscortStateMachine:
         self._lead_offs = 0
         # Leading off: creeping in SLOWING, watching until then (None: not leading off).
         self._lead_off_until_s: float | None = None
+        # When a lead-off's watch last ended with the escortee judged walking (None: not
+        # since the last halt or escorting): a halt soon after continues that halt.
+        self._lead_off_walked_s: float | None = None
         self._total_prompts = 0
         # "held" timers: the stamp since which each condition has been true, or None.
         self._stop_since_s: float | None = None
@@ -303,6 +310,7 @@ class EscortStateMachine:
                 self._maybe_give_up(subj, t)  # the same tick, when the halt is over
                 return
             self._lead_off_until_s = None  # they walk: ordinary slowing from here
+            self._lead_off_walked_s = t
         if inp.operator is OperatorCommand.CANCEL:
             self._enter(Mode.IDLE, Trigger.CANCEL, "cancelled by operator", t, subj)
         elif inp.at_goal:
@@ -511,6 +519,9 @@ class EscortStateMachine:
             # Setting off with an escortee who stood still (at START, or behind the
             # halted robot): they need a moment to walk, the action window to forget.
             self._stop_grace_until_s = t + self._cfg.stop_detection.start_grace_s
+        walked_s, self._lead_off_walked_s = self._lead_off_walked_s, None
+        if to is Mode.SLOWING and not leads_off:
+            self._lead_off_walked_s = walked_s  # still the lead-off's slowing
         if to is Mode.ACQUIRING:
             self._acquire_t0_s = t
             self._last_seen_s = subj.last_measured_s
@@ -519,7 +530,11 @@ class EscortStateMachine:
         elif to is Mode.HALTED:
             self._halt_trigger = trigger
             self._halt_unseen = not subj.seen
-            if trigger is not Trigger.NOT_FOLLOWING:  # a new halt (module docstring)
+            # Halting again right after a lead-off judged a success is the lead-off
+            # failing late (a standing escortee's noisy gap read as keeping up): the same
+            # halt, as not_following is (module docstring).
+            late = walked_s is not None and t - walked_s <= self._cfg.lead_off.watch_s + _EPS_S
+            if trigger is not Trigger.NOT_FOLLOWING and not late:  # a new halt
                 self._halt_t0_s = t
                 self._prompts_issued = 0
                 self._lead_offs = 0

@@ -116,7 +116,8 @@ TRANSITIONS: tuple[Rule, ...] = (
         _T.NOT_FOLLOWING,
         "led off `lead_off.watch_s` ago and the escortee is neither seen walking nor keeping "
         "up (seen, gap rate < half `lead_off.speed_mps`): halt again; "
-        "the halt's prompts and deadline go on where they were",
+        "the halt's prompts and deadline go on where they were (as for any halt within "
+        "`lead_off.watch_s` after a watch that ended with them judged walking)",
     ),
     Rule(_M.SLOWING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),
     Rule(_M.SLOWING, _M.IDLE, _T.CANCEL, "operator CANCEL (controlled stop)"),

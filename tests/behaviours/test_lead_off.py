@@ -403,3 +403,38 @@ def test_a_blind_lead_off_never_postpones_the_lost_timeout(venue: str | None) ->
     assert any(
         "out of view" in (d.transition.reason if d.transition else "") for d in rig.decisions
     )
+
+
+@pytest.mark.parametrize("venue", VENUES)
+def test_a_lead_off_misjudged_a_success_still_never_postpones_giving_up(
+    venue: str | None,
+) -> None:
+    """With the network, a standing escortee's gap can read steady for the tick the
+    watch ends (``keeping up``), and stop detection halts a moment later
+    (``stop_never_resume``): that halt is the same halt, its prompts and termination
+    deadline where they were, not a new halt that starts the prompts again."""
+    rig = halted_for_a_stop(venue)
+    cfg = rig.cfg
+    t0 = rig.t
+    n, interval_s = cfg.prompt.max_prompts, cfg.prompt.interval_s
+    watch_end_s = -1.0
+    prompts = [t0]
+    while rig.sm.mode is not Mode.TERMINATED:
+        near_watch_end = abs(rig.t + DT_S - watch_end_s) <= 2 * DT_S
+        dec = rig.tick(est(1.2, Action.STOPPING) if near_watch_end else standing(1.2))
+        tr = dec.transition
+        if tr is not None and tr.to_mode is Mode.SLOWING:
+            watch_end_s = dec.stamp_s + cfg.lead_off.watch_s
+        if dec.prompt is not None and dec.mode is Mode.HALTED:
+            prompts.append(dec.stamp_s)
+        assert rig.t < t0 + 120.0
+    halts = [d.transition for d in rig.decisions if d.transition and d.stamp_s > t0]
+    halts = [tr for tr in halts if tr.to_mode is Mode.HALTED]
+    assert halts and all(tr.reason == "escortee stopped" for tr in halts)  # misjudged
+    assert len(prompts) == n
+    for k, t_s in enumerate(prompts):  # due on a tick the halt may only just begin on
+        assert t0 + k * interval_s - 1e-9 <= t_s <= t0 + k * interval_s + 2 * DT_S + 1e-9
+    # The end at the first halt's deadline, or as soon as stop detection halts after it.
+    end = rig.decisions[-1]
+    late_s = cfg.stop_detection.hold_s + 2 * DT_S + 1e-9
+    assert t0 + n * interval_s - 1e-9 <= end.stamp_s <= t0 + n * interval_s + late_s
