@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from escort_robot.config import EscortConfig
 from escort_robot.types import (
@@ -92,9 +92,12 @@ class UndeclaredTransitionError(RuntimeError):
     """The code tried a transition that TRANSITIONS does not list: a programming error."""
 
 
-@dataclass(frozen=True, slots=True)
-class _Subject:
-    """One tick's estimate, sanitised: any non-finite number means "not seen"."""
+class _Subject(NamedTuple):
+    """One tick's estimate, sanitised: any non-finite number means "not seen".
+
+    A named tuple, not a frozen dataclass: built every tick and never leaves this
+    module, it is as immutable and costs a third to build (a frozen dataclass sets each
+    field through object.__setattr__)."""
 
     seen: bool
     gap_m: float  # NaN when the estimate is unusable
@@ -110,6 +113,8 @@ _UNSEEN = _Subject(False, math.nan, 0.0, math.nan, 0.0, None, None)
 
 def _usable(est: Estimate) -> bool:
     fin = math.isfinite  # written out (every tick): a generator under all() costs ~4x
+    p = est.action_probs  # typed as three; any other length is checked in full
+    probs_ok = fin(p[0]) and fin(p[1]) and fin(p[2]) if len(p) == 3 else all(map(fin, p))
     numbers_ok = (
         fin(est.gap_m)
         and fin(est.bearing_rad)
@@ -118,7 +123,7 @@ def _usable(est: Estimate) -> bool:
         and fin(est.y_m)
         and fin(est.gap_sigma_m)
         and fin(est.confidence)
-        and all(map(fin, est.action_probs))
+        and probs_ok
     )
     # measurement_age_s may be inf ("never measured"), but not NaN.
     return numbers_ok and not math.isnan(est.measurement_age_s)

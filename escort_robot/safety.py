@@ -181,7 +181,8 @@ class SafetyLayer:
         """The twist to send this tick. ``mode`` only labels fault texts."""
         self._unacked_s.append(float(now_s))
         fault: str | None = None
-        if not self.latched and not twist.is_finite():
+        latched = self._latch_reason is not None  # self.latched, without the property call
+        if not latched and not twist.is_finite():
             bad = [
                 f"{name}={value}"
                 for name, value in (
@@ -193,7 +194,8 @@ class SafetyLayer:
             where = f" in mode {mode.value}" if mode is not None else ""
             fault = f"non-finite command rejected{where}: {', '.join(bad)}"
             self.latch(fault)
-        if self.latched:
+            latched = True
+        if latched:
             out = self._brake_step()
             return SafetyVerdict(out, fault, clamped=not _same(out, twist))
 
@@ -208,6 +210,10 @@ class SafetyLayer:
         lin = self._limit(0, twist.linear_mps, lin_cap, emerg.linear)
         ang = self._limit(1, twist.angular_radps, ang_cap, emerg.angular)
         self._emit(lin, ang)
+        if lin is twist.linear_mps and ang is twist.angular_radps:
+            # Let through unchanged (_limit hands back the very float it was given): the
+            # input is the output, not a copy of it (one object fewer a tick).
+            return SafetyVerdict(twist, None, clamped=False)
         out = Twist(lin, ang)
         return SafetyVerdict(out, None, clamped=not _same(out, twist))
 
@@ -222,11 +228,11 @@ class SafetyLayer:
         return prev + math.copysign(step, value - prev)
 
     def _emit(self, lin: float, ang: float) -> None:
-        self._out_accel = [
-            (lin - self._out[0]) / self.period_s,
-            (ang - self._out[1]) / self.period_s,
-        ]
-        self._out = [lin, ang]
+        # In place: the two lists are this layer's own, read only by latch() and _limit.
+        out, accel, period_s = self._out, self._out_accel, self.period_s
+        accel[0] = (lin - out[0]) / period_s
+        accel[1] = (ang - out[1]) / period_s
+        out[0], out[1] = lin, ang
 
     def _brake_step(self) -> Twist:
         if self._brakes is None:

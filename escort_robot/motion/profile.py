@@ -71,6 +71,9 @@ _ENVELOPE_RTOL = 1e-9
 _ARRIVED_MPS = 1e-9
 _BRAKE_END_SLACK_S = 1e-9  # a brake sampled this close to its end has ended
 _ARRIVED_MPS2 = 1e-7
+# What update() returns for a usable plan (looked up once: a pybind11 enum's attribute
+# costs ~0.1 us, every tick).
+_PLANNED = (Result.Working, Result.Finished)
 
 
 class JerkLimitedBrake:
@@ -271,11 +274,13 @@ class SpeedProfiler:
             resynced = self._maybe_resync(measured, axis_limits, errors)
 
         goal = [_as_float(target.linear_mps), _as_float(target.angular_radps)]
-        for i, axis in enumerate(_AXES):
-            if not math.isfinite(goal[i]):
-                errors.append(f"non-finite target {axis} speed ({goal[i]}): treated as 0")
-                goal[i] = 0.0
-            goal[i] = _clamp(goal[i], axis_limits[i].velocity)
+        if not (math.isfinite(goal[0]) and math.isfinite(goal[1])):
+            for i, axis in enumerate(_AXES):
+                if not math.isfinite(goal[i]):
+                    errors.append(f"non-finite target {axis} speed ({goal[i]}): treated as 0")
+                    goal[i] = 0.0
+        goal[0] = _clamp(goal[0], axis_limits[0].velocity)
+        goal[1] = _clamp(goal[1], axis_limits[1].velocity)
 
         inp = self._inp
         inp.current_velocity = self._v  # copied into ruckig's own arrays
@@ -288,9 +293,9 @@ class SpeedProfiler:
             self._planned_axes = axis_limits
         try:
             result = self._otg.update(inp, self._out)
-            new_v = list(self._out.new_velocity)
-            new_a = list(self._out.new_acceleration)
-            if result not in (Result.Working, Result.Finished):
+            new_v = self._out.new_velocity  # a fresh list on each read (pybind11)
+            new_a = self._out.new_acceleration
+            if result not in _PLANNED:
                 raise RuckigError(f"ruckig returned {result}")
             fin = math.isfinite  # written out: a generator costs ~4x, every tick
             if not (fin(new_v[0]) and fin(new_v[1]) and fin(new_a[0]) and fin(new_a[1])):
@@ -307,13 +312,14 @@ class SpeedProfiler:
             if abs(new_v[i] - goal[i]) <= _ARRIVED_MPS and abs(new_a[i]) <= _ARRIVED_MPS2:
                 new_v[i], new_a[i] = goal[i], 0.0
         self._v, self._a = new_v, new_a
+        flags = self._emergency_axis
         return MotionSample(
-            twist=self.current,
-            linear_accel_mps2=self._a[_LINEAR],
-            angular_accel_radps2=self._a[_ANGULAR],
-            emergency=any(self._emergency_axis),
+            twist=Twist(new_v[_LINEAR], new_v[_ANGULAR]),  # self.current, inlined
+            linear_accel_mps2=new_a[_LINEAR],
+            angular_accel_radps2=new_a[_ANGULAR],
+            emergency=flags[0] or flags[1],
             resynced=resynced,
-            error="; ".join(errors) or None,
+            error=("; ".join(errors) or None) if errors else None,
         )
 
     # --------------------------------------------------------------- helpers
@@ -361,6 +367,15 @@ class SpeedProfiler:
         self, measured: Odometry, axis_limits: tuple[AxisLimits, AxisLimits], errors: list[str]
     ) -> bool:
         meas = (measured.linear_mps, measured.angular_radps)
+        planned, thresholds = self._v, self._resync
+        fin = math.isfinite
+        if (
+            fin(meas[0])
+            and fin(meas[1])
+            and abs(meas[0] - planned[0]) <= thresholds[0]
+            and abs(meas[1] - planned[1]) <= thresholds[1]
+        ):
+            return False  # the usual tick: the base follows the plan (no loop, no lists)
         resynced = False
         for i, axis in enumerate(_AXES):
             if not math.isfinite(meas[i]):

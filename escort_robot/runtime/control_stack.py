@@ -56,6 +56,12 @@ log = logging.getLogger("escort_robot.control")
 
 # Speed below which a terminated escort counts as stopped and the driver is disabled.
 _STOPPED_MPS = 0.01
+_MOVING = tuple(MOVING_MODES)
+
+
+def _fault_text(faults: list[Fault]) -> str | None:
+    """The behaviours' view of this tick's faults: one line, None when there is none."""
+    return "; ".join(f"{f.source}: {f.message}" for f in faults) or None
 
 
 @dataclass
@@ -244,7 +250,9 @@ class ControlStack:
             self._reset_tracker()
             self._at_goal = False
 
-        fault_text = "; ".join(f"{f.source}: {f.message}" for f in carried + faults) or None
+        # Built only when there is a fault: most ticks have none (a join over an empty
+        # generator still costs a tick ~1 us).
+        fault_text = _fault_text(carried + faults) if carried or faults else None
         decision = self.behaviour.step(
             BehaviourInput(
                 stamp_s=now,
@@ -260,7 +268,8 @@ class ControlStack:
             self.safety.latch(decision.reason)
 
         angular = 0.0
-        if decision.mode in MOVING_MODES and pose is not None:
+        # A tuple, not MOVING_MODES: hashing an Enum runs Python code (Enum.__hash__).
+        if decision.mode in _MOVING and pose is not None:
             angular, self._at_goal = self.heading.command(pose, decision.target_linear_mps)
         target = Twist(decision.target_linear_mps, angular)
         motion = self.profiler.step(target, emergency=decision.emergency, measured=odom)
@@ -323,7 +332,7 @@ class ControlStack:
             decision=decision,
             motion=motion,
             command=command,
-            faults=tuple(faults),
+            faults=tuple(faults) if faults else (),
             operator=op,
             reference_captured=self.reference_captured,
             at_goal=self._at_goal,
@@ -345,6 +354,8 @@ class ControlStack:
             self._fused = None
 
     def _next_operator(self) -> OperatorCommand | None:
+        if not self._operator:  # the usual tick: no lock taken (a list's length is atomic)
+            return None
         with self._op_lock:
             return self._operator.pop(0) if self._operator else None
 

@@ -187,7 +187,8 @@ class MockBase(MotorDriver):
             nl, na = self.config.noise_linear_mps, self.config.noise_angular_radps
             v = self._v_mps + (self._noise_rng.normal(0.0, nl) if nl > 0 else 0.0)
             w = self._w_radps + (self._noise_rng.normal(0.0, na) if na > 0 else 0.0)
-            return Odometry(now, *self._odom, linear_mps=float(v), angular_radps=float(w))
+            x, y, yaw = self._odom  # positional: a starred call with keywords costs more
+            return Odometry(now, x, y, yaw, float(v), float(w))
 
     def true_odometry(self) -> Odometry:
         """Ground truth (no noise, no faults, works while disconnected): for the simulator."""
@@ -295,15 +296,22 @@ class MockBase(MotorDriver):
         if saturated and not self._saturated:
             self._event(now, "saturated", f"{twist} -> ({lin:g}, {ang:g})")
         self._saturated = saturated
-        applied = Twist(lin, ang)
+        # Within the limits min/max hand back the very floats given: the command itself
+        # is what the base applies (no copy; every send).
+        same = lin is twist.linear_mps and ang is twist.angular_radps
+        applied = twist if same else Twist(lin, ang)
         if self.config.latency_s > 0.0:
             self._pending.append((now + self.config.latency_s, applied))
         else:
             self._arrive(now, applied)
 
     def _sample(self, now: float, kind: str, twist: Twist, outcome: str) -> None:
-        actual = Twist(self._v_mps, self._w_radps)
-        pose = Odometry(now, *self._pose, linear_mps=self._v_mps, angular_radps=self._w_radps)
+        v, w = self._v_mps, self._w_radps
+        # A base without lag moves at the command it was just given (the same floats):
+        # the sample shares that twist instead of copying it, every send.
+        actual = twist if v is twist.linear_mps and w is twist.angular_radps else Twist(v, w)
+        x, y, yaw = self._pose
+        pose = Odometry(now, x, y, yaw, v, w)
         self.history.append(BaseSample(now, kind, twist, actual, pose, outcome))
 
     def _arrive(self, t_s: float, twist: Twist) -> None:
@@ -348,7 +356,9 @@ class MockBase(MotorDriver):
     def _process_due(self, t_s: float) -> None:
         while self._pending and self._pending[0][0] <= t_s:
             self._arrive(*self._pending.popleft())
-        for kind, at_s in sorted(self._faults_at.items(), key=lambda kv: kv[1]):
+        faults_at = self._faults_at
+        # Sorted only when a fault is scheduled (most bases have none, every call).
+        for kind, at_s in sorted(faults_at.items(), key=lambda kv: kv[1]) if faults_at else ():
             if at_s > t_s:
                 continue
             del self._faults_at[kind]
