@@ -282,6 +282,40 @@ class SpeedProfiler:
         goal[0] = _clamp(goal[0], axis_limits[0].velocity)
         goal[1] = _clamp(goal[1], axis_limits[1].velocity)
 
+        v, a = self._v, self._a
+        if v[0] == goal[0] and v[1] == goal[1] and a[0] == 0.0 and a[1] == 0.0:
+            # Arrived, and the target holds (cruising, or standing): ruckig's plan from
+            # here is to stay, and the landing below would turn whatever it returned into
+            # exactly this state, so it is not asked. Its update is C++ the cache has
+            # lost by the next tick: ~2 us warm, ~20 us a real-time tick.
+            new_v, new_a = [goal[0], goal[1]], [0.0, 0.0]
+        else:
+            planned = self._plan(goal, axis_limits)
+            if isinstance(planned, str):
+                return self._start_fault(planned, errors)
+            new_v, new_a = planned
+            for i in range(2):
+                # Re-planning from ruckig's own sample leaves numerical dust (1e-20 ...
+                # denormals) that would take many ticks to decay: land on the target.
+                if abs(new_v[i] - goal[i]) <= _ARRIVED_MPS and abs(new_a[i]) <= _ARRIVED_MPS2:
+                    new_v[i], new_a[i] = goal[i], 0.0
+        self._v, self._a = new_v, new_a
+        flags = self._emergency_axis
+        return MotionSample(
+            twist=Twist(new_v[_LINEAR], new_v[_ANGULAR]),  # self.current, inlined
+            linear_accel_mps2=new_a[_LINEAR],
+            angular_accel_radps2=new_a[_ANGULAR],
+            emergency=flags[0] or flags[1],
+            resynced=resynced,
+            error=("; ".join(errors) or None) if errors else None,
+        )
+
+    # --------------------------------------------------------------- helpers
+
+    def _plan(
+        self, goal: list[float], axis_limits: tuple[AxisLimits, AxisLimits]
+    ) -> tuple[list[float], list[float]] | str:
+        """ruckig's next (velocity, acceleration) towards ``goal``, or why it failed."""
         inp = self._inp
         inp.current_velocity = self._v  # copied into ruckig's own arrays
         inp.current_acceleration = self._a
@@ -303,26 +337,8 @@ class SpeedProfiler:
         except Exception as exc:
             # RuckigError, or anything else from the binding: a failed plan cannot be
             # trusted, so brake on the closed form (which cannot fail).
-            name = type(exc).__name__
-            return self._start_fault(f"ruckig failed ({name}: {str(exc).strip()})", errors)
-
-        for i in range(2):
-            # Re-planning from ruckig's own sample leaves numerical dust (1e-20 ...
-            # denormals) that would take many ticks to decay: land on the target.
-            if abs(new_v[i] - goal[i]) <= _ARRIVED_MPS and abs(new_a[i]) <= _ARRIVED_MPS2:
-                new_v[i], new_a[i] = goal[i], 0.0
-        self._v, self._a = new_v, new_a
-        flags = self._emergency_axis
-        return MotionSample(
-            twist=Twist(new_v[_LINEAR], new_v[_ANGULAR]),  # self.current, inlined
-            linear_accel_mps2=new_a[_LINEAR],
-            angular_accel_radps2=new_a[_ANGULAR],
-            emergency=flags[0] or flags[1],
-            resynced=resynced,
-            error=("; ".join(errors) or None) if errors else None,
-        )
-
-    # --------------------------------------------------------------- helpers
+            return f"ruckig failed ({type(exc).__name__}: {str(exc).strip()})"
+        return new_v, new_a
 
     def _axis_limits(self, emergency: bool) -> tuple[AxisLimits, AxisLimits]:
         """Per-axis limits for this tick, starting or ending hand-overs (module doc)."""
