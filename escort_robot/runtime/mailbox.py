@@ -30,6 +30,10 @@ class Latest(Generic[T]):
 
     def take(self) -> T | None:
         """The newest unread item, or None when nothing new arrived."""
+        if not self._fresh:
+            # Nothing new (most control ticks): no lock. A put racing this read is taken
+            # by the next take(), as if it had come just after this one.
+            return None
         with self._lock:
             if not self._fresh:
                 return None
