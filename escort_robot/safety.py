@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from escort_robot.config import AxisLimits, Limits
 from escort_robot.motion.profile import JerkLimitedBrake
@@ -39,10 +39,12 @@ _REST_EPS = 1e-3
 _RATE_RTOL = 1e-6
 
 
-@dataclass(frozen=True, slots=True)
-class SafetyVerdict:
+class SafetyVerdict(NamedTuple):
     """What the layer lets through: ``twist`` to send; ``fault`` raised this tick
-    (None: none); ``clamped``: the output differs from the input."""
+    (None: none); ``clamped``: the output differs from the input.
+
+    A named tuple (immutable, as the records are): one is built every tick and read at
+    once by the control stack, and a frozen dataclass costs twice as much to build."""
 
     twist: Twist
     fault: str | None = None

@@ -26,6 +26,7 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -49,9 +50,11 @@ _ENCODER_PERIOD_S = 0.01  # correlation time of odometry velocity noise
 _SETTLED = 1e-9  # |v - target| below this: snap to the target
 
 
-@dataclass(frozen=True, slots=True)
-class BaseSample:
-    """One command the mock was given, and what the base was doing at that moment."""
+class BaseSample(NamedTuple):
+    """One command the mock was given, and what the base was doing at that moment.
+
+    A named tuple (immutable): one is kept per command sent, every tick, and a frozen
+    dataclass costs three times as much to build."""
 
     stamp_s: float  # clock time of the call
     kind: str  # "send" or "stop"
