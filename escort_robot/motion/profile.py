@@ -170,6 +170,11 @@ def _as_float(x: object) -> float:
         return math.nan
 
 
+def _arrived(v: list[float], a: list[float], goal: list[float]) -> bool:
+    """Both axes at their target speed with zero acceleration."""
+    return v[0] == goal[0] and v[1] == goal[1] and a[0] == 0.0 and a[1] == 0.0
+
+
 def _clamp(x: float, bound: float) -> float:
     return max(-bound, min(bound, x))
 
@@ -282,12 +287,11 @@ class SpeedProfiler:
         goal[0] = _clamp(goal[0], axis_limits[0].velocity)
         goal[1] = _clamp(goal[1], axis_limits[1].velocity)
 
-        v, a = self._v, self._a
-        if v[0] == goal[0] and v[1] == goal[1] and a[0] == 0.0 and a[1] == 0.0:
-            # Arrived, and the target holds (cruising, or standing): ruckig's plan from
-            # here is to stay, and the landing below would turn whatever it returned into
-            # exactly this state, so it is not asked. Its update is C++ the cache has
-            # lost by the next tick: ~2 us warm, ~20 us a real-time tick.
+        if _arrived(self._v, self._a, goal):
+            # Cruising or standing at the target: ruckig's plan from here is to stay, and
+            # the landing below would turn whatever it returned into exactly this state,
+            # so it is not asked. Its update is C++ the cache has lost by the next tick:
+            # ~2 us warm, ~20 us a real-time tick (docs/benchmarks.md, "The tick, lighter").
             new_v, new_a = [goal[0], goal[1]], [0.0, 0.0]
         else:
             planned = self._plan(goal, axis_limits)
