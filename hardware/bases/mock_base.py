@@ -410,11 +410,15 @@ class MockBase(MotorDriver):
         d = _arc(v_mps, w_radps, dt_s)
         self._pose = _compose(self._pose, d)
         nl, na = self.config.noise_linear_mps, self.config.noise_angular_radps
-        if nl > 0.0 or na > 0.0:
-            # Velocity noise correlated over one encoder sample integrates to a random
-            # walk: std of the distance error = noise * sqrt(T_enc * dt).
-            k = math.sqrt(_ENCODER_PERIOD_S * dt_s)
-            ds = float(self._noise_rng.normal(0.0, nl * k)) if nl > 0 else 0.0
-            dth = float(self._noise_rng.normal(0.0, na * k)) if na > 0 else 0.0
-            d = (d[0] + ds, d[1], d[2] + dth)
+        if not (nl > 0.0 or na > 0.0):
+            # Noise off: both poses start at the origin and take the same steps, so the
+            # odometry is the true pose, to the bit; not composed a second time.
+            self._odom = self._pose
+            return
+        # Velocity noise correlated over one encoder sample integrates to a random
+        # walk: std of the distance error = noise * sqrt(T_enc * dt).
+        k = math.sqrt(_ENCODER_PERIOD_S * dt_s)
+        ds = float(self._noise_rng.normal(0.0, nl * k)) if nl > 0 else 0.0
+        dth = float(self._noise_rng.normal(0.0, na * k)) if na > 0 else 0.0
+        d = (d[0] + ds, d[1], d[2] + dth)
         self._odom = _compose(self._odom, d)
