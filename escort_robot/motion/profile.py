@@ -36,6 +36,13 @@ so bounds checks should pick the limits by that flag, not by what was requested.
 
 ruckig's velocity interface ignores velocity limits, so targets are clamped here.
 
+Arrived. While both axes sit on their (clamped) targets at zero acceleration, cruising
+or standing, ruckig is not asked: its plan from there is to stay, and the landing on the
+target (``_ARRIVED_MPS``) would make whatever it returned exactly that state, so the
+samples are the same (tests/motion/test_profile_arrived.py). Its update is the tick's
+one call into a large C++ library, and after the loop's sleep it costs a real-time tick
+~20 µs against ~2 µs warm.
+
 Faults. A non-finite target counts as 0 (with ``MotionSample.error``). A RuckigError
 (or any exception from the binding, or a non-finite result) is reported once in
 ``error`` and answered with :class:`JerkLimitedBrake` at the emergency limits from
