@@ -36,6 +36,13 @@ so bounds checks should pick the limits by that flag, not by what was requested.
 
 ruckig's velocity interface ignores velocity limits, so targets are clamped here.
 
+Arrived. While both axes sit on their (clamped) targets at zero acceleration, cruising
+or standing, ruckig is not asked: its plan from there is to stay, and the landing on the
+target (``_ARRIVED_MPS``) would make whatever it returned exactly that state, so the
+samples are the same (tests/motion/test_profile_arrived.py). Its update is the tick's
+one call into a large C++ library, and after the loop's sleep it costs a real-time tick
+~20 µs against ~2 µs warm.
+
 Faults. A non-finite target counts as 0 (with ``MotionSample.error``). A RuckigError
 (or any exception from the binding, or a non-finite result) is reported once in
 ``error`` and answered with :class:`JerkLimitedBrake` at the emergency limits from
@@ -71,6 +78,9 @@ _ENVELOPE_RTOL = 1e-9
 _ARRIVED_MPS = 1e-9
 _BRAKE_END_SLACK_S = 1e-9  # a brake sampled this close to its end has ended
 _ARRIVED_MPS2 = 1e-7
+# What update() returns for a usable plan (looked up once: a pybind11 enum's attribute
+# costs ~0.1 us, every tick).
+_PLANNED = (Result.Working, Result.Finished)
 
 
 class JerkLimitedBrake:
@@ -165,6 +175,11 @@ def _as_float(x: object) -> float:
         return float(x)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return math.nan
+
+
+def _arrived(v: list[float], a: list[float], goal: list[float]) -> bool:
+    """Both axes at their target speed with zero acceleration."""
+    return v[0] == goal[0] and v[1] == goal[1] and a[0] == 0.0 and a[1] == 0.0
 
 
 def _clamp(x: float, bound: float) -> float:
@@ -271,12 +286,47 @@ class SpeedProfiler:
             resynced = self._maybe_resync(measured, axis_limits, errors)
 
         goal = [_as_float(target.linear_mps), _as_float(target.angular_radps)]
-        for i, axis in enumerate(_AXES):
-            if not math.isfinite(goal[i]):
-                errors.append(f"non-finite target {axis} speed ({goal[i]}): treated as 0")
-                goal[i] = 0.0
-            goal[i] = _clamp(goal[i], axis_limits[i].velocity)
+        if not (math.isfinite(goal[0]) and math.isfinite(goal[1])):
+            for i, axis in enumerate(_AXES):
+                if not math.isfinite(goal[i]):
+                    errors.append(f"non-finite target {axis} speed ({goal[i]}): treated as 0")
+                    goal[i] = 0.0
+        goal[0] = _clamp(goal[0], axis_limits[0].velocity)
+        goal[1] = _clamp(goal[1], axis_limits[1].velocity)
 
+        if _arrived(self._v, self._a, goal):
+            # Cruising or standing at the target: ruckig's plan from here is to stay, and
+            # the landing below would turn whatever it returned into exactly this state,
+            # so it is not asked. Its update is C++ the cache has lost by the next tick:
+            # ~2 us warm, ~20 us a real-time tick (docs/benchmarks.md, "The tick, lighter").
+            new_v, new_a = [goal[0], goal[1]], [0.0, 0.0]
+        else:
+            planned = self._plan(goal, axis_limits)
+            if isinstance(planned, str):
+                return self._start_fault(planned, errors)
+            new_v, new_a = planned
+            for i in range(2):
+                # Re-planning from ruckig's own sample leaves numerical dust (1e-20 ...
+                # denormals) that would take many ticks to decay: land on the target.
+                if abs(new_v[i] - goal[i]) <= _ARRIVED_MPS and abs(new_a[i]) <= _ARRIVED_MPS2:
+                    new_v[i], new_a[i] = goal[i], 0.0
+        self._v, self._a = new_v, new_a
+        flags = self._emergency_axis
+        return MotionSample(
+            twist=Twist(new_v[_LINEAR], new_v[_ANGULAR]),  # self.current, inlined
+            linear_accel_mps2=new_a[_LINEAR],
+            angular_accel_radps2=new_a[_ANGULAR],
+            emergency=flags[0] or flags[1],
+            resynced=resynced,
+            error=("; ".join(errors) or None) if errors else None,
+        )
+
+    # --------------------------------------------------------------- helpers
+
+    def _plan(
+        self, goal: list[float], axis_limits: tuple[AxisLimits, AxisLimits]
+    ) -> tuple[list[float], list[float]] | str:
+        """ruckig's next (velocity, acceleration) towards ``goal``, or why it failed."""
         inp = self._inp
         inp.current_velocity = self._v  # copied into ruckig's own arrays
         inp.current_acceleration = self._a
@@ -288,9 +338,9 @@ class SpeedProfiler:
             self._planned_axes = axis_limits
         try:
             result = self._otg.update(inp, self._out)
-            new_v = list(self._out.new_velocity)
-            new_a = list(self._out.new_acceleration)
-            if result not in (Result.Working, Result.Finished):
+            new_v = self._out.new_velocity  # a fresh list on each read (pybind11)
+            new_a = self._out.new_acceleration
+            if result not in _PLANNED:
                 raise RuckigError(f"ruckig returned {result}")
             fin = math.isfinite  # written out: a generator costs ~4x, every tick
             if not (fin(new_v[0]) and fin(new_v[1]) and fin(new_a[0]) and fin(new_a[1])):
@@ -298,25 +348,8 @@ class SpeedProfiler:
         except Exception as exc:
             # RuckigError, or anything else from the binding: a failed plan cannot be
             # trusted, so brake on the closed form (which cannot fail).
-            name = type(exc).__name__
-            return self._start_fault(f"ruckig failed ({name}: {str(exc).strip()})", errors)
-
-        for i in range(2):
-            # Re-planning from ruckig's own sample leaves numerical dust (1e-20 ...
-            # denormals) that would take many ticks to decay: land on the target.
-            if abs(new_v[i] - goal[i]) <= _ARRIVED_MPS and abs(new_a[i]) <= _ARRIVED_MPS2:
-                new_v[i], new_a[i] = goal[i], 0.0
-        self._v, self._a = new_v, new_a
-        return MotionSample(
-            twist=self.current,
-            linear_accel_mps2=self._a[_LINEAR],
-            angular_accel_radps2=self._a[_ANGULAR],
-            emergency=any(self._emergency_axis),
-            resynced=resynced,
-            error="; ".join(errors) or None,
-        )
-
-    # --------------------------------------------------------------- helpers
+            return f"ruckig failed ({type(exc).__name__}: {str(exc).strip()})"
+        return new_v, new_a
 
     def _axis_limits(self, emergency: bool) -> tuple[AxisLimits, AxisLimits]:
         """Per-axis limits for this tick, starting or ending hand-overs (module doc)."""
@@ -361,6 +394,15 @@ class SpeedProfiler:
         self, measured: Odometry, axis_limits: tuple[AxisLimits, AxisLimits], errors: list[str]
     ) -> bool:
         meas = (measured.linear_mps, measured.angular_radps)
+        planned, thresholds = self._v, self._resync
+        fin = math.isfinite
+        if (
+            fin(meas[0])
+            and fin(meas[1])
+            and abs(meas[0] - planned[0]) <= thresholds[0]
+            and abs(meas[1] - planned[1]) <= thresholds[1]
+        ):
+            return False  # the usual tick: the base follows the plan (no loop, no lists)
         resynced = False
         for i, axis in enumerate(_AXES):
             if not math.isfinite(meas[i]):

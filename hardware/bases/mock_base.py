@@ -26,6 +26,7 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -49,9 +50,11 @@ _ENCODER_PERIOD_S = 0.01  # correlation time of odometry velocity noise
 _SETTLED = 1e-9  # |v - target| below this: snap to the target
 
 
-@dataclass(frozen=True, slots=True)
-class BaseSample:
-    """One command the mock was given, and what the base was doing at that moment."""
+class BaseSample(NamedTuple):
+    """One command the mock was given, and what the base was doing at that moment.
+
+    A named tuple (immutable): one is kept per command sent, every tick, and a frozen
+    dataclass costs three times as much to build."""
 
     stamp_s: float  # clock time of the call
     kind: str  # "send" or "stop"
@@ -187,7 +190,8 @@ class MockBase(MotorDriver):
             nl, na = self.config.noise_linear_mps, self.config.noise_angular_radps
             v = self._v_mps + (self._noise_rng.normal(0.0, nl) if nl > 0 else 0.0)
             w = self._w_radps + (self._noise_rng.normal(0.0, na) if na > 0 else 0.0)
-            return Odometry(now, *self._odom, linear_mps=float(v), angular_radps=float(w))
+            x, y, yaw = self._odom  # positional: a starred call with keywords costs more
+            return Odometry(now, x, y, yaw, float(v), float(w))
 
     def true_odometry(self) -> Odometry:
         """Ground truth (no noise, no faults, works while disconnected): for the simulator."""
@@ -295,15 +299,22 @@ class MockBase(MotorDriver):
         if saturated and not self._saturated:
             self._event(now, "saturated", f"{twist} -> ({lin:g}, {ang:g})")
         self._saturated = saturated
-        applied = Twist(lin, ang)
+        # Within the limits min/max hand back the very floats given: the command itself
+        # is what the base applies (no copy; every send).
+        same = lin is twist.linear_mps and ang is twist.angular_radps
+        applied = twist if same else Twist(lin, ang)
         if self.config.latency_s > 0.0:
             self._pending.append((now + self.config.latency_s, applied))
         else:
             self._arrive(now, applied)
 
     def _sample(self, now: float, kind: str, twist: Twist, outcome: str) -> None:
-        actual = Twist(self._v_mps, self._w_radps)
-        pose = Odometry(now, *self._pose, linear_mps=self._v_mps, angular_radps=self._w_radps)
+        v, w = self._v_mps, self._w_radps
+        # A base without lag moves at the command it was just given (the same floats):
+        # the sample shares that twist instead of copying it, every send.
+        actual = twist if v is twist.linear_mps and w is twist.angular_radps else Twist(v, w)
+        x, y, yaw = self._pose
+        pose = Odometry(now, x, y, yaw, v, w)
         self.history.append(BaseSample(now, kind, twist, actual, pose, outcome))
 
     def _arrive(self, t_s: float, twist: Twist) -> None:
@@ -348,7 +359,9 @@ class MockBase(MotorDriver):
     def _process_due(self, t_s: float) -> None:
         while self._pending and self._pending[0][0] <= t_s:
             self._arrive(*self._pending.popleft())
-        for kind, at_s in sorted(self._faults_at.items(), key=lambda kv: kv[1]):
+        faults_at = self._faults_at
+        # Sorted only when a fault is scheduled (most bases have none, every call).
+        for kind, at_s in sorted(faults_at.items(), key=lambda kv: kv[1]) if faults_at else ():
             if at_s > t_s:
                 continue
             del self._faults_at[kind]
@@ -397,11 +410,15 @@ class MockBase(MotorDriver):
         d = _arc(v_mps, w_radps, dt_s)
         self._pose = _compose(self._pose, d)
         nl, na = self.config.noise_linear_mps, self.config.noise_angular_radps
-        if nl > 0.0 or na > 0.0:
-            # Velocity noise correlated over one encoder sample integrates to a random
-            # walk: std of the distance error = noise * sqrt(T_enc * dt).
-            k = math.sqrt(_ENCODER_PERIOD_S * dt_s)
-            ds = float(self._noise_rng.normal(0.0, nl * k)) if nl > 0 else 0.0
-            dth = float(self._noise_rng.normal(0.0, na * k)) if na > 0 else 0.0
-            d = (d[0] + ds, d[1], d[2] + dth)
+        if not (nl > 0.0 or na > 0.0):
+            # Noise off: both poses start at the origin and take the same steps, so the
+            # odometry is the true pose, to the bit; not composed a second time.
+            self._odom = self._pose
+            return
+        # Velocity noise correlated over one encoder sample integrates to a random
+        # walk: std of the distance error = noise * sqrt(T_enc * dt).
+        k = math.sqrt(_ENCODER_PERIOD_S * dt_s)
+        ds = float(self._noise_rng.normal(0.0, nl * k)) if nl > 0 else 0.0
+        dth = float(self._noise_rng.normal(0.0, na * k)) if na > 0 else 0.0
+        d = (d[0] + ds, d[1], d[2] + dth)
         self._odom = _compose(self._odom, d)
