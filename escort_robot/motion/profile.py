@@ -318,7 +318,7 @@ class SpeedProfiler:
             angular_accel_radps2=new_a[_ANGULAR],
             emergency=flags[0] or flags[1],
             resynced=resynced,
-            error=("; ".join(errors) or None) if errors else None,
+            error="; ".join(errors) if errors else None,
         )
 
     # --------------------------------------------------------------- helpers
