@@ -19,7 +19,11 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
 - stop: escortee seen and smoothed P(stopping) >= ``stop_detection.probability``; held
   ``stop_detection.hold_s`` counted from the end of the start grace at the earliest (a
   person standing behind a robot that sets off takes their reaction time to walk, and the
-  action head a moment more to see it: a stop seen meanwhile is not counted).
+  action head a moment more to see it: a stop seen meanwhile is not counted). While the
+  hold runs (after the grace) the target is ``min_creep_speed_mps`` in either moving
+  mode, outside a lead-off's watch: a guide slows as soon as the person behind seems to
+  stop, so the halt that confirms it has less speed to brake away; a stop that does not
+  hold gives the mode's own target back.
 - left behind: escortee seen at a gap >= ``halt_gap_m``; held for ``stop_detection.hold_s``
   while slowing it halts like a stop (same start grace), whatever the action head says;
   that halt resumes only once they are moving and nearer than ``lag_gap_m``.
@@ -452,6 +456,12 @@ class EscortStateMachine:
         since_s = max(since_s, self._stop_grace_until_s)
         return self._held(since_s, self._cfg.stop_detection.hold_s, t)
 
+    def _stop_pending(self, t: float) -> bool:
+        """A stop seen but not yet held ``stop_detection.hold_s`` (after the start grace):
+        the robot creeps meanwhile, as a guide slows when the person behind seems to stop,
+        so that the halt that confirms it has less speed left to brake away."""
+        return self._stop_since_s is not None and t >= self._stop_grace_until_s - _EPS_S
+
     def _lagging(self, subj: _Subject) -> bool:
         return subj.action is Action.LAGGING or subj.gap_m > self._cfg.follow_gap_m
 
@@ -568,6 +578,10 @@ class EscortStateMachine:
                     f"acquiring: looking for the escortee "
                     f"({waited_s:.1f} of {cfg.acquire_timeout_s:.1f} s)"
                 )
+        elif mode in _MOVING and self._lead_off_until_s is None and self._stop_pending(t):
+            # A guide slows as soon as the person behind seems to stop (_stop_pending).
+            target_mps = cfg.min_creep_speed_mps
+            reason = f"creeping at {target_mps:.2f} m/s" + self._moving_note(subj, t)
         elif mode is Mode.ESCORTING:
             target_mps = cfg.cruise_speed_mps
             reason = "cruising" + self._moving_note(subj, t)

@@ -8,7 +8,7 @@ control:
 
 escort:
   cruise_speed_mps: 1.0        # comfortable for most adults (walking 1.3-1.4 m/s)
-  min_creep_speed_mps: 0.25    # slowest non-zero speed while the escortee lags
+  min_creep_speed_mps: 0.25    # slowest non-zero speed: the escortee lags, or may be stopping
   follow_gap_m: 2.0            # paper: following when the gap is under 2 m
   lag_gap_m: 3.5               # creep speed reached at this gap
   halt_gap_m: 4.0              # this far behind (for stop_detection.hold_s): halt and prompt

@@ -173,7 +173,12 @@ class TerminateConfig(_Section):
 
 class EscortConfig(_Section):
     cruise_speed_mps: float = Field(1.0, gt=0.0, le=2.0)
-    min_creep_speed_mps: float = Field(0.25, ge=0.0, le=1.0)
+    min_creep_speed_mps: float = Field(
+        0.25,
+        ge=0.0,
+        le=1.0,
+        description="slowest non-zero speed: at lag_gap_m, and while a stop is being confirmed",
+    )
     follow_gap_m: float = Field(2.0, gt=0.3, le=10.0, description="paper's following gap")
     lag_gap_m: float = Field(3.5, gt=0.5, le=15.0, description="gap at which the robot creeps")
     halt_gap_m: float = Field(

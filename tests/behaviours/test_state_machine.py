@@ -560,6 +560,34 @@ def test_stop_must_hold_before_halting() -> None:
     assert dec.prompt == rig.cfg.prompt.text
 
 
+@pytest.mark.parametrize("venue", [None, "airport", "hospital", "mall"])
+def test_a_stop_not_yet_held_slows_the_robot_to_a_creep(venue: str | None) -> None:
+    """Like a guide, the robot slows as soon as the person behind seems to stop: while the
+    stop's hold runs it asks for the creep speed (so the halt has less speed to brake
+    away); a stop that does not hold gives the cruise speed back, without a halt."""
+    cfg = EscortConfig() if venue is None else load_config(venue=venue).escort
+    rig = drive_to(Mode.ESCORTING, cfg)
+    rig.run(following(), cfg.stop_detection.start_grace_s)  # under way
+    assert rig.decisions[-1].target_linear_mps == cfg.cruise_speed_mps
+    blip = rig.run(stopped(), cfg.stop_detection.hold_s - 2 * DT_S)
+    assert all(d.mode is Mode.ESCORTING for d in blip)
+    assert all(d.target_linear_mps == cfg.min_creep_speed_mps for d in blip)
+    assert cfg.min_creep_speed_mps < cfg.cruise_speed_mps
+    assert "creeping" in blip[0].reason and "may be stopping" in blip[0].reason
+    after = rig.run(following(), 0.1)
+    assert after[-1].mode is Mode.ESCORTING
+    assert after[-1].target_linear_mps == cfg.cruise_speed_mps
+    assert rig.until(stopped()).mode is Mode.HALTED
+
+
+def test_a_stop_seen_during_the_start_grace_does_not_slow_the_robot() -> None:
+    """Someone standing as the robot sets off takes their reaction time to walk: during
+    the start grace the robot sets off at cruise speed, not at a creep."""
+    rig = drive_to(Mode.ESCORTING)
+    grace = rig.run(stopped(), rig.cfg.stop_detection.start_grace_s - 2 * DT_S)
+    assert all(d.target_linear_mps == rig.cfg.cruise_speed_mps for d in grace)
+
+
 def test_stop_is_counted_from_the_start_of_the_escort() -> None:
     """An escortee standing still at START gets the start grace after the robot sets off,
     and the stop's hold only counts from its end."""
