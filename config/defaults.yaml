@@ -68,7 +68,8 @@ tracking:
 perception:
   reid_threshold: null         # L2 embedding distance; null: the model's calibrated one (paper: 1.5)
   window_frames: 60            # action window w: 2 s at 30 fps
-  gallery_size: 8
+  gallery_size: 32             # recent confident views kept beside the reference (one per
+                               # 10 frames: ~11 s; 8 forgot a close look within 3 s of standing far)
   use_motion_gate: true
   min_person_score: null       # detector score from which a box is a person; null: the model's own
   backend: auto                # auto | torch | onnx | onnx-int8 (the model folder's ONNX files);

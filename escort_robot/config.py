@@ -317,7 +317,7 @@ class PerceptionConfig(_Section):
     )
     window_frames: int = Field(60, ge=2, le=600, description="action window w")
     gallery_size: int = Field(
-        8,
+        32,
         ge=1,
         le=64,
         description="recent confident embeddings of the escortee kept beside the reference",
