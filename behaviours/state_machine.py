@@ -178,6 +178,12 @@ class EscortStateMachine:
     def __init__(self, cfg: EscortConfig) -> None:
         _check_config(cfg)
         self._cfg = cfg
+        # The thresholds _observe reads every tick, looked up once (the configuration is
+        # frozen): each is a chain of two or three attribute lookups otherwise.
+        self._stop_probability = cfg.stop_detection.probability
+        self._resume_probability = cfg.stop_detection.resume_probability
+        self._halt_gap_m = cfg.halt_gap_m
+        self._exit_gap_m = cfg.follow_gap_m - cfg.slowdown.exit_margin_m  # _following's
         self._mode = Mode.IDLE
         self._cause = ""  # why the current mode was entered (the transition's reason)
         self._transitions: list[Transition] = []
@@ -456,8 +462,7 @@ class EscortStateMachine:
         return subj.action is Action.LAGGING or subj.gap_m > self._cfg.follow_gap_m
 
     def _following(self, subj: _Subject) -> bool:
-        exit_gap_m = self._cfg.follow_gap_m - self._cfg.slowdown.exit_margin_m
-        return subj.action is Action.FOLLOWING and subj.gap_m < exit_gap_m
+        return subj.action is Action.FOLLOWING and subj.gap_m < self._exit_gap_m
 
     @staticmethod
     def _held(since_s: float | None, hold_s: float, t: float) -> bool:
@@ -468,20 +473,22 @@ class EscortStateMachine:
         if subj.last_measured_s is not None:
             previous = self._last_seen_s if self._last_seen_s is not None else -math.inf
             self._last_seen_s = max(previous, subj.last_measured_s)
-        if subj.seen:
+        seen = subj.seen
+        if seen:
             self._last_seen_gap_m = subj.gap_m
             rate = subj.gap_rate_mps
             self._last_seen_gap_rate_mps = rate if math.isfinite(rate) else 0.0
             self._last_seen_tick_s = t
-        sd = self._cfg.stop_detection
-        stopped = subj.seen and subj.p_stopping >= sd.probability
-        moving = subj.seen and subj.p_moving >= sd.resume_probability and not stopped
+            stopped = subj.p_stopping >= self._stop_probability
+            moving = subj.p_moving >= self._resume_probability and not stopped
+            behind = subj.gap_m >= self._halt_gap_m
+            following = self._following(subj)
+        else:
+            stopped = moving = behind = following = False
         self._stop_since_s = _since(self._stop_since_s, stopped, t)
-        behind = subj.seen and subj.gap_m >= self._cfg.halt_gap_m
         self._behind_since_s = _since(self._behind_since_s, behind, t)
-        self._unseen_since_s = _since(self._unseen_since_s, not subj.seen, t)
+        self._unseen_since_s = _since(self._unseen_since_s, not seen, t)
         self._moving_since_s = _since(self._moving_since_s, moving, t)
-        following = subj.seen and self._following(subj)
         self._following_since_s = _since(self._following_since_s, following, t)
 
     def _issue_prompt(self, subj: _Subject, t: float, count: int = 1) -> None:
@@ -601,15 +608,17 @@ class EscortStateMachine:
         else:  # FAULT
             emergency = True
             reason = self._cause
+        # By position, in the field order: every tick (keywords cost a real-time tick
+        # several µs, docs/benchmarks.md "The tick, lighter still").
         return Decision(
-            stamp_s=t,
-            mode=mode,
-            target_linear_mps=target_mps,
-            reason=reason,
-            emergency=emergency,
-            prompt=self._tick_prompt,
-            transition=self._tick_transition,
-            disable_driver=disable_driver,
+            t,  # stamp_s
+            mode,
+            target_mps,  # target_linear_mps
+            reason,
+            emergency,
+            self._tick_prompt,  # prompt
+            self._tick_transition,  # transition
+            disable_driver,
         )
 
     def _moving_note(self, subj: _Subject, t: float) -> str:

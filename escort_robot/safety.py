@@ -28,7 +28,7 @@ import math
 from collections import deque
 from typing import NamedTuple
 
-from escort_robot.config import AxisLimits, Limits
+from escort_robot.config import Limits
 from escort_robot.motion.profile import JerkLimitedBrake
 from escort_robot.types import ZERO_TWIST, Mode, Twist
 
@@ -77,6 +77,14 @@ class SafetyLayer:
         self.period_s = float(period_s)
         self.driver_ack_timeout_s = float(driver_ack_timeout_s)
         self._extra_cap_mps: float | None = None
+        # What filter() clamps to every tick, worked out once from the limits (frozen)
+        # and again when the extra cap changes: the caps and each axis' speed step.
+        emerg = limits.emergency
+        self._steps = (
+            emerg.linear.acceleration * self.period_s,
+            emerg.angular.acceleration * self.period_s,
+        )
+        self._caps = (0.0, 0.0)
         self.extra_speed_cap_mps = extra_speed_cap_mps
 
         self._out = [0.0, 0.0]  # last output (linear, angular)
@@ -102,14 +110,15 @@ class SafetyLayer:
         if cap_mps is not None and not (math.isfinite(cap_mps) and cap_mps >= 0.0):
             raise ValueError(f"extra_speed_cap_mps must be None or >= 0 m/s, got {cap_mps}")
         self._extra_cap_mps = None if cap_mps is None else float(cap_mps)
-
-    def speed_caps(self) -> tuple[float, float]:
-        """(|linear| m/s, |angular| rad/s) caps in force now."""
         lin = min(self.limits.normal.linear.velocity, self.limits.emergency.linear.velocity)
         if self._extra_cap_mps is not None:
             lin = min(lin, self._extra_cap_mps)
         ang = min(self.limits.normal.angular.velocity, self.limits.emergency.angular.velocity)
-        return lin, ang
+        self._caps = (lin, ang)
+
+    def speed_caps(self) -> tuple[float, float]:
+        """(|linear| m/s, |angular| rad/s) caps in force now."""
+        return self._caps
 
     # ----------------------------------------------------------------- latch
 
@@ -207,10 +216,9 @@ class SafetyLayer:
             self._emit(0.0, 0.0)
             return SafetyVerdict(ZERO_TWIST, None, clamped=not _same(ZERO_TWIST, twist))
 
-        lin_cap, ang_cap = self.speed_caps()
-        emerg = self.limits.emergency
-        lin = self._limit(0, twist.linear_mps, lin_cap, emerg.linear)
-        ang = self._limit(1, twist.angular_radps, ang_cap, emerg.angular)
+        lin_cap, ang_cap = self._caps
+        lin = self._limit(0, twist.linear_mps, lin_cap)
+        ang = self._limit(1, twist.angular_radps, ang_cap)
         self._emit(lin, ang)
         if lin is twist.linear_mps and ang is twist.angular_radps:
             # Let through unchanged (_limit hands back the very float it was given): the
@@ -221,9 +229,11 @@ class SafetyLayer:
 
     # -------------------------------------------------------------- helpers
 
-    def _limit(self, i: int, value: float, cap: float, emerg: AxisLimits) -> float:
+    def _limit(self, i: int, value: float, cap: float) -> float:
+        """``value`` within ``cap`` and within one emergency-deceleration step of the last
+        output on axis ``i``."""
         value = max(-cap, min(cap, value))
-        step = emerg.acceleration * self.period_s
+        step = self._steps[i]
         prev = self._out[i]
         if abs(value - prev) <= step * (1.0 + _RATE_RTOL):
             return value

@@ -280,19 +280,30 @@ class SpeedProfiler:
             return self._fault_step()
         errors: list[str] = []
 
-        axis_limits = self._axis_limits(bool(emergency))
+        flags = self._emergency_axis
+        if emergency or flags[0] or flags[1]:
+            axis_limits = self._axis_limits(bool(emergency))
+        else:  # the usual tick: normal limits, no hand-over (_axis_limits' first case)
+            axis_limits = self._normal_axes
         resynced = False
         if measured is not None:
             resynced = self._maybe_resync(measured, axis_limits, errors)
 
-        goal = [_as_float(target.linear_mps), _as_float(target.angular_radps)]
-        if not (math.isfinite(goal[0]) and math.isfinite(goal[1])):
+        lin, ang = target.linear_mps, target.angular_radps
+        # A Twist's numbers are floats: _as_float only for anything else a caller passes.
+        if type(lin) is not float:
+            lin = _as_float(lin)
+        if type(ang) is not float:
+            ang = _as_float(ang)
+        goal = [lin, ang]
+        if not (math.isfinite(lin) and math.isfinite(ang)):
             for i, axis in enumerate(_AXES):
                 if not math.isfinite(goal[i]):
                     errors.append(f"non-finite target {axis} speed ({goal[i]}): treated as 0")
                     goal[i] = 0.0
-        goal[0] = _clamp(goal[0], axis_limits[0].velocity)
-        goal[1] = _clamp(goal[1], axis_limits[1].velocity)
+        cap_lin, cap_ang = axis_limits[0].velocity, axis_limits[1].velocity
+        goal[0] = max(-cap_lin, min(cap_lin, goal[0]))  # _clamp, written out: every tick
+        goal[1] = max(-cap_ang, min(cap_ang, goal[1]))
 
         if _arrived(self._v, self._a, goal):
             # Cruising or standing at the target: ruckig's plan from here is to stay, and
@@ -311,14 +322,15 @@ class SpeedProfiler:
                 if abs(new_v[i] - goal[i]) <= _ARRIVED_MPS and abs(new_a[i]) <= _ARRIVED_MPS2:
                     new_v[i], new_a[i] = goal[i], 0.0
         self._v, self._a = new_v, new_a
-        flags = self._emergency_axis
+        # By position, in the field order: every tick (keywords cost a real-time tick
+        # several µs, docs/benchmarks.md "The tick, lighter still").
         return MotionSample(
-            twist=Twist(new_v[_LINEAR], new_v[_ANGULAR]),  # self.current, inlined
-            linear_accel_mps2=new_a[_LINEAR],
-            angular_accel_radps2=new_a[_ANGULAR],
-            emergency=flags[0] or flags[1],
-            resynced=resynced,
-            error="; ".join(errors) if errors else None,
+            Twist(new_v[_LINEAR], new_v[_ANGULAR]),  # twist: self.current, inlined
+            new_a[_LINEAR],  # linear_accel_mps2
+            new_a[_ANGULAR],  # angular_accel_radps2
+            flags[0] or flags[1],  # emergency
+            resynced,
+            "; ".join(errors) if errors else None,  # error
         )
 
     # --------------------------------------------------------------- helpers

@@ -152,10 +152,6 @@ class ControlStack:
         with self._track_lock:
             return self.tracker.predicted_box(est)
 
-    def _last_commanded_mps(self) -> float:
-        last = self.last_record
-        return 0.0 if last is None else last.command.twist.linear_mps
-
     def submit(self, obs: Observation) -> None:
         """Perception's hand-off (thread-safe): fused into the tracker now when the pose
         history covers its capture time and nothing older is waiting for a tick; otherwise
@@ -233,7 +229,8 @@ class ControlStack:
         if ack_fault:
             faults.append(Fault(now, "driver", ack_fault))
 
-        op = self._next_operator()
+        # The usual tick has no operator command: no call (the queue is read unlocked).
+        op = self._next_operator() if self._operator else None
         if op is OperatorCommand.RESET:
             if self.safety.reset():
                 self.profiler.reset()
@@ -253,15 +250,18 @@ class ControlStack:
         # Built only when there is a fault: most ticks have none (a join over an empty
         # generator still costs a tick ~1 us).
         fault_text = _fault_text(carried + faults) if carried or faults else None
+        last = self.last_record  # the speed commanded last tick (lead-off rules)
+        # The tick's records are built by position, in their field order: keywords cost
+        # a real-time tick several µs (docs/benchmarks.md, "The tick, lighter still").
         decision = self.behaviour.step(
             BehaviourInput(
-                stamp_s=now,
-                estimate=estimate if self.reference_captured else None,
-                at_goal=self._at_goal,
-                fault=fault_text,
-                operator=op,
-                reference_captured=self.reference_captured,
-                linear_mps=self._last_commanded_mps(),
+                now,  # stamp_s
+                estimate if self.reference_captured else None,  # estimate
+                self._at_goal,  # at_goal
+                fault_text,  # fault
+                op,  # operator
+                self.reference_captured,  # reference_captured
+                0.0 if last is None else last.command.twist.linear_mps,  # linear_mps
             )
         )
         if decision.mode is Mode.FAULT and not self.safety.latched:
@@ -316,28 +316,28 @@ class ControlStack:
                 log.warning("fault from %s at %.3f s: %s", f.source, f.stamp_s, f.message)
 
         command = Command(
-            stamp_s=now,
-            twist=twist,
-            mode=decision.mode,
-            emergency=decision.emergency or motion.emergency or self.safety.latched,
-            linear_accel_mps2=motion.linear_accel_mps2,
-            angular_accel_radps2=motion.angular_accel_radps2,
+            now,  # stamp_s
+            twist,
+            decision.mode,  # mode
+            decision.emergency or motion.emergency or self.safety.latched,  # emergency
+            motion.linear_accel_mps2,  # linear_accel_mps2
+            motion.angular_accel_radps2,  # angular_accel_radps2
         )
         record = TickRecord(
-            stamp_s=now,
-            odometry=odom,
-            observation=obs,
-            accepted=accepted,
-            estimate=estimate,
-            decision=decision,
-            motion=motion,
-            command=command,
-            faults=tuple(faults) if faults else (),
-            operator=op,
-            reference_captured=self.reference_captured,
-            at_goal=self._at_goal,
-            target=target,
-            last_ack_s=last_ack_s,
+            now,  # stamp_s
+            odom,  # odometry
+            obs,  # observation
+            accepted,
+            estimate,
+            decision,
+            motion,
+            command,
+            tuple(faults) if faults else (),  # faults
+            op,  # operator
+            self.reference_captured,  # reference_captured
+            self._at_goal,  # at_goal
+            target,
+            last_ack_s,
         )
         self.counters.ticks += 1
         self.last_record = record

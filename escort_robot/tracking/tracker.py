@@ -367,18 +367,21 @@ class SubjectTracker:
         else:
             gap_sigma = sigma
         confidence = min(max(1.0 - sigma / lost_sigma, 0.0), 1.0) if alive else 0.0
+        # By position, in the field order (every tick): passing the tick's records by
+        # keyword costs its real-time tick several µs (docs/benchmarks.md, "The tick,
+        # lighter still"); tests/tracking compare them field by field.
         return Estimate(
-            stamp_s=now_s,
-            seen=alive and age <= self.max_perception_age_s,
-            gap_m=gap,
-            bearing_rad=math.atan2(y_r, -x_r),
-            gap_rate_mps=gap_rate,
-            x_m=x_r,
-            y_m=y_r,
-            action_probs=probs,
-            action=action,
-            measurement_age_s=age,
-            confidence=confidence,
-            gap_sigma_m=min(gap_sigma, lost_sigma) if alive else lost_sigma,
-            rejected_measurements=self.rejected_measurements,
+            now_s,  # stamp_s
+            alive and age <= self.max_perception_age_s,  # seen
+            gap,  # gap_m
+            math.atan2(y_r, -x_r),  # bearing_rad
+            gap_rate,  # gap_rate_mps
+            x_r,  # x_m
+            y_r,  # y_m
+            probs,  # action_probs
+            action,
+            age,  # measurement_age_s
+            confidence,
+            min(gap_sigma, lost_sigma) if alive else lost_sigma,  # gap_sigma_m
+            self.rejected_measurements,
         )
