@@ -137,14 +137,14 @@ def _read_subject(est: Estimate | None, stamp_s: float) -> _Subject:
     if est is None or not _usable(est):
         return _UNSEEN
     age_s = max(est.measurement_age_s, 0.0)
-    last_s = stamp_s - age_s if math.isfinite(age_s) else None
-    if not (est.seen and math.isfinite(age_s)):
+    fin = math.isfinite
+    last_s = stamp_s - age_s if fin(age_s) else None
+    if not (est.seen and fin(age_s)):
         return _Subject(False, est.gap_m, 0.0, math.nan, 0.0, None, last_s)
+    # Indexed in Action's order (following, lagging, stopping) by number: every tick,
+    # and each Action.X is a global and an attribute lookup.
     p = est.action_probs
-    p_moving = p[Action.FOLLOWING] + p[Action.LAGGING]
-    return _Subject(
-        True, est.gap_m, p_moving, est.gap_rate_mps, p[Action.STOPPING], est.action, last_s
-    )
+    return _Subject(True, est.gap_m, p[0] + p[1], est.gap_rate_mps, p[2], est.action, last_s)
 
 
 def _check_config(cfg: EscortConfig) -> None:
@@ -261,27 +261,29 @@ class EscortStateMachine:
         subj = _read_subject(inp.estimate, t)
         self._observe(subj, t)
 
+        mode = self._mode
         if inp.fault is not None:
-            if self._mode is not Mode.FAULT:
+            if mode is not Mode.FAULT:
                 self._enter(
                     Mode.FAULT, Trigger.FAULT, inp.fault.strip() or "unspecified fault", t, subj
                 )
-        elif self._mode is Mode.FAULT:
+        # The modes are exclusive: the usual ones first (each test a global lookup).
+        elif mode is Mode.ESCORTING or mode is Mode.SLOWING:  # _MOVING
+            self._step_moving(inp, subj)
+        elif mode is Mode.HALTED:
+            self._step_halted(inp, subj)
+        elif mode is Mode.FAULT:
             if inp.operator is OperatorCommand.RESET:
                 self._enter(Mode.IDLE, Trigger.RESET, "reset by operator", t, subj)
-        elif self._mode is Mode.IDLE:
+        elif mode is Mode.IDLE:
             if inp.operator is OperatorCommand.START:
                 self._enter(Mode.ACQUIRING, Trigger.START, "operator start", t, subj)
-        elif self._mode is Mode.ACQUIRING:
+        elif mode is Mode.ACQUIRING:
             self._step_acquiring(inp, subj)
-        elif self._mode in _MOVING:
-            self._step_moving(inp, subj)
-        elif self._mode is Mode.HALTED:
-            self._step_halted(inp, subj)
-        elif self._mode is Mode.TERMINATED:
+        elif mode is Mode.TERMINATED:
             if inp.operator is OperatorCommand.RESET:
                 self._enter(Mode.IDLE, Trigger.RESET, "reset by operator", t, subj)
-        elif self._mode is Mode.ARRIVED:
+        elif mode is Mode.ARRIVED:
             if inp.operator is OperatorCommand.START:
                 self._enter(Mode.ACQUIRING, Trigger.START, "operator start", t, subj)
             elif inp.operator is OperatorCommand.RESET:

@@ -230,6 +230,7 @@ class SpeedProfiler:
         # The per-axis limits a tick plans with: these two tuples unless a hand-over runs,
         # so the limits are handed to ruckig again only when they change.
         self._normal_axes = (limits.normal.linear, limits.normal.angular)
+        self._normal_caps = (limits.normal.linear.velocity, limits.normal.angular.velocity)
         self._emergency_axes = (limits.emergency.linear, limits.emergency.angular)
         self._planned_axes: tuple[AxisLimits, AxisLimits] | None = None
         self.reset()
@@ -301,7 +302,10 @@ class SpeedProfiler:
                 if not math.isfinite(goal[i]):
                     errors.append(f"non-finite target {axis} speed ({goal[i]}): treated as 0")
                     goal[i] = 0.0
-        cap_lin, cap_ang = axis_limits[0].velocity, axis_limits[1].velocity
+        if axis_limits is self._normal_axes:
+            cap_lin, cap_ang = self._normal_caps  # their velocities, read once
+        else:
+            cap_lin, cap_ang = axis_limits[0].velocity, axis_limits[1].velocity
         goal[0] = max(-cap_lin, min(cap_lin, goal[0]))  # _clamp, written out: every tick
         goal[1] = max(-cap_ang, min(cap_ang, goal[1]))
 

@@ -200,7 +200,10 @@ class PositionFilter:
     def predicted_position(self, t_s: float) -> PositionPrediction:
         """What :meth:`predicted` says of position and velocity at ``t_s``, in closed
         form on floats (module docstring): the control loop's per-tick query."""
-        return predict_position(self.moments, t_s - self._t_s, self.accel_noise_mps2)
+        moments = self._moments  # self.moments without the property call: every tick
+        if moments is None:
+            moments = self.moments
+        return predict_position(moments, t_s - self._t_s, self.accel_noise_mps2)
 
     # ------------------------------------------------------------------ filter steps
 

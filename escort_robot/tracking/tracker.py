@@ -116,6 +116,8 @@ class SubjectTracker:
             camera, box_bias(tracking, box_calibration), tracking.bottom_cut_band_fraction
         )
         self.max_perception_age_s = max_perception_age_s
+        # Read by estimate() every tick: looked up once (the configuration is frozen).
+        self._lost_sigma_m = tracking.max_position_sigma_m
         self._filter = PositionFilter.from_config(tracking)
         self._actions = make_action_filter(tracking)
         self.reset()
@@ -324,12 +326,15 @@ class SubjectTracker:
         Runs every control tick: on floats, from the filter's closed-form prediction
         (kalman.py), without stepping or copying the filter.
         """
-        _check_pose(pose)
-        if not math.isfinite(now_s):
+        fin = math.isfinite  # _check_pose, written out: every tick
+        if not (fin(pose.x_m) and fin(pose.y_m) and fin(pose.yaw_rad) and fin(pose.linear_mps)):
+            raise ValueError(f"odometry pose must be finite, got {pose}")
+        if not fin(now_s):
             raise ValueError(f"now_s must be finite, got {now_s}")
-        probs, action = self._actions.probs, self._actions.action
+        actions = self._actions
+        probs, action = actions.probs, actions.action
         age = math.inf if self._last_accept_s is None else max(now_s - self._last_accept_s, 0.0)
-        lost_sigma = self.tracking.max_position_sigma_m
+        lost_sigma = self._lost_sigma_m
         if self._last_posterior is None or not self._filter.initialised:
             return Estimate(
                 stamp_s=now_s,
