@@ -231,7 +231,9 @@ class ControlStack:
 
         # The usual tick has no operator command: no call (the queue is read unlocked).
         op = self._next_operator() if self._operator else None
-        if op is OperatorCommand.RESET:
+        if op is None:
+            pass  # the usual tick: neither test below (each a global and an attribute lookup)
+        elif op is OperatorCommand.RESET:
             if self.safety.reset():
                 self.profiler.reset()
                 self._reset_tracker()
