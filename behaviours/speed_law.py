@@ -32,14 +32,31 @@ def slowdown_speed(gap_m: float, cfg: EscortConfig) -> float:
     A non-finite gap (the tracker lost its numbers) gives the creep speed: the most
     cautious speed that still keeps the escort going until the halt rules take over.
     """
-    cruise = cfg.cruise_speed_mps
-    creep = cfg.min_creep_speed_mps
-    if not math.isfinite(gap_m):
-        return creep
-    span_m = cfg.lag_gap_m - cfg.follow_gap_m
-    if span_m <= 0.0:
-        # Degenerate configuration (load_config rejects it): a step at follow_gap_m.
-        return cruise if gap_m <= cfg.follow_gap_m else creep
-    s = min(max((gap_m - cfg.follow_gap_m) / span_m, 0.0), 1.0)
-    speed = cruise - (cruise - creep) * _SHAPES[cfg.slowdown.law](s)
-    return max(speed, 0.0)
+    return SlowdownLaw(cfg)(gap_m)
+
+
+class SlowdownLaw:
+    """:func:`slowdown_speed` for one configuration, its numbers read once.
+
+    The state machine asks it every slowing tick; reading the frozen configuration's
+    four numbers, its law and the shape each time costs a real-time tick several µs
+    (each is an object of its own that the cache has lost since the last tick)."""
+
+    def __init__(self, cfg: EscortConfig) -> None:
+        self._cruise = cfg.cruise_speed_mps
+        self._creep = cfg.min_creep_speed_mps
+        self._follow_m = cfg.follow_gap_m
+        self._span_m = cfg.lag_gap_m - cfg.follow_gap_m
+        self._shape = _SHAPES[cfg.slowdown.law]
+
+    def __call__(self, gap_m: float) -> float:
+        cruise, creep = self._cruise, self._creep
+        if not math.isfinite(gap_m):
+            return creep
+        span_m = self._span_m
+        if span_m <= 0.0:
+            # Degenerate configuration (load_config rejects it): a step at follow_gap_m.
+            return cruise if gap_m <= self._follow_m else creep
+        s = min(max((gap_m - self._follow_m) / span_m, 0.0), 1.0)
+        speed = cruise - (cruise - creep) * self._shape(s)
+        return max(speed, 0.0)

@@ -79,7 +79,7 @@ from escort_robot.types import (
     Transition,
 )
 
-from .speed_law import slowdown_speed
+from .speed_law import SlowdownLaw
 from .transitions import DECLARED, Trigger
 
 logger = logging.getLogger(__name__)
@@ -178,12 +178,18 @@ class EscortStateMachine:
     def __init__(self, cfg: EscortConfig) -> None:
         _check_config(cfg)
         self._cfg = cfg
-        # The thresholds _observe reads every tick, looked up once (the configuration is
-        # frozen): each is a chain of two or three attribute lookups otherwise.
+        # What the moving modes read every tick, looked up once (the configuration is
+        # frozen): each configuration section is an object of its own, and a real-time
+        # tick pays ~1-2 µs for each object the cache has lost since the last tick.
         self._stop_probability = cfg.stop_detection.probability
         self._resume_probability = cfg.stop_detection.resume_probability
         self._halt_gap_m = cfg.halt_gap_m
         self._exit_gap_m = cfg.follow_gap_m - cfg.slowdown.exit_margin_m  # _following's
+        self._follow_gap_m = cfg.follow_gap_m
+        self._unseen_grace_s = cfg.unseen_grace_s
+        self._exit_hold_s = cfg.slowdown.exit_hold_s
+        self._cruise_speed_mps = cfg.cruise_speed_mps
+        self._slowdown_speed = SlowdownLaw(cfg)
         self._mode = Mode.IDLE
         self._cause = ""  # why the current mode was entered (the transition's reason)
         self._transitions: list[Transition] = []
@@ -308,7 +314,7 @@ class EscortStateMachine:
             self._enter(Mode.TERMINATED, Trigger.ACQUIRE_TIMEOUT, "no escortee found", t, subj)
 
     def _step_moving(self, inp: BehaviourInput, subj: _Subject) -> None:
-        cfg, t = self._cfg, inp.stamp_s
+        t = inp.stamp_s
         until_s = self._lead_off_until_s
         # The watch ends early at the halt's own end (its last prompt's interval, or the
         # loss's timeout): leading off never postpones giving up (module docstring).
@@ -328,7 +334,7 @@ class EscortStateMachine:
             self._enter(Mode.IDLE, Trigger.CANCEL, "cancelled by operator", t, subj)
         elif inp.at_goal:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
-        elif not watching and self._held(self._unseen_since_s, cfg.unseen_grace_s, t):
+        elif not watching and self._held(self._unseen_since_s, self._unseen_grace_s, t):
             self._enter(Mode.HALTED, Trigger.UNSEEN, "subject not seen", t, subj)
         elif self._held_after_grace(self._stop_since_s, t):
             self._enter(Mode.HALTED, Trigger.STOPPED, "escortee stopped", t, subj)
@@ -342,7 +348,7 @@ class EscortStateMachine:
             reason = f"escortee lagging: gap {subj.gap_m:.1f} m"
             self._enter(Mode.SLOWING, Trigger.LAGGING, reason, t, subj)
         elif self._mode is Mode.SLOWING and self._held(
-            self._following_since_s, cfg.slowdown.exit_hold_s, t
+            self._following_since_s, self._exit_hold_s, t
         ):
             reason = f"escortee following: gap {subj.gap_m:.1f} m"
             self._enter(Mode.ESCORTING, Trigger.FOLLOWING, reason, t, subj)
@@ -461,7 +467,7 @@ class EscortStateMachine:
         return self._held(since_s, self._cfg.stop_detection.hold_s, t)
 
     def _lagging(self, subj: _Subject) -> bool:
-        return subj.action is Action.LAGGING or subj.gap_m > self._cfg.follow_gap_m
+        return subj.action is Action.LAGGING or subj.gap_m > self._follow_gap_m
 
     def _following(self, subj: _Subject) -> bool:
         return subj.action is Action.FOLLOWING and subj.gap_m < self._exit_gap_m
@@ -578,7 +584,7 @@ class EscortStateMachine:
                     f"({waited_s:.1f} of {cfg.acquire_timeout_s:.1f} s)"
                 )
         elif mode is Mode.ESCORTING:
-            target_mps = cfg.cruise_speed_mps
+            target_mps = self._cruise_speed_mps
             reason = "cruising" + self._moving_note(subj, t)
         elif mode is Mode.SLOWING and self._lead_off_until_s is not None:
             target_mps = cfg.lead_off.speed_mps
@@ -586,7 +592,7 @@ class EscortStateMachine:
             reason = f"leading off: {target_mps:.2f} m/s, watching the escortee"
             reason += f" ({left_s:.1f} s)" if left_s > 0.0 else ""
         elif mode is Mode.SLOWING:
-            target_mps = slowdown_speed(subj.gap_m, cfg)
+            target_mps = self._slowdown_speed(subj.gap_m)
             if math.isfinite(subj.gap_m):
                 reason = f"lagging: gap {subj.gap_m:.1f} m → {target_mps:.2f} m/s"
             else:
