@@ -83,7 +83,7 @@ from escort_robot.types import (
     Transition,
 )
 
-from .speed_law import slowdown_speed
+from .speed_law import SlowdownLaw
 from .transitions import DECLARED, Trigger
 
 logger = logging.getLogger(__name__)
@@ -141,14 +141,14 @@ def _read_subject(est: Estimate | None, stamp_s: float) -> _Subject:
     if est is None or not _usable(est):
         return _UNSEEN
     age_s = max(est.measurement_age_s, 0.0)
-    last_s = stamp_s - age_s if math.isfinite(age_s) else None
-    if not (est.seen and math.isfinite(age_s)):
+    fin = math.isfinite
+    last_s = stamp_s - age_s if fin(age_s) else None
+    if not (est.seen and fin(age_s)):
         return _Subject(False, est.gap_m, 0.0, math.nan, 0.0, None, last_s)
+    # Indexed in Action's order (following, lagging, stopping) by number: every tick,
+    # and each Action.X is a global and an attribute lookup.
     p = est.action_probs
-    p_moving = p[Action.FOLLOWING] + p[Action.LAGGING]
-    return _Subject(
-        True, est.gap_m, p_moving, est.gap_rate_mps, p[Action.STOPPING], est.action, last_s
-    )
+    return _Subject(True, est.gap_m, p[0] + p[1], est.gap_rate_mps, p[2], est.action, last_s)
 
 
 def _check_config(cfg: EscortConfig) -> None:
@@ -182,6 +182,18 @@ class EscortStateMachine:
     def __init__(self, cfg: EscortConfig) -> None:
         _check_config(cfg)
         self._cfg = cfg
+        # What the moving modes read every tick, looked up once (the configuration is
+        # frozen): each configuration section is an object of its own, and a real-time
+        # tick pays ~1-2 µs for each object the cache has lost since the last tick.
+        self._stop_probability = cfg.stop_detection.probability
+        self._resume_probability = cfg.stop_detection.resume_probability
+        self._halt_gap_m = cfg.halt_gap_m
+        self._exit_gap_m = cfg.follow_gap_m - cfg.slowdown.exit_margin_m  # _following's
+        self._follow_gap_m = cfg.follow_gap_m
+        self._unseen_grace_s = cfg.unseen_grace_s
+        self._exit_hold_s = cfg.slowdown.exit_hold_s
+        self._cruise_speed_mps = cfg.cruise_speed_mps
+        self._slowdown_speed = SlowdownLaw(cfg)
         self._mode = Mode.IDLE
         self._cause = ""  # why the current mode was entered (the transition's reason)
         self._transitions: list[Transition] = []
@@ -259,27 +271,29 @@ class EscortStateMachine:
         subj = _read_subject(inp.estimate, t)
         self._observe(subj, t)
 
+        mode = self._mode
         if inp.fault is not None:
-            if self._mode is not Mode.FAULT:
+            if mode is not Mode.FAULT:
                 self._enter(
                     Mode.FAULT, Trigger.FAULT, inp.fault.strip() or "unspecified fault", t, subj
                 )
-        elif self._mode is Mode.FAULT:
+        # The modes are exclusive: the usual ones first (each test a global lookup).
+        elif mode is Mode.ESCORTING or mode is Mode.SLOWING:  # _MOVING
+            self._step_moving(inp, subj)
+        elif mode is Mode.HALTED:
+            self._step_halted(inp, subj)
+        elif mode is Mode.FAULT:
             if inp.operator is OperatorCommand.RESET:
                 self._enter(Mode.IDLE, Trigger.RESET, "reset by operator", t, subj)
-        elif self._mode is Mode.IDLE:
+        elif mode is Mode.IDLE:
             if inp.operator is OperatorCommand.START:
                 self._enter(Mode.ACQUIRING, Trigger.START, "operator start", t, subj)
-        elif self._mode is Mode.ACQUIRING:
+        elif mode is Mode.ACQUIRING:
             self._step_acquiring(inp, subj)
-        elif self._mode in _MOVING:
-            self._step_moving(inp, subj)
-        elif self._mode is Mode.HALTED:
-            self._step_halted(inp, subj)
-        elif self._mode is Mode.TERMINATED:
+        elif mode is Mode.TERMINATED:
             if inp.operator is OperatorCommand.RESET:
                 self._enter(Mode.IDLE, Trigger.RESET, "reset by operator", t, subj)
-        elif self._mode is Mode.ARRIVED:
+        elif mode is Mode.ARRIVED:
             if inp.operator is OperatorCommand.START:
                 self._enter(Mode.ACQUIRING, Trigger.START, "operator start", t, subj)
             elif inp.operator is OperatorCommand.RESET:
@@ -304,7 +318,7 @@ class EscortStateMachine:
             self._enter(Mode.TERMINATED, Trigger.ACQUIRE_TIMEOUT, "no escortee found", t, subj)
 
     def _step_moving(self, inp: BehaviourInput, subj: _Subject) -> None:
-        cfg, t = self._cfg, inp.stamp_s
+        t = inp.stamp_s
         until_s = self._lead_off_until_s
         # The watch ends early at the halt's own end (its last prompt's interval, or the
         # loss's timeout): leading off never postpones giving up (module docstring).
@@ -324,7 +338,7 @@ class EscortStateMachine:
             self._enter(Mode.IDLE, Trigger.CANCEL, "cancelled by operator", t, subj)
         elif inp.at_goal:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
-        elif not watching and self._held(self._unseen_since_s, cfg.unseen_grace_s, t):
+        elif not watching and self._held(self._unseen_since_s, self._unseen_grace_s, t):
             self._enter(Mode.HALTED, Trigger.UNSEEN, "subject not seen", t, subj)
         elif self._held_after_grace(self._stop_since_s, t):
             self._enter(Mode.HALTED, Trigger.STOPPED, "escortee stopped", t, subj)
@@ -338,7 +352,7 @@ class EscortStateMachine:
             reason = f"escortee lagging: gap {subj.gap_m:.1f} m"
             self._enter(Mode.SLOWING, Trigger.LAGGING, reason, t, subj)
         elif self._mode is Mode.SLOWING and self._held(
-            self._following_since_s, cfg.slowdown.exit_hold_s, t
+            self._following_since_s, self._exit_hold_s, t
         ):
             reason = f"escortee following: gap {subj.gap_m:.1f} m"
             self._enter(Mode.ESCORTING, Trigger.FOLLOWING, reason, t, subj)
@@ -463,11 +477,10 @@ class EscortStateMachine:
         return self._stop_since_s is not None and t >= self._stop_grace_until_s - _EPS_S
 
     def _lagging(self, subj: _Subject) -> bool:
-        return subj.action is Action.LAGGING or subj.gap_m > self._cfg.follow_gap_m
+        return subj.action is Action.LAGGING or subj.gap_m > self._follow_gap_m
 
     def _following(self, subj: _Subject) -> bool:
-        exit_gap_m = self._cfg.follow_gap_m - self._cfg.slowdown.exit_margin_m
-        return subj.action is Action.FOLLOWING and subj.gap_m < exit_gap_m
+        return subj.action is Action.FOLLOWING and subj.gap_m < self._exit_gap_m
 
     @staticmethod
     def _held(since_s: float | None, hold_s: float, t: float) -> bool:
@@ -478,20 +491,22 @@ class EscortStateMachine:
         if subj.last_measured_s is not None:
             previous = self._last_seen_s if self._last_seen_s is not None else -math.inf
             self._last_seen_s = max(previous, subj.last_measured_s)
-        if subj.seen:
+        seen = subj.seen
+        if seen:
             self._last_seen_gap_m = subj.gap_m
             rate = subj.gap_rate_mps
             self._last_seen_gap_rate_mps = rate if math.isfinite(rate) else 0.0
             self._last_seen_tick_s = t
-        sd = self._cfg.stop_detection
-        stopped = subj.seen and subj.p_stopping >= sd.probability
-        moving = subj.seen and subj.p_moving >= sd.resume_probability and not stopped
+            stopped = subj.p_stopping >= self._stop_probability
+            moving = subj.p_moving >= self._resume_probability and not stopped
+            behind = subj.gap_m >= self._halt_gap_m
+            following = self._following(subj)
+        else:
+            stopped = moving = behind = following = False
         self._stop_since_s = _since(self._stop_since_s, stopped, t)
-        behind = subj.seen and subj.gap_m >= self._cfg.halt_gap_m
         self._behind_since_s = _since(self._behind_since_s, behind, t)
-        self._unseen_since_s = _since(self._unseen_since_s, not subj.seen, t)
+        self._unseen_since_s = _since(self._unseen_since_s, not seen, t)
         self._moving_since_s = _since(self._moving_since_s, moving, t)
-        following = subj.seen and self._following(subj)
         self._following_since_s = _since(self._following_since_s, following, t)
 
     def _issue_prompt(self, subj: _Subject, t: float, count: int = 1) -> None:
@@ -583,7 +598,7 @@ class EscortStateMachine:
             target_mps = cfg.min_creep_speed_mps
             reason = f"creeping at {target_mps:.2f} m/s" + self._moving_note(subj, t)
         elif mode is Mode.ESCORTING:
-            target_mps = cfg.cruise_speed_mps
+            target_mps = self._cruise_speed_mps
             reason = "cruising" + self._moving_note(subj, t)
         elif mode is Mode.SLOWING and self._lead_off_until_s is not None:
             target_mps = cfg.lead_off.speed_mps
@@ -591,7 +606,7 @@ class EscortStateMachine:
             reason = f"leading off: {target_mps:.2f} m/s, watching the escortee"
             reason += f" ({left_s:.1f} s)" if left_s > 0.0 else ""
         elif mode is Mode.SLOWING:
-            target_mps = slowdown_speed(subj.gap_m, cfg)
+            target_mps = self._slowdown_speed(subj.gap_m)
             if math.isfinite(subj.gap_m):
                 reason = f"lagging: gap {subj.gap_m:.1f} m → {target_mps:.2f} m/s"
             else:
@@ -615,15 +630,17 @@ class EscortStateMachine:
         else:  # FAULT
             emergency = True
             reason = self._cause
+        # By position, in the field order: every tick (keywords cost a real-time tick
+        # several µs, docs/benchmarks.md "The tick, lighter still").
         return Decision(
-            stamp_s=t,
-            mode=mode,
-            target_linear_mps=target_mps,
-            reason=reason,
-            emergency=emergency,
-            prompt=self._tick_prompt,
-            transition=self._tick_transition,
-            disable_driver=disable_driver,
+            t,  # stamp_s
+            mode,
+            target_mps,  # target_linear_mps
+            reason,
+            emergency,
+            self._tick_prompt,  # prompt
+            self._tick_transition,  # transition
+            disable_driver,
         )
 
     def _moving_note(self, subj: _Subject, t: float) -> str:
