@@ -86,12 +86,16 @@ def test_estimates_decisions_motion_and_commands_hold_their_own_numbers(
 
         assert r.target is not None
         assert r.target.linear_mps == dec.target_linear_mps
-        if dec.mode is Mode.ESCORTING:
+        if dec.reason.startswith("creeping at"):  # a stop seen, not yet held
+            assert dec.mode in (Mode.ESCORTING, Mode.SLOWING)
+            assert dec.target_linear_mps == cfg.escort.min_creep_speed_mps
+        elif dec.mode is Mode.ESCORTING:
             assert dec.reason.startswith("cruising")
             assert dec.target_linear_mps == cfg.escort.cruise_speed_mps
         elif dec.mode is Mode.SLOWING:
             assert dec.reason.startswith(("lagging: gap", "leading off"))
             assert 0.0 < dec.target_linear_mps <= cfg.escort.cruise_speed_mps
+        if dec.mode is Mode.SLOWING:
             slowing += 1
         assert dec.emergency is False and dec.disable_driver is False
         assert dec.prompt is None or dec.mode is Mode.HALTED
