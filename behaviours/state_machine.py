@@ -23,7 +23,12 @@ deadline, compared with a 1 ns slack so sums of 20 ms ticks land exactly):
   hold runs (after the grace) the target is ``min_creep_speed_mps`` in either moving
   mode, outside a lead-off's watch: a guide slows as soon as the person behind seems to
   stop, so the halt that confirms it has less speed to brake away; a stop that does not
-  hold gives the mode's own target back.
+  hold gives the mode's own target back. A held stop halts only while the escortee is
+  not *keeping pace*: seen behind a moving robot (at least half the creep speed), the
+  gap growing at under half the robot's speed. Someone who stops lets the gap grow at
+  the robot's speed; while the gap says they walk after it, the robot creeps on (the
+  action head, whose window still holds a look-alike's boxes after a moment's wrong
+  match, can read a walker as stopped: fuzzed escort 24 of seed 1 with the network).
 - left behind: escortee seen at a gap >= ``halt_gap_m``; held for ``stop_detection.hold_s``
   while slowing it halts like a stop (same start grace), whatever the action head says;
   that halt resumes only once they are moving and nearer than ``lag_gap_m``.
@@ -340,7 +345,9 @@ class EscortStateMachine:
             self._enter(Mode.ARRIVED, Trigger.AT_GOAL, "arrived at the goal", t, subj)
         elif not watching and self._held(self._unseen_since_s, self._unseen_grace_s, t):
             self._enter(Mode.HALTED, Trigger.UNSEEN, "subject not seen", t, subj)
-        elif self._held_after_grace(self._stop_since_s, t):
+        elif self._held_after_grace(self._stop_since_s, t) and not self._keeping_pace(
+            subj, inp.linear_mps
+        ):
             self._enter(Mode.HALTED, Trigger.STOPPED, "escortee stopped", t, subj)
         elif (
             self._mode is Mode.SLOWING  # a gap past halt_gap_m has already made it slow
@@ -460,6 +467,18 @@ class EscortStateMachine:
         """Seen, and the gap growing at under half the lead-off speed: they walk after
         the robot, whatever the action head (still remembering them standing) says."""
         return subj.seen and subj.gap_rate_mps <= 0.5 * self._cfg.lead_off.speed_mps
+
+    def _keeping_pace(self, subj: _Subject, linear_mps: float) -> bool:
+        """Seen behind a robot that moves (at least half ``min_creep_speed_mps``), the gap
+        growing at under half the robot's speed: they walk after it at more than half its
+        pace. Someone who stops lets the gap grow at the robot's speed; a stop the action
+        head reports meanwhile (its 2 s window still holding someone else's boxes, after a
+        look-alike took the track for a moment) is not what the robot sees."""
+        return (
+            subj.seen
+            and linear_mps >= 0.5 * self._cfg.min_creep_speed_mps
+            and subj.gap_rate_mps <= 0.5 * linear_mps
+        )
 
     def _held_after_grace(self, since_s: float | None, t: float) -> bool:
         """A halt condition held ``stop_detection.hold_s``, counted from the end of the
@@ -648,6 +667,9 @@ class EscortStateMachine:
         if self._unseen_since_s is not None:
             return f" (subject not seen for {t - self._unseen_since_s:.2f} s)"
         if self._stop_since_s is not None:
+            held_s = t - max(self._stop_since_s, self._stop_grace_until_s)
+            if held_s >= self._cfg.stop_detection.hold_s - _EPS_S:
+                return f" (a stop read for {t - self._stop_since_s:.2f} s, but keeping pace)"
             return f" (escortee may be stopping: {t - self._stop_since_s:.2f} s)"
         return ""
 

@@ -78,7 +78,9 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.HALTED,
         _T.STOPPED,
         "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s`, counted "
-        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest",
+        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest, "
+        "and the escortee not keeping pace (seen behind a robot moving at least half "
+        "`min_creep_speed_mps`, the gap growing at under half its speed: meanwhile it creeps)",
     ),
     Rule(_M.ESCORTING, _M.HALTED, _T.UNSEEN, "escortee not seen for `unseen_grace_s`"),
     Rule(_M.ESCORTING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),
@@ -95,7 +97,9 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.HALTED,
         _T.STOPPED,
         "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s`, counted "
-        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest",
+        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest, "
+        "and the escortee not keeping pace (seen behind a robot moving at least half "
+        "`min_creep_speed_mps`, the gap growing at under half its speed: meanwhile it creeps)",
     ),
     Rule(
         _M.SLOWING,

@@ -860,3 +860,43 @@ def test_no_motion_outside_the_moving_modes_on_random_inputs() -> None:
     declared_pairs = {(r.from_mode, r.to_mode) for r in TRANSITIONS}
     assert taken <= declared_pairs
     assert taken == declared_pairs, f"never taken: {sorted(declared_pairs - taken)}"
+
+
+@pytest.mark.parametrize("venue", [None, "airport", "hospital", "mall"])
+def test_a_stop_read_while_the_gap_says_they_keep_pace_does_not_halt(venue: str | None) -> None:
+    """Fuzzed escort 24 of seed 1 with the network: a look-alike took the track for a
+    moment, and the action head, its window still holding their boxes, read the escortee
+    walking behind it as stopped. The gap stayed steady behind a robot at nearly 1 m/s.
+    The robot creeps on instead of halting and prompting someone who follows it; once the
+    gap grows at the robot's speed (they have stopped) it halts on the next tick."""
+    cfg = EscortConfig() if venue is None else load_config(venue=venue).escort
+    sm = EscortStateMachine(cfg)
+    gap_m = 0.8 * cfg.follow_gap_m  # following at their gap: the robot cruises
+    k, v = 0, 0.0  # tick, the robot's speed (it brakes or speeds up at 0.5 m/s^2)
+
+    def tick(probs: Action, gap_rate_mps: float | None) -> Decision:
+        nonlocal k, v
+        k += 1
+        t = k / RATE_HZ
+        est = replace(
+            make_est(t, gap_m=gap_m, action=probs),
+            gap_rate_mps=v if gap_rate_mps is None else gap_rate_mps,
+        )
+        dec = sm.step(
+            BehaviourInput(stamp_s=t, estimate=est, reference_captured=True, linear_mps=v)
+        )
+        step = 0.5 / RATE_HZ
+        v += max(-step, min(step, dec.target_linear_mps - v))
+        return dec
+
+    sm.step(BehaviourInput(stamp_s=0.0, estimate=None, operator=OperatorCommand.START))
+    for _ in range(round((cfg.stop_detection.start_grace_s + 3.0) * RATE_HZ)):
+        tick(Action.FOLLOWING, 0.0)  # under way, at speed
+    assert sm.mode is Mode.ESCORTING and v > 2.0 * cfg.min_creep_speed_mps
+    misread = [tick(Action.STOPPING, 0.0) for _ in range(round(3.0 * RATE_HZ))]
+    assert all(d.mode in (Mode.ESCORTING, Mode.SLOWING) for d in misread)
+    assert all(d.target_linear_mps == cfg.min_creep_speed_mps for d in misread)
+    assert "keeping pace" in misread[-1].reason
+    assert v >= 0.5 * cfg.min_creep_speed_mps  # still moving, creeping
+    stops = tick(Action.STOPPING, None)  # now the gap grows at the robot's speed
+    assert stops.mode is Mode.HALTED and "escortee stopped" in stops.reason
