@@ -164,7 +164,8 @@ class BehaviourInput:
     operator: OperatorCommand | None = None
     reference_captured: bool = False
     # The speed the base was commanded last tick (m/s): a halted robot leads off only
-    # from rest (behaviours' lead-off rules).
+    # from rest (behaviours' lead-off rules), and a stop read while the gap says the
+    # escortee keeps pace with the moving robot does not halt it.
     linear_mps: float = 0.0
 
 

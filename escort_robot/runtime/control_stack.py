@@ -252,7 +252,7 @@ class ControlStack:
         # Built only when there is a fault: most ticks have none (a join over an empty
         # generator still costs a tick ~1 us).
         fault_text = _fault_text(carried + faults) if carried or faults else None
-        last = self.last_record  # the speed commanded last tick (lead-off rules)
+        last = self.last_record  # the speed commanded last tick (lead-off, keeping pace)
         # The tick's records are built by position, in their field order: keywords cost
         # a real-time tick several µs (docs/benchmarks.md, "The tick, lighter still").
         decision = self.behaviour.step(
