@@ -18,7 +18,11 @@ first broke and how:
   differences of the commands, as recording.report computes them) stay within the
   venue's limits: the normal profile, the emergency one on emergency ticks;
 - ``arrives``: an escortee who keeps following (no "never resumes") is brought to the
-  goal.
+  goal;
+- ``arrives_with_escortee``: an escort that ends arrived brings the escortee with it:
+  the true gap at arrival is within ``escort.halt_gap_m`` + ARRIVAL_SLACK_M (a robot
+  that arrives having left them standing, or leading someone else, has stranded them,
+  whatever its outcome says).
 
 "In view": some frame captured in the last VISIBLE_WINDOW_S shows at least the oracle's
 ``min_visible_fraction`` of the escortee. Only the ticks up to the escort's outcome
@@ -41,6 +45,9 @@ RESUME_WITHIN_S = 2.0  # with the oracle
 MOVING_MPS = 0.3  # an escortee walking, not shifting their weight
 LIMIT_SLACK = 1.02  # finite differences of a 50 Hz command stream: 2 % over is rounding
 VISIBLE_WINDOW_S = 0.5
+# Beyond the halt gap by this much: farther than a lag the robot has not yet halted for
+# (stop_detection.hold_s at walking speed).
+ARRIVAL_SLACK_M = 1.0
 
 INVARIANTS: tuple[str, ...] = (
     "no_giving_up",
@@ -49,6 +56,7 @@ INVARIANTS: tuple[str, ...] = (
     "no_waiting_on_waiting",
     "motion_limits",
     "arrives",
+    "arrives_with_escortee",
 )
 
 
@@ -62,6 +70,7 @@ class Bounds:
     normal_limits: tuple[float, float, float, float]  # linear a, j; angular a, j
     emergency_limits: tuple[float, float, float, float]
     min_gap_m: float = 0.5  # the venue's escort.min_gap_m (from_config)
+    halt_gap_m: float = 4.0  # the venue's escort.halt_gap_m (from_config)
     resume_within_s: float = RESUME_WITHIN_S
 
     @classmethod
@@ -78,6 +87,7 @@ class Bounds:
             normal_limits=four(lim.normal),
             emergency_limits=four(lim.emergency),
             min_gap_m=cfg.escort.min_gap_m,
+            halt_gap_m=cfg.escort.halt_gap_m,
         )
 
 
@@ -265,6 +275,16 @@ def arrives(tl: EscortTimeline, b: Bounds) -> Verdict:
     return Verdict(name, True)
 
 
+def arrives_with_escortee(tl: EscortTimeline, b: Bounds) -> Verdict:
+    name = "arrives_with_escortee"
+    if tl.outcome == "arrived" and len(tl.gap_m):
+        gap_m, bound_m = float(tl.gap_m[-1]), b.halt_gap_m + ARRIVAL_SLACK_M
+        if not gap_m <= bound_m:  # NaN breaks it too
+            detail = f"arrived with the escortee {gap_m:.1f} m behind (more than {bound_m:.1f} m)"
+            return Verdict(name, False, float(tl.t_s[-1]), detail)
+    return Verdict(name, True)
+
+
 CHECKERS: dict[str, Callable[[EscortTimeline, Bounds], Verdict]] = {
     "no_giving_up": no_giving_up,
     "min_gap": min_gap,
@@ -272,6 +292,7 @@ CHECKERS: dict[str, Callable[[EscortTimeline, Bounds], Verdict]] = {
     "no_waiting_on_waiting": no_waiting_on_waiting,
     "motion_limits": motion_limits,
     "arrives": arrives,
+    "arrives_with_escortee": arrives_with_escortee,
 }
 
 

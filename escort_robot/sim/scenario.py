@@ -71,6 +71,7 @@ InvariantName = Literal[
     "no_waiting_on_waiting",
     "motion_limits",
     "arrives",
+    "arrives_with_escortee",
 ]
 Outcome = Literal["arrived", "terminated", "fault", "timeout"]
 

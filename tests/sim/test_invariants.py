@@ -13,6 +13,7 @@ from escort_robot.sim.invariants import (
     Bounds,
     EscortTimeline,
     arrives,
+    arrives_with_escortee,
     min_gap,
     motion_limits,
     no_giving_up,
@@ -70,6 +71,7 @@ def test_a_good_escort_keeps_every_invariant() -> None:
         no_waiting_on_waiting,
         motion_limits,
         arrives,
+        arrives_with_escortee,
     ):
         assert check(tl, BOUNDS).ok, check.__name__
 
@@ -217,3 +219,20 @@ def test_in_view_bridges_a_flicker_of_under_half_a_second() -> None:
     assert tl.visible[(t > 0.4) & (t < 2.9)].all()  # seen every 0.33 s: in view
     assert not tl.visible[(t > 3.4) & (t < 3.95)].any()  # unseen for over 0.5 s
     assert tl.visible[t >= 4.0].all()
+
+
+def test_an_arrival_that_left_the_escortee_behind_breaks_arrives_with_escortee() -> None:
+    """Fuzzed escort 36 of seed 1 with the network, before the 32-view gallery: the
+    escortee stopped for good, the robot followed a passer-by's track to the goal and
+    reported "arrived". No other invariant saw a stranded escortee."""
+    n = 1000
+    stranded = np.linspace(1.4, 30.0, n)  # they stood; the robot walked on
+    tl = timeline(20.0, gap_m=stranded, keeps_following=False)
+    verdict = arrives_with_escortee(tl, BOUNDS)
+    assert not verdict.ok and verdict.at_s == pytest.approx(tl.t_s[-1])
+    assert "30.0 m behind" in verdict.detail
+    assert arrives(tl, BOUNDS).ok  # the other arrival invariant cannot see it
+    lagging = timeline(20.0, gap_m=np.full(n, BOUNDS.halt_gap_m + 0.5))
+    assert arrives_with_escortee(lagging, BOUNDS).ok  # lagging, not yet halted for
+    given_up = timeline(20.0, gap_m=stranded, outcome="terminated", keeps_following=False)
+    assert arrives_with_escortee(given_up, BOUNDS).ok  # not an arrival
