@@ -667,8 +667,7 @@ class EscortStateMachine:
         if self._unseen_since_s is not None:
             return f" (subject not seen for {t - self._unseen_since_s:.2f} s)"
         if self._stop_since_s is not None:
-            held_s = t - max(self._stop_since_s, self._stop_grace_until_s)
-            if held_s >= self._cfg.stop_detection.hold_s - _EPS_S:
+            if self._held_after_grace(self._stop_since_s, t):  # held, yet not halted
                 return f" (a stop read for {t - self._stop_since_s:.2f} s, but keeping pace)"
             return f" (escortee may be stopping: {t - self._stop_since_s:.2f} s)"
         return ""

@@ -56,6 +56,14 @@ _T = Trigger
 
 _FAULT_DESCRIPTION = "any safety event (`fault` set): emergency stop, latched"
 
+# The stop rule of both moving modes (escorting and slowing halt on it alike).
+_STOPPED_WHEN = (
+    "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s`, counted "
+    "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest, "
+    "and the escortee not keeping pace (seen behind a robot moving at least half "
+    "`min_creep_speed_mps`, the gap growing at under half its speed: meanwhile it creeps)"
+)
+
 TRANSITIONS: tuple[Rule, ...] = (
     Rule(_M.IDLE, _M.ACQUIRING, _T.START, "operator START"),
     Rule(_M.ACQUIRING, _M.ESCORTING, _T.ACQUIRED, "reference captured and escortee seen"),
@@ -77,10 +85,7 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.ESCORTING,
         _M.HALTED,
         _T.STOPPED,
-        "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s`, counted "
-        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest, "
-        "and the escortee not keeping pace (seen behind a robot moving at least half "
-        "`min_creep_speed_mps`, the gap growing at under half its speed: meanwhile it creeps)",
+        _STOPPED_WHEN,
     ),
     Rule(_M.ESCORTING, _M.HALTED, _T.UNSEEN, "escortee not seen for `unseen_grace_s`"),
     Rule(_M.ESCORTING, _M.ARRIVED, _T.AT_GOAL, "`at_goal` set (within `arrival_radius_m`)"),
@@ -96,10 +101,7 @@ TRANSITIONS: tuple[Rule, ...] = (
         _M.SLOWING,
         _M.HALTED,
         _T.STOPPED,
-        "P(stopping) >= `stop_detection.probability` for `stop_detection.hold_s`, counted "
-        "from `stop_detection.start_grace_s` after setting off or re-acquiring at the earliest, "
-        "and the escortee not keeping pace (seen behind a robot moving at least half "
-        "`min_creep_speed_mps`, the gap growing at under half its speed: meanwhile it creeps)",
+        _STOPPED_WHEN,
     ),
     Rule(
         _M.SLOWING,

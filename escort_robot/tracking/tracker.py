@@ -326,10 +326,8 @@ class SubjectTracker:
         Runs every control tick: on floats, from the filter's closed-form prediction
         (kalman.py), without stepping or copying the filter.
         """
-        fin = math.isfinite  # _check_pose, written out: every tick
-        if not (fin(pose.x_m) and fin(pose.y_m) and fin(pose.yaw_rad) and fin(pose.linear_mps)):
-            raise ValueError(f"odometry pose must be finite, got {pose}")
-        if not fin(now_s):
+        _check_pose(pose)
+        if not math.isfinite(now_s):
             raise ValueError(f"now_s must be finite, got {now_s}")
         actions = self._actions
         probs, action = actions.probs, actions.action
