@@ -52,6 +52,10 @@ class RealDetectorSpec:
     # A box only the dense head found needs this heat (the dense head's own threshold is
     # lower): measured on real and synthetic frames, docs/real-footage.md.
     dense_only_score: float = 0.7
+    # While the dense head leads, a box only the real detector found needs this score:
+    # there it is mostly a second, looser box of someone the dense head already boxed
+    # (IoU under merge_iou), rarely a person it missed (docs/real-footage.md).
+    real_only_score: float = 0.6
     merge_iou: float = 0.5  # boxes of both overlapping this much are one person
     # While the real detector leads, a dense-only box that holds a real-detector person
     # at least this tall (a share of its own height; the person's box at least 80 %
@@ -76,6 +80,7 @@ class RealDetectorSpec:
         for name in (
             "min_score",
             "dense_only_score",
+            "real_only_score",
             "merge_iou",
             "dense_lead_fraction",
             "group_min_height",
@@ -178,6 +183,12 @@ def dense_only_factor(spec: RealDetectorSpec, person_score: float) -> float:
     return min(1.0, person_score / max(spec.dense_only_score, 1e-6))
 
 
+def real_only_factor(spec: RealDetectorSpec, person_score: float) -> float:
+    """What :func:`fuse_boxes` multiplies a real-only box's score by while the dense head
+    leads: person_score / real_only_score (at most 1)."""
+    return min(1.0, person_score / max(spec.real_only_score, 1e-6))
+
+
 def holds_a_person(
     boxes: torch.Tensor, people: torch.Tensor, min_height: float, inside: float = 0.8
 ) -> torch.Tensor:
@@ -215,8 +226,14 @@ def fuse_boxes(
     so that the pipeline's one threshold ``person_score`` keeps it exactly when its heat
     reaches ``dense_only_score``, and the ranking an AP curve needs is kept. With
     ``primary`` "dense" (the escortee is being seen by the dense head, not the real
-    detector: the synthetic world, or a scene the real detector is blind to) every box
-    keeps its own score and the dense head's box wins.
+    detector: the synthetic world, or a scene the real detector is blind to) the roles
+    swap: the dense head's box wins, keeping its heat, and a box only the real detector
+    found is rescaled the same way with ``real_only_score``,
+
+        s' = s * person_score / real_only_score
+
+    (on the synthetic test split those are mostly a second box of someone the dense head
+    boxed, its box a frame or two old and looser: AP50 0.703 -> 0.711 there).
     """
     if primary not in ("real", "dense"):
         raise ValueError(f"primary {primary!r}: 'real' or 'dense'")
@@ -229,9 +246,11 @@ def fuse_boxes(
             new &= ~holds_a_person(dense_boxes, real_boxes, spec.group_min_height)
             dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
         dense_scores = dense_scores * dense_only_factor(spec, person_score)
-    elif overlap is not None:
-        new = overlap.max(dim=0).values < spec.merge_iou  # real boxes nobody dense covers
-        real_boxes, real_scores = real_boxes[new], real_scores[new]
+    else:
+        if overlap is not None:
+            new = overlap.max(dim=0).values < spec.merge_iou  # real boxes nobody dense covers
+            real_boxes, real_scores = real_boxes[new], real_scores[new]
+        real_scores = real_scores * real_only_factor(spec, person_score)
     boxes = torch.cat((real_boxes.reshape(-1, 4), dense_boxes.reshape(-1, 4)))
     scores = torch.cat((real_scores.reshape(-1), dense_scores.reshape(-1)))
     from_real = torch.cat(

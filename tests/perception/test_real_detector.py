@@ -117,15 +117,25 @@ def test_a_dense_box_around_a_group_the_real_detector_boxed_is_no_extra_person()
 
 
 def test_when_the_dense_head_leads_its_boxes_win_and_keep_their_heat() -> None:
-    spec = RealDetectorSpec(dense_only_score=0.5)
-    real = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.1, 0.7, 0.5]])
+    spec = RealDetectorSpec(dense_only_score=0.5, real_only_score=0.6)
+    real = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.1, 0.7, 0.5], [0.8, 0.1, 0.9, 0.5]])
     dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.0, 0.0, 0.1, 0.1]])
     boxes, scores, from_real = fuse_boxes(
-        real, torch.tensor([0.8, 0.7]), dense, torch.tensor([0.9, 0.4]), spec, 0.3, 10, "dense"
+        real, torch.tensor([0.8, 0.7, 0.5]), dense, torch.tensor([0.9, 0.4]), spec, 0.3, 10,
+        "dense",
     )
-    assert scores.tolist() == pytest.approx([0.9, 0.7, 0.4])  # heat as it is
-    assert from_real.tolist() == [False, True, False]  # the dense box for the shared person
+    # the dense box for the shared person, with its heat; the dense-only box's heat as it
+    # is; a real-only box demoted, 0.7 -> 0.35 (kept by the 0.3 threshold), 0.5 -> 0.25 (not)
+    assert scores.tolist() == pytest.approx([0.9, 0.4, 0.35, 0.25])
+    assert from_real.tolist() == [False, False, True, True]
     assert boxes[0].tolist() == pytest.approx(dense[0].tolist())
+    assert int((scores >= 0.3).sum()) == 3
+
+
+def test_the_real_only_score_is_checked_when_the_model_is_read() -> None:
+    assert RealDetectorSpec.from_json({"real_only_score": 0.5}).real_only_score == 0.5
+    with pytest.raises(ValueError, match="real_only_score"):
+        RealDetectorSpec.from_json({"real_only_score": 1.5})
 
 
 def test_the_detector_the_escortee_is_seen_by_leads() -> None:
