@@ -120,9 +120,9 @@ def test_when_the_dense_head_leads_its_boxes_win_and_keep_their_heat() -> None:
     spec = RealDetectorSpec(dense_only_score=0.5, real_only_score=0.6)
     real = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.1, 0.7, 0.5], [0.8, 0.1, 0.9, 0.5]])
     dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.0, 0.0, 0.1, 0.1]])
+    real_scores, dense_scores = torch.tensor([0.8, 0.7, 0.5]), torch.tensor([0.9, 0.4])
     boxes, scores, from_real = fuse_boxes(
-        real, torch.tensor([0.8, 0.7, 0.5]), dense, torch.tensor([0.9, 0.4]), spec, 0.3, 10,
-        "dense",
+        real, real_scores, dense, dense_scores, spec, 0.3, 10, "dense"
     )
     # the dense box for the shared person, with its heat; the dense-only box's heat as it
     # is; a real-only box demoted, 0.7 -> 0.35 (kept by the 0.3 threshold), 0.5 -> 0.25 (not)
