@@ -24,6 +24,7 @@ from escort_robot.evaluation.summary import ACTION_METHODS, summarise
 from escort_robot.perception.export import ModelParts
 from escort_robot.perception.pipeline import EscortPerception
 from escort_robot.tracking.calibration import BoxCalibration, read_box_calibration
+from escort_robot.world.dataset_format import read_manifest
 
 log = logging.getLogger(__name__)
 
@@ -132,9 +133,14 @@ def evaluate(
     with torch.no_grad():
         records = run_split(perception, root, config, head, box_calibration=box_calibration)
     result = summarise(records, PAPER_WINDOW, PAPER_FPS)
+    manifest = read_manifest(root)
     result.update(
         {
             "data": str(root),
+            # which render (or labelled footage) these figures are of: the same model on
+            # another render of the world scores otherwise (world/fingerprint.py)
+            "data_generator": manifest.generator,
+            "data_seed": manifest.seed,
             "split": config.split,
             "backend": perception.config.backend,
             "precision": perception.config.precision,

@@ -13,7 +13,7 @@ directly (:func:`escort_robot.world.dataset_writer.render_dataset`). Layout::
 ``manifest.json``::
 
     {"format": "escort-robot-sequences", "format_version": 1,
-     "generator": "escort_robot.sim 0.1.0", "seed": 7, "fps": 30.0,
+     "generator": "escort_robot.sim 0.1.0, world 5c0e9a1b2d3f4a6e", "seed": 7, "fps": 30.0,
      "width_px": 640, "height_px": 360,
      "camera": {"width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px",
                 "hfov_deg", "height_m", "pitch_deg", "offset_x_m"},

@@ -33,6 +33,7 @@ from escort_robot.world.dataset_format import (
     split_counts,
     write_json,
 )
+from escort_robot.world.fingerprint import world_fingerprint
 from escort_robot.world.identity import IDENTITY_SPLITS
 from escort_robot.world.sequences import WARMUP_S, SequenceSpec, random_spec, run_sequence
 
@@ -42,10 +43,17 @@ DEFAULT_FRAMES = 240  # 8 s at 30 fps: room for two or three behaviours and a 60
 
 
 def generator_version() -> str:
+    """What wrote a dataset: the package and its version."""
     try:
         return f"escort_robot.sim {importlib.metadata.version('escort-robot')}"
     except importlib.metadata.PackageNotFoundError:  # pragma: no cover - source checkout
         return "escort_robot.sim dev"
+
+
+def render_generator() -> str:
+    """What rendered a dataset: :func:`generator_version` and the world's digest
+    (:func:`escort_robot.world.fingerprint.world_fingerprint`)."""
+    return f"{generator_version()}, world {world_fingerprint()}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,7 +203,7 @@ def render_dataset(
     manifest = Manifest(
         format=FORMAT_NAME,
         format_version=FORMAT_VERSION,
-        generator=generator_version(),
+        generator=render_generator(),
         seed=seed,
         fps=fps,
         width_px=cam.width_px,

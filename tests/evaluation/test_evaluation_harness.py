@@ -23,6 +23,7 @@ from escort_robot.perception.export import random_parts, write_model_dir
 from escort_robot.perception.onnx_backend import export_model_dir
 from escort_robot.perception.pipeline import EscortPerception, PipelineConfig
 from escort_robot.perception.yolos_spec import YolosSpec
+from escort_robot.world.dataset_format import read_manifest
 from escort_robot.world.dataset_writer import render_dataset
 
 torch.set_num_threads(1)
@@ -174,6 +175,9 @@ def test_eval_command_writes_the_table(
     result = json.loads(out.read_text())
     assert result["model"] == str(model)
     assert result["frames"] == 12
+    # which render the figures are of (the same model scores otherwise on another)
+    assert result["data_generator"] == read_manifest(dataset).generator
+    assert "world " in result["data_generator"]
     assert {"escorte", "escorte_gated", "histogram_reid", "box_rule_action"} <= set(result["table"])
     assert "gru_action" not in result["table"]
     out_text = capsys.readouterr().out

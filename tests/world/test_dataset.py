@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import escort_robot.world
 from escort_robot.cli import UsageError
 from escort_robot.commands import dataset as dataset_command
 from escort_robot.world import torch_datasets
@@ -20,6 +21,7 @@ from escort_robot.world.dataset_format import (
     split_counts,
 )
 from escort_robot.world.dataset_writer import plan_dataset, render_dataset
+from escort_robot.world.fingerprint import world_fingerprint
 from escort_robot.world.identity import split_of
 from escort_robot.world.torch_datasets import (
     EscortFrames,
@@ -57,6 +59,22 @@ def test_layout_and_manifest(dataset: Path) -> None:
         assert [f.name for f in frames] == [f"{i:06d}.jpg" for i in range(FRAMES)]
         assert (dataset / entry.name / "annotations.json").is_file()
     assert manifest.camera is not None and manifest.camera.width_px == SIZE[0]
+
+
+def test_the_manifest_names_the_world_that_rendered_it(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Figures measured on two renders compare only if the same world drew them.
+    generator = read_manifest(dataset).generator
+    assert generator.endswith(f"world {world_fingerprint()}")
+    # A change to the world's code (here a copy of the package with one line more) is
+    # another world.
+    world = tmp_path / "world"
+    shutil.copytree(Path(escort_robot.world.__path__[0]), world)
+    crowd = world / "crowd.py"
+    crowd.write_text(crowd.read_text() + "\n# one line more\n")
+    monkeypatch.setattr(escort_robot.world, "__path__", [str(world)])
+    assert world_fingerprint() != generator.rsplit(" ", 1)[1]
 
 
 def test_splits_are_disjoint_by_identity(dataset: Path) -> None:
