@@ -177,16 +177,16 @@ class OnnxPersonDetector:
         return xyxy[order], s[order]
 
 
+def only_factor(needed_score: float, person_score: float) -> float:
+    """What :func:`fuse_boxes` multiplies a box only the trailing detector found by:
+    person_score / needed_score (at most 1), so that ``person_score`` keeps it exactly
+    from ``needed_score``."""
+    return min(1.0, person_score / max(needed_score, 1e-6))
+
+
 def dense_only_factor(spec: RealDetectorSpec, person_score: float) -> float:
-    """What :func:`fuse_boxes` multiplies a dense-only box's heat by while the real
-    detector leads: person_score / dense_only_score (at most 1)."""
-    return min(1.0, person_score / max(spec.dense_only_score, 1e-6))
-
-
-def real_only_factor(spec: RealDetectorSpec, person_score: float) -> float:
-    """What :func:`fuse_boxes` multiplies a real-only box's score by while the dense head
-    leads: person_score / real_only_score (at most 1)."""
-    return min(1.0, person_score / max(spec.real_only_score, 1e-6))
+    """The factor of a dense-only box's heat while the real detector leads."""
+    return only_factor(spec.dense_only_score, person_score)
 
 
 def holds_a_person(
@@ -233,7 +233,7 @@ def fuse_boxes(
         s' = s * person_score / real_only_score
 
     (on the synthetic test split those are mostly a second box of someone the dense head
-    boxed, its box a frame or two old and looser: AP50 0.703 -> 0.711 there).
+    boxed, its box a frame or two old and looser: AP50 0.704 -> 0.711 there, int8).
     """
     if primary not in ("real", "dense"):
         raise ValueError(f"primary {primary!r}: 'real' or 'dense'")
@@ -250,7 +250,7 @@ def fuse_boxes(
         if overlap is not None:
             new = overlap.max(dim=0).values < spec.merge_iou  # real boxes nobody dense covers
             real_boxes, real_scores = real_boxes[new], real_scores[new]
-        real_scores = real_scores * real_only_factor(spec, person_score)
+        real_scores = real_scores * only_factor(spec.real_only_score, person_score)
     boxes = torch.cat((real_boxes.reshape(-1, 4), dense_boxes.reshape(-1, 4)))
     scores = torch.cat((real_scores.reshape(-1), dense_scores.reshape(-1)))
     from_real = torch.cat(

@@ -11,9 +11,9 @@ digest of files, not of behaviour): a change anywhere in them reads as other cod
 from __future__ import annotations
 
 import hashlib
-import importlib
 from pathlib import Path
-from typing import Any
+
+from escort_robot.world.fingerprint import add_tree, package_dir
 
 # The packages whose code decides a run; escort_robot.configs holds the YAML defaults.
 PACKAGES = ("escort_robot", "escort_robot.behaviours", "escort_robot.hardware")
@@ -25,26 +25,8 @@ def code_fingerprint(model: Path | None = None) -> str:
     and, when given, the model folder's files; stable across machines and checkouts."""
     digest = hashlib.sha256()
     for name in PACKAGES:
-        _add_tree(digest, name, _package_dir(name), "*.py")
-    _add_tree(digest, CONFIG_PACKAGE, _package_dir(CONFIG_PACKAGE), "*.yaml")
+        add_tree(digest, name, package_dir(name), "*.py")
+    add_tree(digest, CONFIG_PACKAGE, package_dir(CONFIG_PACKAGE), "*.yaml")
     if model is not None:
-        _add_tree(digest, "model", Path(model), "*")
+        add_tree(digest, "model", Path(model), "*")
     return digest.hexdigest()[:16]
-
-
-def _package_dir(name: str) -> Path:
-    module = importlib.import_module(name)
-    paths = list(getattr(module, "__path__", []))
-    if not paths:
-        raise RuntimeError(f"{name} is not a package with a folder")
-    return Path(paths[0])
-
-
-def _add_tree(digest: Any, label: str, root: Path, pattern: str) -> None:
-    for path in sorted(p for p in root.rglob(pattern) if p.is_file()):
-        rel = path.relative_to(root)
-        if "__pycache__" in rel.parts:
-            continue
-        digest.update(f"{label}/{rel.as_posix()}\0".encode())
-        digest.update(path.read_bytes())
-        digest.update(b"\0")

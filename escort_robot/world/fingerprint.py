@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 from pathlib import Path
+from typing import Any
 
 # The world's own package and the configuration's YAML (the venues it draws from).
 SOURCES = (("escort_robot.world", "*.py"), ("escort_robot.configs", "*.yaml"))
@@ -23,12 +24,26 @@ def world_fingerprint() -> str:
     YAML, by relative path; stable across machines and checkouts."""
     digest = hashlib.sha256()
     for name, pattern in SOURCES:
-        root = Path(next(iter(importlib.import_module(name).__path__)))
-        for path in sorted(p for p in root.rglob(pattern) if p.is_file()):
-            rel = path.relative_to(root)
-            if "__pycache__" in rel.parts:
-                continue
-            digest.update(f"{name}/{rel.as_posix()}\0".encode())
-            digest.update(path.read_bytes())
-            digest.update(b"\0")
+        add_tree(digest, name, package_dir(name), pattern)
     return digest.hexdigest()[:16]
+
+
+def package_dir(name: str) -> Path:
+    """The folder of the package ``name`` (imported)."""
+    module = importlib.import_module(name)
+    paths = list(getattr(module, "__path__", []))
+    if not paths:
+        raise RuntimeError(f"{name} is not a package with a folder")
+    return Path(paths[0])
+
+
+def add_tree(digest: Any, label: str, root: Path, pattern: str) -> None:
+    """Feed ``digest`` every file under ``root`` matching ``pattern``, in path order: its
+    path relative to ``root`` (under ``label``) and its bytes; __pycache__ left out."""
+    for path in sorted(p for p in root.rglob(pattern) if p.is_file()):
+        rel = path.relative_to(root)
+        if "__pycache__" in rel.parts:
+            continue
+        digest.update(f"{label}/{rel.as_posix()}\0".encode())
+        digest.update(path.read_bytes())
+        digest.update(b"\0")
