@@ -340,3 +340,40 @@ def test_fetched_centernet_matches_the_catalogue_and_sees_nobody_on_a_blank_wall
     det = detector_for(NAME, min_score=0.4, threads=1, store=_REAL_STORE)
     boxes, scores = det(np.full((432, 768, 3), 128, dtype=np.uint8))
     assert boxes.shape == (0, 4) and scores.shape == (0,)
+
+
+def _rows(*rows: tuple[float, ...]) -> np.ndarray:
+    return np.array(rows, dtype=np.float32).reshape(-1, 6)
+
+
+def test_conversion_parity_pairs_detections_as_sets_not_by_rank() -> None:
+    # Two graphs that agree to 1e-5 swap rows whose scores tie (CenterNet's probe image,
+    # 2026-12-24): rank by rank that read as a box 0.97 off and `models fetch` failed.
+    a = (0.10, 0.10, 0.30, 0.60, 0.0498, 1.0)
+    b = (0.70, 0.20, 0.90, 0.80, 0.0497, 56.0)
+    ref = _rows((0.2, 0.2, 0.4, 0.9, 0.30, 1.0), a, b)
+    got = _rows((0.2, 0.2, 0.4, 0.9, 0.30, 1.0), b, a)
+    parity = convert.detection_parity(ref, got)
+    assert parity["max_abs_boxes"] < 1e-6 and parity["max_abs_scores"] < 1e-6
+
+
+def test_conversion_parity_still_sees_a_moved_box_or_a_lost_person() -> None:
+    ref = _rows((0.2, 0.2, 0.4, 0.9, 0.30, 1.0), (0.5, 0.1, 0.6, 0.5, 0.20, 1.0))
+    moved = _rows((0.2, 0.2, 0.4, 0.9, 0.30, 1.0), (0.5, 0.1, 0.6, 0.51, 0.20, 1.0))
+    assert convert.detection_parity(ref, moved)["max_abs_boxes"] == pytest.approx(0.01, abs=1e-6)
+    lost = _rows((0.2, 0.2, 0.4, 0.9, 0.30, 1.0))
+    assert convert.detection_parity(ref, lost)["max_abs_boxes"] > 0.1
+    other_class = _rows((0.2, 0.2, 0.4, 0.9, 0.30, 2.0), (0.5, 0.1, 0.6, 0.5, 0.20, 2.0))
+    assert convert.detection_parity(ref, other_class)["max_abs_boxes"] == float("inf")
+    rescored = _rows((0.2, 0.2, 0.4, 0.9, 0.30, 1.0), (0.5, 0.1, 0.6, 0.5, 0.25, 1.0))
+    assert convert.detection_parity(ref, rescored)["max_abs_scores"] == pytest.approx(0.05)
+
+
+def test_conversion_parity_forgives_only_the_tail_of_a_full_top_k_list() -> None:
+    # Full lists of 3 (top_k = 3): the last rows tie with what the other list cut.
+    head = (0.2, 0.2, 0.4, 0.9, 0.30, 1.0)
+    ref = _rows(head, (0.5, 0.1, 0.6, 0.5, 0.20, 1.0), (0.7, 0.1, 0.8, 0.5, 0.1004, 1.0))
+    got = _rows(head, (0.5, 0.1, 0.6, 0.5, 0.20, 1.0), (0.1, 0.6, 0.2, 0.9, 0.1002, 1.0))
+    assert convert.detection_parity(ref, got, top_k=3)["max_abs_boxes"] < 1e-6
+    # Not a full list: every row above min_score must be in the other.
+    assert convert.detection_parity(ref, got, top_k=10)["max_abs_boxes"] > 0.1
