@@ -202,10 +202,10 @@ def detection_parity(
     nearest. Rows of ``ref`` under ``min_score`` are not compared (beyond its best
     ``min_rows``, so a probe image nobody is seen in still checks something): there,
     neighbouring heatmap cells tie to 1e-5 too, and the peak, so the box, moves by a cell
-    (measured: 1.2 px at score 0.046). Rows at the very tail of a top-k list (``top_k`` rows: within ``atol`` of
-    the lowest score either list kept) may be cut from one list and not the other, so
-    they must only find a partner if one is there. A row of ``ref`` above that tail with
-    no partner reads as an infinite difference.
+    (measured: 1.2 px at score 0.046). Rows at the very tail of a top-k list (``top_k``
+    rows: within ``atol`` of the lowest score either list kept) may be cut from one list
+    and not the other, so they must only find a partner if one is there. A row of
+    ``ref`` above that tail with no partner of its class reads as an infinite difference.
 
     Returns ``max_abs_boxes`` (in the boxes' units) and ``max_abs_scores`` over the pairs.
     """
