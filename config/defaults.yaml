@@ -102,6 +102,14 @@ perception:
   track_history_frames: 30     # the recent matches the median is taken over
   track_min_history: 10        # matches before the track threshold applies
   track_memory_frames: 30      # frames unmatched after which it is forgotten
+  # Bystanders (tracking/associator.py; docs/evaluation.md): the other people of a confident
+  # match's frame are remembered; someone nearer one of them than to the escortee's gallery
+  # is not the escortee. Off by default: measured for and against, not yet for the network
+  # fuzz. A venue whose crowd wears the escortee's colours may turn it on (90).
+  bystander_memory_frames: 0   # frames remembered; 0: off
+  bystander_size: 32           # bystander embeddings kept (the newest)
+  bystander_margin: 0.0        # ... nearer a bystander by at least this much (L2)
+  bystander_max_overlap: 0.2   # a box sharing more of its area with the subject's is no bystander
   action_min_valid_frames: null  # frames of the window the escortee must be seen in; null: half
 
 venue:

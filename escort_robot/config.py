@@ -451,6 +451,30 @@ class PerceptionConfig(_Section):
         le=10000,
         description="frames without a match after which the track threshold is forgotten",
     )
+    bystander_memory_frames: int = Field(
+        0,
+        ge=0,
+        le=10000,
+        description="frames a confident match's bystanders (the other people of its frame) "
+        "are remembered; a person nearer one of them than to the escortee's gallery is not "
+        "the escortee; 0: off",
+    )
+    bystander_size: int = Field(
+        32, ge=1, le=1000, description="bystander embeddings remembered (the newest)"
+    )
+    bystander_margin: float = Field(
+        0.0,
+        ge=0.0,
+        le=10.0,
+        description="a person is refused as nearer a bystander only by at least this much (L2)",
+    )
+    bystander_max_overlap: float = Field(
+        0.2,
+        ge=0.0,
+        le=1.0,
+        description="a box sharing more than this fraction of its area with the subject's "
+        "is no bystander (a second box on the escortee, or whoever they walk behind)",
+    )
     action_min_valid_frames: int | None = Field(
         None,
         ge=1,

@@ -102,6 +102,10 @@ class PipelineConfig:
     track_history_frames: int = _SECTION.track_history_frames
     track_min_history: int = _SECTION.track_min_history
     track_memory_frames: int = _SECTION.track_memory_frames
+    bystander_memory_frames: int = _SECTION.bystander_memory_frames
+    bystander_size: int = _SECTION.bystander_size
+    bystander_margin: float = _SECTION.bystander_margin
+    bystander_max_overlap: float = _SECTION.bystander_max_overlap
     action_min_valid_frames: int | None = _SECTION.action_min_valid_frames  # None: half of w
     # The expected action window w, checked against the model's; None: the model's,
     # unchecked (the configuration's perception.window_frames is what a robot checks).

@@ -38,6 +38,22 @@ reference is never evicted) only when the match is confident: a_i well under the
 threshold, still near the original reference, near the prediction, clearly nearer than
 anyone else, and not too soon after the last addition. A far-away person never enters
 the gallery: the motion gate rules them out first.
+
+Bystanders (beyond the paper; koide3's person follower learns its target against the
+people around it in the same spirit). The look-alikes of a venue match the escortee's
+gallery at 1.0-1.6 while the escortee, half hidden behind one of them, can read 1.3: no
+threshold on a_i alone tells the two apart. But the look-alike was in view *beside* the
+escortee a moment before. So each confident match also remembers the other people of
+its frame (their boxes clear of the subject's, their a_i at least confident_margin above
+the subject's), for bystander_memory_frames frames, the newest bystander_size of them:
+
+    b_i = min over the bystanders of |e_i - n|
+    person i is no candidate while b_i + margin < a_i   (more like someone seen beside them)
+
+in either branch (tracking, or re-acquiring without a prediction); off unless
+perception.bystander_memory_frames is set (docs/evaluation.md has why). The escortee's own
+views never become bystanders: their box is the subject's, and a second box on the
+escortee (a torso, a head) overlaps it.
 """
 
 from __future__ import annotations
@@ -85,6 +101,16 @@ class AssociatorConfig:
     track_history_frames: int = _SECTION.track_history_frames
     track_min_history: int = _SECTION.track_min_history
     track_memory_frames: int = _SECTION.track_memory_frames
+    # Bystanders (module docstring): the other people of a confident match's frame are
+    # remembered this many frames (0: off), the newest bystander_size of them; a person
+    # nearer one of them than to the escortee's gallery is not the escortee.
+    bystander_memory_frames: int = _SECTION.bystander_memory_frames
+    bystander_size: int = _SECTION.bystander_size
+    # ... by at least this much (L2): b_i + bystander_margin < a_i.
+    bystander_margin: float = _SECTION.bystander_margin
+    # A box sharing more than this fraction of its own area with the subject's is not a
+    # bystander (it may be a second box on the escortee, or the person they walk behind).
+    bystander_max_overlap: float = _SECTION.bystander_max_overlap
 
     def __post_init__(self) -> None:
         if self.gallery_size < 1 or self.gallery_every_frames < 1:
@@ -94,12 +120,21 @@ class AssociatorConfig:
                 f"track_min_history = {self.track_min_history}, track_history_frames = "
                 f"{self.track_history_frames}: need 1 <= track_min_history <= history"
             )
+        if self.bystander_memory_frames < 0 or self.bystander_size < 1:
+            raise ValueError(
+                f"bystander_memory_frames = {self.bystander_memory_frames}, bystander_size = "
+                f"{self.bystander_size}: need >= 0 and >= 1"
+            )
+        if not 0.0 <= self.bystander_max_overlap <= 1.0:
+            raise ValueError(
+                f"bystander_max_overlap = {self.bystander_max_overlap}: must be in [0, 1]"
+            )
         if self.track_memory_frames < 1:
             raise ValueError(f"track_memory_frames = {self.track_memory_frames}: must be >= 1")
         if not 0.0 <= self.track_floor <= 1.0:
             raise ValueError(f"track_floor = {self.track_floor}: must be in [0, 1]")
         names = ("motion_weight", "motion_gate", "confident_margin", "confident_motion")
-        for name in (*names, "track_factor"):
+        for name in (*names, "track_factor", "bystander_margin"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)}: must be >= 0")
         if not self.height_gate > 1.0:
@@ -187,6 +222,8 @@ class Associator:
         self._last_addition_frame: int | None = None
         self._subject_distances: deque[float] = deque(maxlen=config.track_history_frames)
         self._last_match_frame: int | None = None
+        # (frame index, embedding [e]) of people seen beside a confident match, newest last.
+        self._bystanders: deque[tuple[int, torch.Tensor]] = deque(maxlen=config.bystander_size)
 
     @property
     def enrolled(self) -> bool:
@@ -203,6 +240,7 @@ class Associator:
         self._last_addition_frame = None
         self._subject_distances.clear()
         self._last_match_frame = None
+        self._bystanders.clear()
 
     @property
     def track_threshold(self) -> float | None:
@@ -235,23 +273,67 @@ class Associator:
         # Right after a loss the recent match level still holds (someone stepping in as
         # the track drops out); track_memory_frames later it is learnt afresh.
         bound = self._bound(frame_index)
+        # Someone who looks more like a recent bystander than like the escortee is no
+        # candidate (module docstring); their distance reads as infinite to the rules.
+        usable_d = torch.where(
+            self._bystander_distances(embeddings, frame_index) + self.config.bystander_margin
+            < gallery_d,
+            torch.inf,
+            gallery_d,
+        )
         if predicted_box is None or not predicted_box.is_finite():
             # No prediction (not tracking yet, or the track was lost): the nearest under
             # the bound to any gallery view. The recent views are what re-finds an
             # escortee whose appearance has drifted from the enrolment (light, pose,
             # range); they joined the gallery only as confident, motion-consistent matches.
-            choice = choose_paper(gallery_d, bound)
+            choice = SubjectChoice(choose_paper(usable_d, bound).index, gallery_d)
             self._matched(choice, gallery_d, frame_index)
             return choice
         motion = gated_motion_costs(boxes_px, predicted_box, self.config.height_gate)
-        choice = choose_gated(gallery_d, reference_d, motion, self.threshold, self.config, bound)
+        gated = choose_gated(usable_d, reference_d, motion, self.threshold, self.config, bound)
+        choice = SubjectChoice(gated.index, gallery_d, gated.confident)
         self._matched(choice, gallery_d, frame_index)
-        last = self._last_addition_frame
-        spaced = last is None or frame_index - last >= self.config.gallery_every_frames
-        if choice.confident and choice.index is not None and spaced:
-            self.gallery.add(embeddings[choice.index])
-            self._last_addition_frame = frame_index
+        if choice.confident and choice.index is not None:
+            self._remember_bystanders(embeddings, boxes_px, gallery_d, choice.index, frame_index)
+            last = self._last_addition_frame
+            if last is None or frame_index - last >= self.config.gallery_every_frames:
+                self.gallery.add(embeddings[choice.index])
+                self._last_addition_frame = frame_index
         return choice
+
+    def _bystander_distances(self, embeddings: torch.Tensor, frame_index: int) -> torch.Tensor:
+        """[N]: each person's L2 to the nearest bystander still remembered; inf if none."""
+        memory = self.config.bystander_memory_frames
+        kept = [e for f, e in self._bystanders if 0 <= frame_index - f <= memory]
+        if not memory or not kept:
+            return torch.full((embeddings.shape[0],), torch.inf)
+        return torch.cdist(embeddings.float(), torch.stack(kept).float()).min(dim=1).values
+
+    def _remember_bystanders(
+        self,
+        embeddings: torch.Tensor,
+        boxes_px: torch.Tensor,
+        gallery_d: torch.Tensor,
+        subject: int,
+        frame_index: int,
+    ) -> None:
+        """The other people of a confident match's frame, clear of the subject's box."""
+        if not self.config.bystander_memory_frames:
+            return
+        sb = boxes_px[subject]
+        # [N] each box's intersection with the subject's, over its own area
+        w = (torch.minimum(boxes_px[:, 2], sb[2]) - torch.maximum(boxes_px[:, 0], sb[0])).clamp(
+            min=0
+        )
+        h = (torch.minimum(boxes_px[:, 3], sb[3]) - torch.maximum(boxes_px[:, 1], sb[1])).clamp(
+            min=0
+        )
+        own = ((boxes_px[:, 2] - boxes_px[:, 0]) * (boxes_px[:, 3] - boxes_px[:, 1])).clamp(min=1.0)
+        clear = w * h / own <= self.config.bystander_max_overlap
+        unlike = gallery_d >= float(gallery_d[subject]) + self.config.confident_margin
+        for i in torch.nonzero(clear & unlike).flatten().tolist():
+            if i != subject:
+                self._bystanders.append((frame_index, embeddings[i].detach().clone()))
 
     def _bound(self, frame_index: int) -> float:
         """The ReID bound for this frame: the track threshold while it holds."""

@@ -194,6 +194,7 @@ def test_while_tracking_someone_matching_far_worse_than_the_escortee_is_not_take
             track_history_frames=5,
             track_min_history=3,
             track_memory_frames=3,
+            bystander_memory_frames=0,  # B stood beside A: the bystander rule alone refuses B
         )
         perception = EscortPerception(_parts(FixedPeople([A_CELL, B_CELL])), config)
         assert perception.enrol(image, box=at_a)

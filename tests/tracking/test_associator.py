@@ -155,3 +155,69 @@ def test_confident_matches_join_the_gallery_spaced_and_the_paper_rule_keeps_none
     for t in range(9):
         assert paper.choose((ESCORTEE + 0.05)[None], BOX_A, AT_A, t).index == 0
     assert paper.gallery.additions == 0 and paper.track_threshold is None
+
+
+# A look-alike close enough to pass the track threshold (0.8 < its floor of 1.0).
+NEAR_LOOKALIKE = torch.tensor([0.8, 0.0])
+BOX_B = torch.tensor([[300.0, 0.0, 340.0, 100.0]])  # beside the escortee, clear of BOX_A
+TORSO_IN_A = torch.tensor([[105.0, 20.0, 135.0, 70.0]])  # a second box on the escortee
+
+
+def _watching(**changes: object) -> Associator:
+    """An associator with the bystander rule on (off by default), 90 frames' memory."""
+    return _enrolled(**{"bystander_memory_frames": 90, **changes})
+
+
+def _beside(a: Associator, frames: range, other: torch.Tensor, other_box: torch.Tensor) -> None:
+    """The escortee matched confidently on the prediction, ``other`` in the same frames."""
+    for t in frames:
+        people = torch.stack((ESCORTEE + 0.05, other))
+        choice = a.choose(people, torch.cat((BOX_A, other_box)), AT_A, t)
+        assert choice.index == 0 and choice.confident
+
+
+def test_someone_seen_beside_the_escortee_is_not_taken_for_them_when_they_vanish() -> None:
+    """The look-alike walked beside the escortee; the escortee is hidden and the look-alike
+    steps onto the predicted box. On appearance (0.78, under the track threshold of 1.0)
+    they would be taken; they look more like the bystander they were a moment ago."""
+    # Off (memory 0), or asked to be surer than this (a margin of 1.0), they are taken.
+    for memory, margin, taken in ((90, 0.0, None), (0, 0.0, 0), (90, 1.0, 0)):  # 0: off
+        a = _watching(bystander_memory_frames=memory, bystander_margin=margin)
+        _beside(a, range(5), NEAR_LOOKALIKE, BOX_B)
+        step_in = (NEAR_LOOKALIKE - torch.tensor([0.02, 0.0]))[None]
+        assert a.choose(step_in, BOX_A, AT_A, 5).index == taken
+        assert a.choose(step_in, BOX_A, None, 6).index == taken  # re-acquiring: the same
+    # The escortee coming back is taken at once: nearer their gallery than any bystander.
+    a = _watching()
+    _beside(a, range(5), NEAR_LOOKALIKE, BOX_B)
+    assert a.choose(step_in, BOX_A, AT_A, 5).index is None
+    assert a.choose((ESCORTEE + 0.1)[None], BOX_A, AT_A, 6).index == 0
+
+
+def test_bystanders_are_forgotten_after_their_memory_and_on_reset() -> None:
+    a = _watching(bystander_memory_frames=10, track_memory_frames=100)
+    _beside(a, range(5), NEAR_LOOKALIKE, BOX_B)
+    step_in = NEAR_LOOKALIKE[None]
+    assert a.choose(step_in, BOX_A, AT_A, 14).index is None  # 10 frames after frame 4: held
+    assert a.choose(step_in, BOX_A, AT_A, 15).index == 0  # 11 after: forgotten
+    b = _watching()
+    _beside(b, range(5), NEAR_LOOKALIKE, BOX_B)
+    b.reset(keep_reference=True)
+    assert b.choose(step_in, BOX_A, AT_A, 5).index == 0
+
+
+def test_a_second_box_on_the_escortee_never_becomes_a_bystander() -> None:
+    """A torso boxed inside the escortee's box looks like them: remembered as a bystander
+    it would refuse the escortee next time they look a little different."""
+    turned = torch.tensor([0.6, 0.0])  # the escortee, seen from another side
+    for overlap, taken in ((0.2, 0), (1.0, None)):
+        a = _watching(bystander_max_overlap=overlap)
+        _beside(a, range(5), torch.tensor([0.5, 0.0]), TORSO_IN_A)
+        assert a.choose(turned[None], BOX_A, AT_A, 5).index == taken
+
+
+def test_bad_bystander_values_are_refused_by_name() -> None:
+    with pytest.raises(ValueError, match="bystander_memory_frames"):
+        AssociatorConfig(bystander_memory_frames=-1)
+    with pytest.raises(ValueError, match="bystander_max_overlap"):
+        PipelineConfig(bystander_max_overlap=1.5)
