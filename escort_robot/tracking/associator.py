@@ -275,12 +275,11 @@ class Associator:
         bound = self._bound(frame_index)
         # Someone who looks more like a recent bystander than like the escortee is no
         # candidate (module docstring); their distance reads as infinite to the rules.
-        usable_d = torch.where(
-            self._bystander_distances(embeddings, frame_index) + self.config.bystander_margin
-            < gallery_d,
-            torch.inf,
-            gallery_d,
-        )
+        bystander_d = self._bystander_distances(embeddings, frame_index)
+        usable_d = gallery_d
+        if bystander_d is not None:
+            nearer = bystander_d + self.config.bystander_margin < gallery_d
+            usable_d = torch.where(nearer, torch.inf, gallery_d)
         if predicted_box is None or not predicted_box.is_finite():
             # No prediction (not tracking yet, or the track was lost): the nearest under
             # the bound to any gallery view. The recent views are what re-finds an
@@ -301,12 +300,15 @@ class Associator:
                 self._last_addition_frame = frame_index
         return choice
 
-    def _bystander_distances(self, embeddings: torch.Tensor, frame_index: int) -> torch.Tensor:
-        """[N]: each person's L2 to the nearest bystander still remembered; inf if none."""
+    def _bystander_distances(
+        self, embeddings: torch.Tensor, frame_index: int
+    ) -> torch.Tensor | None:
+        """[N]: each person's L2 to the nearest bystander still remembered; None if none
+        is (or the rule is off), so a frame without bystanders costs nothing."""
         memory = self.config.bystander_memory_frames
         kept = [e for f, e in self._bystanders if 0 <= frame_index - f <= memory]
-        if not memory or not kept:
-            return torch.full((embeddings.shape[0],), torch.inf)
+        if not kept:
+            return None
         return torch.cdist(embeddings.float(), torch.stack(kept).float()).min(dim=1).values
 
     def _remember_bystanders(
