@@ -73,8 +73,8 @@ perception:
   use_motion_gate: true
   min_person_score: null       # detector score from which a box is a person; null: the model's own
   backend: auto                # auto | torch | onnx | onnx-int8 (the model folder's ONNX files);
-                               # auto: torch on a CPU with native bf16 (AVX512-BF16/AMX),
-                               # else onnx-int8 (bf16 is emulated there, several times slower)
+                               # auto: torch bf16 on a CPU with AMX, else onnx-int8 (2.5x
+                               # faster than torch bf16 on an AVX512-BF16 EPYC without AMX)
   precision: auto              # torch backend: auto | fp32 | bf16 autocast (auto: bf16 if native)
   real_detector: auto          # the fetched real-image detector beside the dense head:
                                # auto (when fetched) | on (required) | off

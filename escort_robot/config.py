@@ -337,7 +337,7 @@ class PerceptionConfig(_Section):
     backend: Literal["auto", "torch", "onnx", "onnx-int8"] = Field(
         "auto",
         description="inference engine (onnx*: the model folder's ONNX files); auto: torch "
-        "where the CPU has native bf16, else onnx-int8 when the model has it",
+        "where the CPU has AMX, else onnx-int8 when the model has it",
     )
     precision: Literal["auto", "fp32", "bf16"] = Field(
         "auto", description="torch backend autocast; auto: bf16 where the CPU has it natively"

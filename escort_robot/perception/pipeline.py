@@ -52,6 +52,7 @@ from escort_robot.perception.engine import (
     resolve_precision,
 )
 from escort_robot.perception.export import ModelParts, read_model_dir
+from escort_robot.perception.imaging import shrink_area
 from escort_robot.perception.real_detector import (
     OnnxPersonDetector,
     PrimaryVote,
@@ -189,6 +190,8 @@ class NetworkPass:
     started_s: float  # timer reading when the frame arrived
     # The real-image detector's people (boxes [N, 4] normalised xyxy, scores [N]), or None.
     real: tuple[torch.Tensor, torch.Tensor] | None = None
+    # Whether ``real`` is this frame's own (False: held from an earlier frame's run).
+    real_own: bool = True
 
 
 @dataclass
@@ -417,6 +420,15 @@ class EscortPerception:
         score = self.enrol_min_score if box is not None else None
         return self.enrol_detections(self.detect(image_bgr, score), box) is not None
 
+    def enrol_pass(self, net: NetworkPass) -> bool | None:
+        """:meth:`enrol` (the largest person) on a frame's network pass already made, as the
+        runtime's two stages hold it: the frame's network does not run a second time, so no
+        frame is dropped while the escortee is enrolled. None when the pass fused the real
+        detector's boxes of an earlier frame: the caller enrols on the frame itself."""
+        if not net.real_own:
+            return None
+        return self.enrol_detections(self.people_in(net)) is not None
+
     def enrol_detections(self, found: FrameDetections, box: BoxPx | None = None) -> int | None:
         """:meth:`enrol` on a frame already through :meth:`detect`; returns the index of
         the person enrolled (None: nobody).
@@ -509,7 +521,7 @@ class EscortPerception:
             self._real_held = earlier.result()
         if own is not None:
             self._real_held = own.result()
-        return NetworkPass(rgb01, scale, out, heat, ltrb, t0, self._real_held)
+        return NetworkPass(rgb01, scale, out, heat, ltrb, t0, self._real_held, own is not None)
 
     def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""
@@ -637,11 +649,11 @@ class EscortPerception:
             raise ValueError(f"expected a uint8 BGR image, got {image_bgr.dtype}")
         h0, w0 = image_bgr.shape[:2]
         h, w = self.input_size_hw
-        if (h0, w0) != (h, w):
-            shrink = h0 >= h and w0 >= w
-            image_bgr = cv2.resize(
-                image_bgr, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-            )
+        if h0 >= h and w0 >= w:
+            if (h0, w0) != (h, w):
+                image_bgr = shrink_area(image_bgr, w, h)
+        else:
+            image_bgr = cv2.resize(image_bgr, (w, h), interpolation=cv2.INTER_LINEAR)
         rgb = np.ascontiguousarray(image_bgr[..., ::-1].transpose(2, 0, 1))
         pixels = torch.from_numpy(rgb).float().div_(255.0)[None]
         return pixels, torch.tensor([w0, h0, w0, h0], dtype=torch.float32)

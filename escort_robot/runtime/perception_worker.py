@@ -177,7 +177,7 @@ class PerceptionWorker:
     def prepare(self, frame: Frame, net: Any = None) -> PerceptionJob:
         """Enrol when the start policy asks, then take what perception is told about the
         frame from the control stack (its predicted box, the base's speed at capture)."""
-        self._enrol(frame)
+        self._enrol(frame, net)
         predicted, ego = self._predicted_box(), self.stack.speed_at(frame.stamp_s)
         return PerceptionJob(frame, predicted, ego, net)
 
@@ -206,8 +206,11 @@ class PerceptionWorker:
             self._request_stop(f"{self.max_frames} frames processed")
         return obs
 
-    def _enrol(self, frame: Frame) -> None:
-        """Capture the escortee's reference when the start policy asks for it."""
+    def _enrol(self, frame: Frame, net: Any = None) -> None:
+        """Capture the escortee's reference when the start policy asks for it: from the
+        frame's network pass when the two stages made one and the perception can enrol
+        from it (``enrol_pass``; EscortPerception can while the pass holds the real
+        detector's boxes of this very frame), else from the frame."""
         now = self.clock.now_s()
         with self._lock:
             if self._arm_requested:  # a new escort: forget the old reference
@@ -219,7 +222,7 @@ class PerceptionWorker:
                     reset()
             auto = self.start == "auto" and not self._enrolled
             armed = self._armed_until_s is not None and now <= self._armed_until_s
-        if not (auto or armed) or not self.perception.enrol(frame.image):
+        if not (auto or armed) or not self._enrol_on(frame, net):
             return
         with self._lock:
             self._enrolled, self._armed_until_s = True, None
@@ -230,6 +233,14 @@ class PerceptionWorker:
             log.info("escortee enrolled from frame %d: escort started", frame.index)
         else:
             log.info("escortee enrolled from frame %d", frame.index)
+
+    def _enrol_on(self, frame: Frame, net: Any) -> bool:
+        by_pass = getattr(self._staged, "enrol_pass", None) if net is not None else None
+        if callable(by_pass):
+            enrolled = by_pass(net)
+            if enrolled is not None:
+                return bool(enrolled)
+        return bool(self.perception.enrol(frame.image))
 
     def _predicted_box(self) -> BoxPx | None:
         """Where the tracker's newest estimate puts the escortee in the image (or None)."""

@@ -32,14 +32,24 @@ def test_asking_for_emulated_bf16_keeps_it_but_warns(caplog: pytest.LogCaptureFi
     assert "without native bf16" in caplog.text
 
 
-def test_auto_backend_takes_the_int8_graphs_only_without_native_bf16() -> None:
+def test_auto_backend_takes_the_int8_graphs_unless_the_cpu_has_amx() -> None:
     both = ("frame_int8", "action_int8")
-    assert engine.resolve_backend("auto", both, native_bf16=False) == "onnx-int8"
-    assert engine.resolve_backend("auto", both, native_bf16=True) == "torch"
-    assert engine.resolve_backend("auto", ("frame_int8",), native_bf16=False) == "torch"
-    assert engine.resolve_backend("onnx", both, native_bf16=True) == "onnx"
+    assert engine.resolve_backend("auto", both, amx=False) == "onnx-int8"
+    assert engine.resolve_backend("auto", both, amx=True) == "torch"
+    assert engine.resolve_backend("auto", ("frame_int8",), amx=False) == "torch"
+    assert engine.resolve_backend("onnx", both, amx=True) == "onnx"
     with pytest.raises(ValueError, match="backend 'tensorrt'"):
         engine.resolve_backend("tensorrt", both)
+
+
+def test_native_bf16_without_amx_still_runs_the_int8_graphs(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """AVX512-BF16 alone (an AMD EPYC): torch bf16 took 29 ms a frame, the int8 graphs 12."""
+    monkeypatch.setattr(engine, "cpu_has_native_bf16", lambda: True)
+    monkeypatch.setattr(engine, "cpu_has_amx", lambda: False)
+    assert engine.resolve_backend("auto", ("frame_int8", "action_int8")) == "onnx-int8"
+    assert engine.resolve_precision("auto") == "bf16"  # for training and the torch backend
 
 
 def test_the_pipeline_records_what_auto_became(monkeypatch: pytest.MonkeyPatch) -> None:

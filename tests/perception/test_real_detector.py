@@ -281,6 +281,24 @@ def test_a_frame_on_its_own_and_a_reset_leave_no_boxes_of_other_frames(fake_stor
     assert tagger.seen == [0, 2, 50, 77]
 
 
+def test_enrolment_from_a_pass_needs_the_real_boxes_of_its_own_frame(fake_store) -> None:
+    config = PipelineConfig(real_detector="on", real_detector_every_frames=2)
+    perception, tagger = _tagged(config, fake_store)
+    first = perception.network_pass(_frame(0), scheduled=True)  # waits for its own boxes
+    assert first.real_own
+    assert perception.enrol_pass(first) is True
+    reference = perception.gallery.reference.clone()
+    # the same frame on its own (what enrolment did before): the same reference
+    again, _ = _tagged(config, fake_store)
+    assert again.enrol(_frame(0))
+    assert torch.allclose(again.gallery.reference, reference)
+    # a pass that fused an earlier frame's boxes: the caller must enrol on the frame
+    later = perception.network_pass(_frame(1), scheduled=True)
+    assert not later.real_own and _seen_frame(perception.people_in(later)) == 0
+    assert perception.enrol_pass(later) is None
+    assert tagger.seen == [0]
+
+
 def test_the_schedule_is_validated() -> None:
     with pytest.raises(ValueError, match="real_detector_every_frames = 0"):
         PipelineConfig(real_detector_every_frames=0)

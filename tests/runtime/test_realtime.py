@@ -173,6 +173,45 @@ def test_two_perception_stages_run_the_network_beside_the_rest_in_frame_order(
         make_rig(tmp_path / "two", options=RuntimeOptions(perception_stages=2))  # stand-in
 
 
+class PassEnrollingPerception(StagedStandInPerception):
+    """Two stages that can enrol from a network pass (as EscortPerception can while the
+    pass holds the real detector's boxes of its own frame); ``own`` says whether it can."""
+
+    def __init__(self, *args: Any, own: bool, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.own = own
+        self.enrolled_from: list[str] = []
+
+    def enrol_pass(self, net: Any) -> bool | None:
+        if not self.own:
+            return None
+        self.enrolled_from.append("pass")
+        return True
+
+    def enrol(self, image_bgr: np.ndarray, box: BoxPx | None = None) -> bool:
+        self.enrolled_from.append("frame")
+        return True
+
+
+@pytest.mark.parametrize(("own", "expected"), [(True, ["pass"]), (False, ["frame"])])
+def test_enrolment_reuses_the_frames_network_pass_when_it_can(
+    tmp_path: Path, own: bool, expected: list[str]
+) -> None:
+    """Enrolling on the frame would run its network a second time while stage 1 goes
+    on: the bench saw one frame dropped between the stages at every start."""
+    cfg = load_config(overrides=SMALL)
+    perception = PassEnrollingPerception(cfg.robot.camera, net_s=0.005, own=own)
+    rig = make_rig(tmp_path, perception=perception, options=PATIENT_CAMERA)
+    assert rig.runtime.perception_worker.stages == 2
+    rig.runtime.start()
+    try:
+        assert wait_for(lambda: speed(rig) > 0.1, 5.0)
+    finally:
+        rig.runtime.close()
+    assert perception.enrolled_from == expected
+    assert rig.runtime.stack.reference_captured
+
+
 def test_the_operator_start_enrols_the_escortee_then_escorts(tmp_path: Path) -> None:
     cfg = load_config(overrides=SMALL)
     perception = WatchfulPerception(cfg.robot.camera)
