@@ -38,7 +38,13 @@ def register(sub: Any) -> None:
         choices=("auto", "fp32", "bf16"),
         help="torch only (auto: bf16 where the CPU has it natively)",
     )
-    p.add_argument("--threads", type=int, default=None, help="torch / ORT threads")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch / ORT threads (default: the configuration's perception.threads, 1, as "
+        "the robot runs; ORT's own pool beside SSDLite's thread oversubscribes 2 cores)",
+    )
     p.add_argument(
         "--boxes",
         default="detected",
@@ -230,12 +236,14 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
         if getattr(args, name) is not None
     }
     venue = args.venue
-    if venue is None:
-        return PipelineConfig(**engine, **flags)
     try:
         perception = load_config(venue=venue).perception
     except ConfigError as exc:
         raise UsageError(f"--venue {venue}: {exc}") from exc
+    if args.threads is None:
+        engine["threads"] = perception.threads
+    if venue is None:
+        return PipelineConfig(**engine, **flags)
     return PipelineConfig.from_config(perception, **engine, **flags)
 
 

@@ -99,3 +99,28 @@ def test_each_sequence_starts_afresh(tmp_path) -> None:
 
     evaluate_people(detect, 0.5, tmp_path, "test", start_sequence=lambda: calls.append("start"))
     assert calls == ["start", "frame", "frame", "frame"] * 2
+
+
+def test_eval_runs_on_the_configurations_threads_unless_told(tmp_path) -> None:
+    """ORT's own pool beside SSDLite's thread oversubscribed two cores (168 against 66 ms a
+    frame under load): eval takes the robot's perception.threads, as the robot runs."""
+    import argparse
+
+    from escort_robot.commands.eval import _pipeline_config
+
+    def args(threads, venue=None) -> argparse.Namespace:
+        return argparse.Namespace(
+            backend="auto",
+            precision="auto",
+            threads=threads,
+            reid_threshold=None,
+            min_person_score=None,
+            venue=venue,
+        )
+
+    assert _pipeline_config(args(None)).threads == 1  # config/defaults.yaml
+    assert _pipeline_config(args(3)).threads == 3
+    venue = tmp_path / "v.yaml"
+    venue.write_text("perception:\n  threads: 2\n")
+    assert _pipeline_config(args(None, venue)).threads == 2
+    assert _pipeline_config(args(4, venue)).threads == 4
