@@ -56,9 +56,7 @@ def resolve_precision(requested: str, native_bf16: bool | None = None) -> str:
     return requested
 
 
-def resolve_backend(
-    requested: str, onnx_graphs: Collection[str], amx: bool | None = None
-) -> str:
+def resolve_backend(requested: str, onnx_graphs: Collection[str], amx: bool | None = None) -> str:
     """'auto' -> torch with AMX, else onnx-int8 when the model has it, else torch."""
     if requested not in BACKENDS:
         raise ValueError(f"backend {requested!r}: choose one of {', '.join(BACKENDS)}")
