@@ -303,6 +303,7 @@ class EscortPerception:
         # The schedule (PipelineConfig.real_detector_*): passes since the reset, the run
         # started on the last pass (pipelined) and the boxes of the last run that ended.
         self._passes = 0
+        self._forget_schedule = False  # forget_frames() asked; the next scheduled pass clears
         self._real_pending: Future[tuple[torch.Tensor, torch.Tensor]] | None = None
         self._real_held: tuple[torch.Tensor, torch.Tensor] | None = None
         self.vote = PrimaryVote(parts.real_detector) if parts.real_detector else None
@@ -360,7 +361,14 @@ class EscortPerception:
 
     def forget_frames(self) -> None:
         """Drop the real-image detector's boxes of earlier frames (another sequence comes):
-        the next pass waits for its own."""
+        the next pass waits for its own. Only a flag is set here; the next scheduled
+        :meth:`network_pass` clears the schedule itself, because in the runtime's two
+        stages :meth:`reset` (a new escort, on the perception thread) would otherwise
+        change the schedule while the network thread is inside a pass using it."""
+        self._forget_schedule = True
+
+    def _clear_schedule(self) -> None:
+        self._forget_schedule = False
         pending, self._real_pending = self._real_pending, None
         if pending is not None:
             pending.cancel()
@@ -506,6 +514,8 @@ class EscortPerception:
         # measured worse on real footage (docs/real-footage.md), the detector's jitter
         # from run to run outweighing 1-2 frames of walking.
         c = self.config
+        if self._forget_schedule:
+            self._clear_schedule()
         starts = self._passes % c.real_detector_every_frames == 0
         self._passes += 1
         earlier, self._real_pending = self._real_pending, None

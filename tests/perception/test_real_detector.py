@@ -299,6 +299,23 @@ def test_enrolment_from_a_pass_needs_the_real_boxes_of_its_own_frame(fake_store)
     assert tagger.seen == [0]
 
 
+def test_a_reset_leaves_the_schedule_to_the_network_thread(fake_store) -> None:
+    """In the runtime's two stages a new escort's reset() runs on the perception thread
+    while the network thread may be inside a pass: it only asks, and the next pass
+    starts the schedule afresh (waiting for its own boxes)."""
+    config = PipelineConfig(real_detector="on", real_detector_every_frames=1)
+    perception, tagger = _tagged(config, fake_store)
+    for k in range(3):
+        perception.detect(_frame(k), scheduled=True)
+    in_flight = perception._real_pending
+    assert in_flight is not None  # frame 2's run, to join frame 3
+    perception.reset()
+    assert perception._real_pending is in_flight and perception._passes == 3  # untouched
+    assert _seen_frame(perception.detect(_frame(9), scheduled=True)) == 9  # its own boxes
+    in_flight.result()
+    assert tagger.seen[:3] == [0, 1, 2] and 9 in tagger.seen
+
+
 def test_the_schedule_is_validated() -> None:
     with pytest.raises(ValueError, match="real_detector_every_frames = 0"):
         PipelineConfig(real_detector_every_frames=0)
