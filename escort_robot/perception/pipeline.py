@@ -660,8 +660,7 @@ class EscortPerception:
         h0, w0 = image_bgr.shape[:2]
         h, w = self.input_size_hw
         if h0 >= h and w0 >= w:
-            if (h0, w0) != (h, w):
-                image_bgr = shrink_area(image_bgr, w, h)
+            image_bgr = shrink_area(image_bgr, w, h)  # the image itself at the input size
         else:
             image_bgr = cv2.resize(image_bgr, (w, h), interpolation=cv2.INTER_LINEAR)
         rgb = np.ascontiguousarray(image_bgr[..., ::-1].transpose(2, 0, 1))

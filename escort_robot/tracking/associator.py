@@ -324,14 +324,11 @@ class Associator:
             return
         sb = boxes_px[subject]
         # [N] each box's intersection with the subject's, over its own area
-        w = (torch.minimum(boxes_px[:, 2], sb[2]) - torch.maximum(boxes_px[:, 0], sb[0])).clamp(
-            min=0
-        )
-        h = (torch.minimum(boxes_px[:, 3], sb[3]) - torch.maximum(boxes_px[:, 1], sb[1])).clamp(
-            min=0
-        )
-        own = ((boxes_px[:, 2] - boxes_px[:, 0]) * (boxes_px[:, 3] - boxes_px[:, 1])).clamp(min=1.0)
-        clear = w * h / own <= self.config.bystander_max_overlap
+        lt = torch.maximum(boxes_px[:, :2], sb[:2])
+        rb = torch.minimum(boxes_px[:, 2:], sb[2:])
+        inter = (rb - lt).clamp(min=0).prod(dim=1)
+        own = (boxes_px[:, 2:] - boxes_px[:, :2]).prod(dim=1).clamp(min=1.0)
+        clear = inter / own <= self.config.bystander_max_overlap
         unlike = gallery_d >= float(gallery_d[subject]) + self.config.confident_margin
         for i in torch.nonzero(clear & unlike).flatten().tolist():
             if i != subject:
