@@ -67,7 +67,7 @@ class _Strict(_LoaderBase):
     _depth = 0
     _nodes = 0
 
-    def compose_node(self, parent: Node | None, index: Any) -> Node | None:
+    def compose_node(self, parent: Node | None, index: Any) -> Node:
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
             raise YamlLimitError(
