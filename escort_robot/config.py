@@ -236,18 +236,20 @@ class TrackingConfig(_Section):
     # folder's measured box_calibration.json, and without one the ideal detector's.
     box_top_inset_fraction: float | None = Field(
         None,
-        ge=0.0,
+        ge=-0.25,
         lt=0.4,
         description="the detector's box top lies this fraction of the person's image height "
-        "below their head (None: the model's measured calibration, else 0, on it, as the "
-        "oracle's; docs/tracking.md)",
+        "below their head, at every scale (negative: above it; None: the model's measured "
+        "calibration, by scale where it has one, else 0, on it, as the oracle's; "
+        "docs/tracking.md)",
     )
     box_bottom_inset_fraction: float | None = Field(
         None,
-        ge=0.0,
+        ge=-0.25,
         lt=0.4,
         description="the detector's box bottom lies this fraction of the person's image "
-        "height above their feet (None: the model's calibration, else 0; docs/tracking.md)",
+        "height above their feet, at every scale (negative: below them; None: the model's "
+        "calibration, else 0; docs/tracking.md)",
     )
     box_width_m: float | None = Field(
         None,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
@@ -39,13 +40,32 @@ def register(sub: Any) -> None:
         help="measure the model's box insets and width on a labelled split "
         "(its box_calibration.json, which the tracker ranges with)",
     )
-    cp.add_argument("--data", required=True, help="a labelled dataset (dataset render)")
+    source = cp.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", help="a labelled dataset (dataset render): single frames")
+    source.add_argument(
+        "--sim",
+        type=int,
+        metavar="N",
+        help="N escorts drawn as `sim --fuzz` draws them, run in the closed loop with the "
+        "network at 640x360: the boxes of the robot's own stream (what the tracker ranges)",
+    )
     cp.add_argument("--model", default=None, help="model folder (default: the shipped model)")
-    cp.add_argument("--split", default="test", help="train | dev | test (default test)")
-    cp.add_argument("--sequences", type=int, default=None, help="the first N sequences")
-    cp.add_argument("--every", type=int, default=6, help="every Nth frame (default 6)")
+    cp.add_argument("--split", default="test", help="--data: train | dev | test (default test)")
+    cp.add_argument("--sequences", type=int, default=None, help="--data: the first N sequences")
+    cp.add_argument("--every", type=int, default=6, help="--data: every Nth frame (default 6)")
+    cp.add_argument(
+        "--seed",
+        type=int,
+        default=CALIBRATION_SEED,
+        help=f"--sim: the draw's seed (default {CALIBRATION_SEED}: not the seed 1 the "
+        "network fuzz's figures are measured with)",
+    )
+    cp.add_argument("--jobs", type=int, default=1, help="--sim: escorts at a time (default 1)")
     cp.add_argument("--write", action="store_true", help="write box_calibration.json")
     cp.set_defaults(func=run_calibrate_boxes)
+
+
+CALIBRATION_SEED = 101  # escorts the network fuzz (seed 1) never runs
 
 
 def _names(args: argparse.Namespace) -> list[str]:
@@ -100,7 +120,6 @@ def run_calibrate_boxes(args: argparse.Namespace) -> int:
     """Measure the model's box calibration (evaluation/box_calibration.py); with
     --write, put it in the model folder, where `run` and `sim --perception network`
     read it."""
-    from pathlib import Path
 
     from escort_robot.evaluation.box_calibration import (
         CalibrationMeasureError,
@@ -109,7 +128,6 @@ def run_calibrate_boxes(args: argparse.Namespace) -> int:
     from escort_robot.perception.checkpoint import CheckpointError
     from escort_robot.perception.pipeline import EscortPerception
     from escort_robot.shipped import resolve_model
-    from escort_robot.tracking.calibration import write_box_calibration
     from escort_robot.types import BoxPx
     from escort_robot.world.dataset_format import DatasetFormatError
 
@@ -118,6 +136,8 @@ def run_calibrate_boxes(args: argparse.Namespace) -> int:
     model = resolve_model(args.model)
     if model is None or not Path(model).is_dir():
         raise UsageError(f"--model {args.model}: no such model folder")
+    if args.sim is not None:
+        return _calibrate_in_closed_loop(args, Path(model))
     try:
         perception = EscortPerception.load(model)
     except (CheckpointError, ValueError, OSError) as exc:
@@ -137,12 +157,59 @@ def run_calibrate_boxes(args: argparse.Namespace) -> int:
         )
     except (CalibrationMeasureError, DatasetFormatError) as exc:
         raise UsageError(str(exc)) from None
+    _report(model, m, args.write)
+    return 0
+
+
+def _calibrate_in_closed_loop(args: argparse.Namespace, model: Path) -> int:
+    """`--sim N`: the calibration of the boxes the closed loop's perception reports."""
+    from escort_robot.evaluation.box_calibration import Measured
+    from escort_robot.sim.loop_calibration import RENDER_WH, measure_in_closed_loop
+    from escort_robot.sim.network_perception import NetworkPerceptionError
+
+    print(
+        f"calibrating {model} on {args.sim} escorts drawn from seed {args.seed} "
+        f"(closed loop, network at {RENDER_WH[0]}x{RENDER_WH[1]}), {args.jobs} at a time",
+        flush=True,
+    )
+    done = [0]
+
+    def progress(index: int) -> None:
+        done[0] += 1
+        print(f"  [{done[0]}/{args.sim}] escort {index} done", flush=True)
+
+    try:
+        tally = measure_in_closed_loop(args.sim, args.seed, model, args.jobs, progress)
+    except NetworkPerceptionError as exc:
+        raise UsageError(f"--model {model}: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    source = (
+        f"escort-robot models calibrate-boxes --sim {args.sim} --seed {args.seed} "
+        f"(closed loop, {RENDER_WH[0]}x{RENDER_WH[1]}, {tally.frames} frames)"
+    )
+    try:
+        m = Measured.of(tally, source)
+    except ValueError as exc:
+        raise UsageError(f"--sim {args.sim}: {exc} (more escorts)") from None
+    _report(model, m, args.write)
+    return 0
+
+
+def _report(model: Path | str, m: Any, write: bool) -> None:
+    from escort_robot.tracking.calibration import write_box_calibration
+
     c = m.calibration
     print(
         f"{model}: top inset {c.top_inset_fraction:.3f}, bottom inset "
         f"{c.bottom_inset_fraction:.3f} of the person's image height ({m.inset_people} "
         f"people), box width {c.width_m:.3f} m ({m.width_people} people); {m.frames} frames"
     )
-    if args.write:
+    if c.insets_by_height:
+        print("insets by the person's image height (of the image's): height  top  bottom")
+        for height, top, bottom in c.insets_by_height:
+            print(f"  {height:5.2f}  {top:+.3f}  {bottom:+.3f}")
+    else:
+        print("too few people at any two scales for insets by height: the pair holds at all")
+    if write:
         print(f"wrote {write_box_calibration(model, c)}")
-    return 0

@@ -64,6 +64,7 @@ the same bias, so the motion gate predicts the box the detector will report.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -86,26 +87,74 @@ NEAR_BORDER_FRACTION = 0.1
 _MIN_TAN = 1e-3  # rays closer than ~0.06° to the horizontal carry no range
 
 
+# One knot of a detector's insets by scale: (person's image height T / image height,
+# top fraction, bottom fraction).
+InsetKnot = tuple[float, float, float]
+MIN_INSET_FRACTION = -0.25  # a box drawn past the head or feet (small people, standing)
+MAX_INSET_FRACTION = 0.4
+
+
 @dataclass(frozen=True, slots=True)
 class BoxBias:
     """Where a detector puts a person's box edges, as fractions of the person's image
     height T (head row to feet row): its top ``top_fraction`` T below the head, its
-    bottom ``bottom_fraction`` T above the feet. Zero: the edges on head and feet."""
+    bottom ``bottom_fraction`` T above the feet (negative: past them). Zero: the edges
+    on head and feet.
+
+    ``by_height``: the same insets by the person's scale, knots (T / image height, top,
+    bottom) in ascending T, interpolated linearly and held at the end knots; when given
+    it replaces the two single fractions (the shipped network's top inset grows from 0
+    for a far person to ~0.08 for a near one, docs/tracking.md).
+    """
 
     top_fraction: float = 0.0
     bottom_fraction: float = 0.0
     width_m: float = 0.47  # its box width of a walking adult (PERSON_WIDTH_M)
+    by_height: tuple[InsetKnot, ...] = ()
 
     def __post_init__(self) -> None:
-        t, b = self.top_fraction, self.bottom_fraction
-        if not (0.0 <= t < 0.4 and 0.0 <= b < 0.4):
-            raise ValueError(f"box bias fractions must be in [0, 0.4), got top {t}, bottom {b}")
+        _check_insets(self.top_fraction, self.bottom_fraction, "box bias")
         if not 0.1 <= self.width_m <= 1.5:
             raise ValueError(f"box width must be in [0.1, 1.5] m, got {self.width_m}")
+        last = 0.0
+        for knot in self.by_height:
+            if len(knot) != 3 or not all(isinstance(v, int | float) for v in knot):
+                raise ValueError(f"box bias knot {knot!r} is not (height, top, bottom)")
+            height, top, bottom = knot
+            if not (math.isfinite(height) and last < height <= 4.0):
+                raise ValueError(
+                    "box bias knots need heights ascending in (0, 4] image heights, "
+                    f"got {height} after {last}"
+                )
+            _check_insets(top, bottom, f"box bias knot at {height}")
+            last = height
 
     @property
     def is_zero(self) -> bool:
+        if self.by_height:
+            return all(t == 0.0 and b == 0.0 for _, t, b in self.by_height)
         return self.top_fraction == 0.0 and self.bottom_fraction == 0.0
+
+    def at(self, height_fraction: float) -> tuple[float, float]:
+        """(top, bottom) insets of a person ``height_fraction`` image heights tall."""
+        knots = self.by_height
+        if not knots:
+            return self.top_fraction, self.bottom_fraction
+        if height_fraction <= knots[0][0]:
+            return knots[0][1], knots[0][2]
+        for (h0, t0, b0), (h1, t1, b1) in itertools.pairwise(knots):
+            if height_fraction <= h1:
+                w = (height_fraction - h0) / (h1 - h0)
+                return t0 + w * (t1 - t0), b0 + w * (b1 - b0)
+        return knots[-1][1], knots[-1][2]
+
+
+def _check_insets(top: float, bottom: float, what: str) -> None:
+    lo, hi = MIN_INSET_FRACTION, MAX_INSET_FRACTION
+    if not (math.isfinite(top) and math.isfinite(bottom) and lo <= top < hi and lo <= bottom < hi):
+        raise ValueError(
+            f"{what} fractions must be in [{lo}, {hi}), got top {top}, bottom {bottom}"
+        )
 
 
 class GeometryError(ValueError):
@@ -206,10 +255,8 @@ class RearCamera:
         _, v_top = self.project_point(x_m, y_m, person_height_m)
         _, v_bot = self.project_point(x_m, y_m, 0.0)
         span = v_bot - v_top
-        v_top, v_bot = (
-            v_top + self.box_bias.top_fraction * span,
-            v_bot - self.box_bias.bottom_fraction * span,
-        )
+        top, bottom = self.box_bias.at(span / self.height_px)
+        v_top, v_bot = v_top + top * span, v_bot - bottom * span
         u_mid, _ = self.project_point(x_m, y_m, 0.5 * person_height_m)
         zc_mid = self._to_camera(x_m, y_m, 0.5 * person_height_m)[2]
         half_w = 0.5 * self.fx_px * self.box_bias.width_m / zc_mid
@@ -264,26 +311,35 @@ class RearCamera:
         out by :attr:`box_bias` (module docstring); a cut edge is returned as it is."""
         _, top_cut, _, bottom_cut = self._cut(box)
         y1, y2 = box.y1_px, box.y2_px
-        t, b = self.box_bias.top_fraction, self.box_bias.bottom_fraction
-        if self.box_bias.is_zero or (top_cut and bottom_cut):
+        bias = self.box_bias
+        if bias.is_zero or (top_cut and bottom_cut):
             return y1, y2
         if not top_cut and not bottom_cut:
+            # T (1 - t(T) - b(T)) = y2 - y1: a fixed point when the insets go by scale.
+            t, b = bias.at((y2 - y1) / self.height_px)
             span = (y2 - y1) / (1.0 - t - b)
+            for _ in range(4 if bias.by_height else 0):
+                t, b = bias.at(span / self.height_px)
+                span = (y2 - y1) / (1.0 - t - b)
             return y1 - t * span, y2 + b * span
         head, feet = y1, y2
-        for _ in range(3):  # T from the projection at the depth the uncut end gives
+        # T from the projection at the depth the uncut end gives: a fixed point, slower
+        # to settle when the inset grows with T.
+        for _ in range(12 if bias.by_height else 3):
             if bottom_cut:
                 tan_top = self._tan_below_horizontal(head)
                 drop = self.height_m - person_height_m
                 if abs(tan_top) <= _MIN_TAN or drop * tan_top <= 0.0:
                     break
                 v_top, v_bot = self._person_rows(drop / tan_top, person_height_m)
+                t, _ = bias.at((v_bot - v_top) / self.height_px)
                 head = y1 - t * (v_bot - v_top)
             else:
                 tan_bot = self._tan_below_horizontal(feet)
                 if tan_bot <= _MIN_TAN:
                     break
                 v_top, v_bot = self._person_rows(self.height_m / tan_bot, person_height_m)
+                _, b = bias.at((v_bot - v_top) / self.height_px)
                 feet = y2 + b * (v_bot - v_top)
         return head, feet
 

@@ -27,6 +27,9 @@ from escort_robot.tracking.tracker import SubjectTracker
 from escort_robot.types import BoxPx, Observation, Odometry, PersonDetection
 
 NETWORK = BoxCalibration(0.07, 0.09, 0.44, "test")
+BY_SCALE = BoxCalibration(
+    0.07, 0.09, 0.44, "test", ((0.25, -0.03, -0.05), (0.45, 0.02, 0.01), (0.75, 0.08, 0.09))
+)
 POSE = Odometry(stamp_s=0.0, x_m=0.0, y_m=0.0, yaw_rad=0.0, linear_mps=0.0, angular_radps=0.0)
 
 
@@ -75,8 +78,8 @@ def test_the_shipped_model_carries_its_measured_calibration() -> None:
     if folder is None:
         pytest.skip("this installation ships no model")
     cal = read_box_calibration(folder)
-    assert cal is not None and cal.measured_on
-    assert (cal.top_inset_fraction, cal.bottom_inset_fraction, cal.width_m) == (0.07, 0.09, 0.44)
+    assert cal is not None and "calibrate-boxes" in cal.measured_on
+    assert len(cal.insets_by_height) >= 3  # measured by scale, from far to near people
 
 
 def test_a_calibration_round_trips_and_a_folder_without_one_has_none(tmp_path: Path) -> None:
@@ -84,6 +87,29 @@ def test_a_calibration_round_trips_and_a_folder_without_one_has_none(tmp_path: P
     assert read_box_calibration(None) is None
     write_box_calibration(tmp_path, NETWORK)
     assert read_box_calibration(tmp_path) == NETWORK
+    write_box_calibration(tmp_path, BY_SCALE)
+    assert read_box_calibration(tmp_path) == BY_SCALE
+
+
+def test_a_version_1_file_without_insets_by_height_is_still_read(tmp_path: Path) -> None:
+    body = {
+        "format": "escort-robot-box-calibration",
+        "format_version": 1,
+        "top_inset_fraction": 0.07,
+        "bottom_inset_fraction": 0.09,
+        "width_m": 0.44,
+        "measured_on": "an older build",
+    }
+    (tmp_path / CALIBRATION_FILE).write_text(json.dumps(body))
+    cal = read_box_calibration(tmp_path)
+    assert cal == BoxCalibration(0.07, 0.09, 0.44, "an older build")
+    assert cal.bias().at(0.3) == cal.bias().at(0.9) == (0.07, 0.09)
+
+
+def test_the_models_insets_by_height_give_way_to_an_inset_the_configuration_sets() -> None:
+    assert box_bias(TrackingConfig(), BY_SCALE).by_height == BY_SCALE.insets_by_height
+    fixed = box_bias(TrackingConfig(box_bottom_inset_fraction=0.05), BY_SCALE)
+    assert fixed.by_height == () and fixed.at(0.9) == (0.07, 0.05)
 
 
 @pytest.mark.parametrize(
@@ -117,7 +143,7 @@ def test_a_calibration_round_trips_and_a_folder_without_one_has_none(tmp_path: P
                     "width_m": 0.44,
                 }
             ),
-            "box bias fractions must be in [0, 0.4)",
+            "box bias fractions must be in [-0.25, 0.4)",
         ),
         (
             json.dumps(
@@ -131,6 +157,45 @@ def test_a_calibration_round_trips_and_a_folder_without_one_has_none(tmp_path: P
                 }
             ),
             "unknown keys widht",
+        ),
+        (
+            json.dumps(
+                {
+                    "format": "escort-robot-box-calibration",
+                    "format_version": 2,
+                    "top_inset_fraction": 0.07,
+                    "bottom_inset_fraction": 0.09,
+                    "width_m": 0.44,
+                    "insets_by_height": [[0.3, 0.0, 0.0], [0.5, "x", 0.1]],
+                }
+            ),
+            "insets_by_height[1] must be [height, top, bottom]",
+        ),
+        (
+            json.dumps(
+                {
+                    "format": "escort-robot-box-calibration",
+                    "format_version": 2,
+                    "top_inset_fraction": 0.07,
+                    "bottom_inset_fraction": 0.09,
+                    "width_m": 0.44,
+                    "insets_by_height": [[0.5, 0.0, 0.0], [0.3, 0.0, 0.0]],
+                }
+            ),
+            "ascending",
+        ),
+        (
+            json.dumps(
+                {
+                    "format": "escort-robot-box-calibration",
+                    "format_version": 2,
+                    "top_inset_fraction": 0.07,
+                    "bottom_inset_fraction": 0.09,
+                    "width_m": 0.44,
+                    "insets_by_height": {"0.3": [0.0, 0.0]},
+                }
+            ),
+            "insets_by_height must be a list",
         ),
     ],
 )

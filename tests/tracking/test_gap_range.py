@@ -87,8 +87,64 @@ def test_the_motion_gate_predicts_the_box_the_detector_reports() -> None:
 def test_a_bias_out_of_range_is_refused() -> None:
     with pytest.raises(ValueError, match="fractions"):
         BoxBias(top_fraction=0.5)
+    with pytest.raises(ValueError, match="fractions"):
+        BoxBias(bottom_fraction=-0.3)
     with pytest.raises(ValueError, match="width"):
         BoxBias(width_m=0.0)
+    with pytest.raises(ValueError, match="ascending"):
+        BoxBias(by_height=((0.5, 0.0, 0.0), (0.4, 0.0, 0.0)))
+    with pytest.raises(ValueError, match=r"knot at 0\.5 fractions"):
+        BoxBias(by_height=((0.5, 0.45, 0.0),))
+
+
+# ----------------------------------------- insets that go by the person's scale
+
+# A detector like the shipped network in the closed loop (docs/tracking.md, "Insets by
+# scale"): its box past a far person's head and feet, inside a near person's.
+BY_SCALE = BoxBias(by_height=((0.25, -0.03, -0.05), (0.45, 0.02, 0.01), (0.75, 0.08, 0.09)))
+
+
+def test_insets_by_scale_interpolate_between_knots_and_hold_past_the_ends() -> None:
+    assert BY_SCALE.at(0.1) == (-0.03, -0.05)
+    assert BY_SCALE.at(0.35) == pytest.approx((-0.005, -0.02))
+    assert BY_SCALE.at(0.6) == pytest.approx((0.05, 0.05))
+    assert BY_SCALE.at(2.0) == (0.08, 0.09)
+    assert not BY_SCALE.is_zero and BoxBias(by_height=((0.3, 0.0, 0.0),)).is_zero
+
+
+@pytest.mark.parametrize("gap_m", [2.0, 3.0, 4.0, 5.0, 6.0])
+def test_insets_that_go_by_scale_are_undone_at_every_range(gap_m: float) -> None:
+    """Ranged with the scale's own insets, exact; with the near person's pair at every
+    range, a far person reads 0.2-0.6 m short (a box past the head is taken for a
+    nearer person's box stopping short of it)."""
+    biased = RearCamera.from_mount(MOUNT, BY_SCALE)
+    box = person_box(biased, gap_m)
+    assert gap_read(biased, box) == pytest.approx(gap_m, abs=0.02)
+    near_pair = RearCamera.from_mount(MOUNT, BoxBias(0.08, 0.09))
+    if gap_m >= 4.0:
+        assert gap_m - gap_read(near_pair, box) > 0.05 * gap_m
+
+
+@pytest.mark.parametrize("bias", [NETWORK, BY_SCALE], ids=["one pair", "by scale"])
+def test_a_box_cut_at_one_end_is_unbiased_by_scale_too(bias: BoxBias) -> None:
+    """Feet out of view (a level camera) or head out of view (pitched down): the uncut
+    edge's inset is the one of the person's scale at the depth it gives."""
+    for pitch_deg in (0.0, 10.0):
+        cam = RearCamera.from_mount(CameraMount(pitch_deg=pitch_deg), bias)
+        for gap_m in np.arange(1.3, 3.0, 0.05):
+            box = person_box(cam, float(gap_m))
+            _, top, _, bottom = cam._cut(box)
+            if top != bottom:
+                assert gap_read(cam, box) == pytest.approx(gap_m, abs=0.03)
+
+
+def test_the_motion_gate_predicts_the_box_of_the_persons_scale() -> None:
+    ideal, biased = RearCamera.from_mount(MOUNT), RearCamera.from_mount(MOUNT, BY_SCALE)
+    for gap_m in (2.5, 5.0):
+        a, b = ideal.project_person(-gap_m, 0.2, 1.7), biased.project_person(-gap_m, 0.2, 1.7)
+        top, bottom = BY_SCALE.at(a.height_px / MOUNT.height_px)
+        assert b.y1_px == pytest.approx(a.y1_px + top * a.height_px)
+        assert b.y2_px == pytest.approx(a.y2_px - bottom * a.height_px)
 
 
 # --------------------------------------------------- the escortee's own height
