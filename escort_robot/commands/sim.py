@@ -318,6 +318,13 @@ def run_fuzz(args: argparse.Namespace) -> int:
     for name, count in by.items():
         if count or name != "error":
             print(f"  {name:<24} {count}")
+    gap = record["gap_error_m"]
+    if gap["median_of_medians"] is not None:
+        print(
+            f"gap error (tracked - true) over the {gap['runs']} runs that saw the escortee: "
+            f"median {gap['median_of_medians']:+.2f} m, 95th percentile "
+            f"{gap['median_of_p95_abs']:.2f} m (medians of the runs')"
+        )
     factor = record["realtime_factor_per_core"]
     if factor is not None:
         print(

@@ -6,9 +6,10 @@ mocked base); sim.invariants then judges the run. The outputs, in ``out``:
 
 - ``fuzz.json``: the fuzz's seed, perception, and one row per escort (index, name,
   venue, outcome, simulated and wall seconds, how much faster than real time, the
-  escortee's behaviour in brief, and every invariant's verdict), plus violations
-  counted by invariant; rewritten after every run, so an interrupted fuzz keeps what it
-  has measured;
+  escortee's behaviour in brief, every invariant's verdict, and the tracked gap's error
+  against the true one), plus violations counted by invariant and the gap errors over
+  the runs; rewritten after every run, so an interrupted fuzz keeps what it has
+  measured;
 - ``violations/NAME.yaml``: the scenario of each escort that broke an invariant. It
   replays the run (the same drawn parameters and seed): ``escort-robot sim --scenario
   FILE --check`` exits 1 while an invariant is broken, so a fix turns it into a
@@ -24,7 +25,9 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
+import statistics
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -48,7 +51,7 @@ from escort_robot.sim.fuzz_resume import (
 )
 from escort_robot.sim.invariants import INVARIANTS, check
 from escort_robot.sim.scenario import Scenario
-from escort_robot.sim.sim_report import json_default
+from escort_robot.sim.sim_report import gap_error, json_default
 
 MAX_ESCORTS = 10_000
 
@@ -107,7 +110,31 @@ def run_escort(spec: FuzzSpec) -> dict[str, Any]:
         "escortee": escortee_brief(scenario),
         "violations": [v.name for v in verdicts if not v.ok],
         "verdicts": [v.to_json() for v in verdicts],
+        # estimate.gap_m - the true gap over the seen ticks (None: never seen)
+        "gap_error_m": _finite_or_none(gap_error(run)),
         "scenario": scenario_yaml(scenario),
+    }
+
+
+def _finite_or_none(values: dict[str, float | int]) -> dict[str, float | int | None]:
+    """JSON has no NaN: a figure without ticks is None."""
+    return {k: v if math.isfinite(v) else None for k, v in values.items()}
+
+
+def gap_errors(rows: list[dict[str, Any]]) -> dict[str, float | int | None]:
+    """Over the runs that saw the escortee: how many, the median of their median gap
+    errors and of their 95th percentiles (m); None where no run has one."""
+    seen = [
+        r["gap_error_m"]
+        for r in rows
+        if isinstance(r.get("gap_error_m"), dict) and r["gap_error_m"].get("ticks")
+    ]
+    medians = [g["median"] for g in seen if g.get("median") is not None]
+    p95s = [g["p95_abs"] for g in seen if g.get("p95_abs") is not None]
+    return {
+        "runs": len(seen),
+        "median_of_medians": float(statistics.median(medians)) if medians else None,
+        "median_of_p95_abs": float(statistics.median(p95s)) if p95s else None,
     }
 
 
@@ -199,6 +226,7 @@ def fuzz(
             "resumed_runs": resumed,  # rows this session kept from the fuzz.json it resumed
             "violating_runs": sum(1 for r in done if r["violations"]),
             "violations_by_invariant": {k: by_invariant.get(k, 0) for k in (*INVARIANTS, "error")},
+            "gap_error_m": gap_errors(done),
             "runs": [{k: v for k, v in r.items() if k != "scenario"} for r in done],
         }
 

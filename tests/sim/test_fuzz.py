@@ -64,11 +64,18 @@ def test_fuzz_command_end_to_end_with_the_oracle(
         # 4 s cannot bring anyone 10 m: "arrives" broke (unless they never resume).
         assert ("arrives" in r["violations"]) == ("never_resume" not in r["escortee"]["episodes"])
     assert record["violating_runs"] == sum(1 for r in record["runs"] if r["violations"])
+    # The oracle's gap is the labels' (1.5 px of jitter): its error is centimetres.
+    for r in record["runs"]:
+        gap = r["gap_error_m"]
+        assert gap["ticks"] > 50 and abs(gap["median"]) < 0.1 and 0.0 < gap["p95_abs"] < 0.5
+    assert record["gap_error_m"]["runs"] == 2
+    assert abs(record["gap_error_m"]["median_of_medians"]) < 0.1
     assert record["violations_by_invariant"]["arrives"] >= 1
     written = sorted((out / "violations").glob("*.yaml"))
     assert [p.stem for p in written] == [r["name"] for r in record["runs"] if r["violations"]]
     text = capsys.readouterr().out
     assert "escorts broke an invariant" in text and "arrives" in text
+    assert "gap error (tracked - true) over the 2 runs that saw the escortee" in text
 
     # The violating run, replayed from its file by `sim --scenario FILE --check`, breaks
     # the same invariants the same way, and the command fails.
