@@ -163,27 +163,36 @@ def run_calibrate_boxes(args: argparse.Namespace) -> int:
 
 def _calibrate_in_closed_loop(args: argparse.Namespace, model: Path) -> int:
     """`--sim N`: the calibration of the boxes the closed loop's perception reports."""
+    from tqdm import tqdm
+
     from escort_robot.evaluation.box_calibration import Measured
-    from escort_robot.sim.loop_calibration import RENDER_WH, measure_in_closed_loop
+    from escort_robot.sim.loop_calibration import (
+        RENDER_WH,
+        check_draw,
+        measure_in_closed_loop,
+    )
     from escort_robot.sim.network_perception import NetworkPerceptionError
 
+    try:
+        check_draw(args.sim, args.seed, args.jobs)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     print(
         f"calibrating {model} on {args.sim} escorts drawn from seed {args.seed} "
         f"(closed loop, network at {RENDER_WH[0]}x{RENDER_WH[1]}), {args.jobs} at a time",
         flush=True,
     )
-    done = [0]
-
-    def progress(index: int) -> None:
-        done[0] += 1
-        print(f"  [{done[0]}/{args.sim}] escort {index} done", flush=True)
-
+    bar = tqdm(total=args.sim, unit="escort", dynamic_ncols=True)
     try:
-        tally = measure_in_closed_loop(args.sim, args.seed, model, args.jobs, progress)
+        tally = measure_in_closed_loop(
+            args.sim, args.seed, model, args.jobs, lambda _index: bar.update(1)
+        )
     except NetworkPerceptionError as exc:
         raise UsageError(f"--model {model}: {exc}") from None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    finally:
+        bar.close()
     source = (
         f"escort-robot models calibrate-boxes --sim {args.sim} --seed {args.seed} "
         f"(closed loop, {RENDER_WH[0]}x{RENDER_WH[1]}, {tally.frames} frames)"

@@ -51,14 +51,15 @@ above the border, and its floor range alone (sigma 0.05 m) then reads them 0.4 m
 loop. A whole person's box keeps the 10 % band (their height is learned from such boxes).
 
 The detector's box (:class:`BoxBias`). A detector need not put its box edges on the
-person's head and feet: the shipped network's boxes at 640x360 stop ~8 % of the
-person's image height short of each (measured, docs/tracking.md), which ranges every
-box ~0.45 m long through both the floor and the height methods alike (one cannot see
-it from the boxes alone: a shorter box is a farther person). With the top edge
-``top_fraction`` T below the head row and the bottom edge ``bottom_fraction`` T above
-the feet row, T the person's image height, an uncut box gives T = (y2 - y1)/(1 - t - b)
-and both rows back; a box with one end cut takes T from the person's projection at the
-depth its other end gives (a fixed point, three iterations). ``project_person`` applies
+person's head and feet: the shipped network's boxes of the demo's escortee at 640x360
+stop ~8 % of her image height short of each (measured, docs/tracking.md), which ranges
+every box ~0.45 m long through both the floor and the height methods alike (one cannot
+see it from the boxes alone: a shorter box is a farther person); and its boxes reach
+past a far person's head and feet. With the top edge ``top_fraction`` T below the head
+row and the bottom edge ``bottom_fraction`` T above the feet row, T the person's image
+height (both by T where the bias has ``by_height`` knots), an uncut box gives T = (y2 -
+y1)/(1 - t - b) and both rows back; a box with one end cut takes T from the person's
+projection at the depth its other end gives (a fixed point). ``project_person`` applies
 the same bias, so the motion gate predicts the box the detector will report.
 """
 
@@ -103,8 +104,8 @@ class BoxBias:
 
     ``by_height``: the same insets by the person's scale, knots (T / image height, top,
     bottom) in ascending T, interpolated linearly and held at the end knots; when given
-    it replaces the two single fractions (the shipped network's top inset grows from 0
-    for a far person to ~0.08 for a near one, docs/tracking.md).
+    it replaces the two single fractions (the shipped network's box reaches 9 % past a
+    far person's head and feet and stops 2-5 % short of a near one's, docs/tracking.md).
     """
 
     top_fraction: float = 0.0
