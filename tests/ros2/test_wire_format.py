@@ -199,7 +199,12 @@ def test_a_stamped_base_publishes_twist_stamped_on_the_base_clock() -> None:
     assert cmd.twist.angular.z == pytest.approx(0.1)  # type: ignore[attr-defined]
     assert cmd.header.frame_id == "base_footprint"  # type: ignore[attr-defined]
     assert abs(m.stamp_of(cmd.header) - sent_on_base_clock_s) < 0.5  # type: ignore[attr-defined]
-    assert got[-1].twist.linear.x == 0.0  # type: ignore[attr-defined]  # disconnect stops it
+    # Disconnecting stops it: the zero command is the last to arrive (on a loaded machine
+    # it may land a moment after disconnect() returns, so wait for it, bounded).
+    end = time.monotonic() + 2.0
+    while got[-1].twist.linear.x != 0.0 and time.monotonic() < end:  # type: ignore[attr-defined]
+        time.sleep(0.01)
+    assert got[-1].twist.linear.x == 0.0  # type: ignore[attr-defined]
     seen = {(e.kind, e.topic): e for t in tokens if (e := parse_liveliness_key(t)) is not None}
     cmd_pub, odom_sub = seen[("MP", "/cmd_vel")], seen[("MS", "/odom")]
     assert (cmd_pub.node, cmd_pub.typename, cmd_pub.qos) == (
