@@ -70,6 +70,14 @@ class BoxPx:
         fin = math.isfinite
         return fin(self.x1_px) and fin(self.y1_px) and fin(self.x2_px) and fin(self.y2_px)
 
+    def iou(self, other: BoxPx) -> float:
+        """Intersection over union with ``other`` (0 for boxes without area)."""
+        ix = max(0.0, min(self.x2_px, other.x2_px) - max(self.x1_px, other.x1_px))
+        iy = max(0.0, min(self.y2_px, other.y2_px) - max(self.y1_px, other.y1_px))
+        inter = ix * iy
+        union = self.width_px * self.height_px + other.width_px * other.height_px - inter
+        return inter / union if union > 0 else 0.0
+
 
 @dataclass(frozen=True, slots=True)
 class PersonDetection:

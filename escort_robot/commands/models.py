@@ -17,9 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from escort_robot.cli import UsageError
+
+if TYPE_CHECKING:
+    from escort_robot.evaluation.box_calibration import Measured
 
 
 def register(sub: Any) -> None:
@@ -205,7 +208,7 @@ def _calibrate_in_closed_loop(args: argparse.Namespace, model: Path) -> int:
     return 0
 
 
-def _report(model: Path | str, m: Any, write: bool) -> None:
+def _report(model: Path | str, m: Measured, write: bool) -> None:
     from escort_robot.tracking.calibration import write_box_calibration
 
     c = m.calibration

@@ -255,7 +255,7 @@ def fuzz(
         with ProcessPoolExecutor(
             max_workers=min(jobs, len(specs)),
             mp_context=get_context("spawn"),
-            initializer=_one_thread,
+            initializer=one_thread_worker,
         ) as pool:
             futures = {pool.submit(run_escort, spec): spec for spec in specs}
             for future in as_completed(futures):
@@ -284,7 +284,7 @@ def _write_atomically(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _one_thread() -> None:
+def one_thread_worker() -> None:
     """Worker set-up: one OpenCV thread each, so the jobs share the cores."""
     import cv2
 

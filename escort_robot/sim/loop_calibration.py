@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
+from escort_robot.sim.fuzz import one_thread_worker
 from escort_robot.tracking.calibration import BoxTally, LabelledPerson
 from escort_robot.tracking.geometry import RearCamera
 from escort_robot.types import BoxPx
@@ -111,17 +112,10 @@ def measure_in_closed_loop(
             add(spec, tally_escort(spec))
     else:
         with ProcessPoolExecutor(
-            max_workers=min(jobs, n), mp_context=get_context("spawn"), initializer=_one_thread
+            max_workers=min(jobs, n), mp_context=get_context("spawn"), initializer=one_thread_worker
         ) as pool:
             futures = {pool.submit(tally_escort, spec): spec for spec in specs}
             for future in as_completed(futures):
                 add(futures[future], future.result())
     assert total is not None  # n >= 1
     return total
-
-
-def _one_thread() -> None:
-    """Worker set-up: one OpenCV thread each, so the jobs share the cores."""
-    import cv2
-
-    cv2.setNumThreads(1)

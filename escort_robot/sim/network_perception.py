@@ -28,14 +28,6 @@ from escort_robot.world.labels import FrameLabels
 CAMERA_WIDTH_PX = 1280.0  # robot camera frame the tracker works in (config default)
 
 
-def _iou(a: BoxPx, b: BoxPx) -> float:
-    ix = max(0.0, min(a.x2_px, b.x2_px) - max(a.x1_px, b.x1_px))
-    iy = max(0.0, min(a.y2_px, b.y2_px) - max(a.y1_px, b.y1_px))
-    inter = ix * iy
-    union = a.width_px * a.height_px + b.width_px * b.height_px - inter
-    return inter / union if union > 0 else 0.0
-
-
 def _clipped(box: BoxPx, width: float, height: float) -> BoxPx:
     return BoxPx(
         min(max(box.x1_px, 0.0), width),
@@ -84,7 +76,7 @@ def label_identity(box: BoxPx, labels: FrameLabels) -> int | None:
     if labels.owners is not None:
         return _pixel_owner(box, labels)
     visible = [(p.identity, p.box) for p in labels.people if p.box is not None]
-    overlaps = [(_iou(box, b), identity) for identity, b in visible]
+    overlaps = [(box.iou(b), identity) for identity, b in visible]
     best = max(overlaps, key=lambda o: o[0], default=None)
     if best is not None and best[0] >= MATCH_IOU:
         return best[1]
@@ -115,7 +107,7 @@ def _pixel_owner(box: BoxPx, labels: FrameLabels) -> int | None:
         return None  # a tie: no plurality
     # Figures as far as the image shows them: the detector's boxes stop at its edges.
     figures = [
-        (_iou(box, _clipped(p.full_box, w, h)), p) for p in labels.people if p.full_box is not None
+        (box.iou(_clipped(p.full_box, w, h)), p) for p in labels.people if p.full_box is not None
     ]
     best = max(figures, key=lambda f: f[0], default=None)
     if best is not None and best[1] is owner and best[0] >= AMODAL_IOU:

@@ -205,14 +205,6 @@ class LabelledPerson:
     distance_m: float  # from the base centre
 
 
-def iou(a: BoxPx, b: BoxPx) -> float:
-    ix = max(0.0, min(a.x2_px, b.x2_px) - max(a.x1_px, b.x1_px))
-    iy = max(0.0, min(a.y2_px, b.y2_px) - max(a.y1_px, b.y1_px))
-    inter = ix * iy
-    union = a.width_px * a.height_px + b.width_px * b.height_px - inter
-    return inter / union if union > 0 else 0.0
-
-
 class BoxTally:
     """A detector's boxes against the labels, person by person, frame by frame; the
     calibration is the medians (evaluation/box_calibration.py says which people count
@@ -237,10 +229,10 @@ class BoxTally:
         for person in people:
             full = person.full_box
             inside = cam.clip(full)
-            if inside is None or iou(person.box, inside) < UNHIDDEN_IOU:
+            if inside is None or person.box.iou(inside) < UNHIDDEN_IOU:
                 continue  # someone (or something) hides part of them
-            det = max(found, key=lambda d: iou(d, person.box))
-            if iou(det, person.box) < MATCH_IOU:
+            det = max(found, key=person.box.iou)
+            if det.iou(person.box) < MATCH_IOU:
                 continue
             whole = full.y1_px > EDGE_PX and full.y2_px < h - EDGE_PX
             sides_in = full.x1_px > EDGE_PX and full.x2_px < w - EDGE_PX

@@ -91,16 +91,20 @@ def test_a_calibration_round_trips_and_a_folder_without_one_has_none(tmp_path: P
     assert read_box_calibration(tmp_path) == BY_SCALE
 
 
-def test_a_version_1_file_without_insets_by_height_is_still_read(tmp_path: Path) -> None:
-    body = {
+def _file(version: int, **changes: object) -> str:
+    """A calibration file's text: 0.07 / 0.09 / 0.44 m at ``version``, with ``changes``."""
+    body: dict[str, object] = {
         "format": "escort-robot-box-calibration",
-        "format_version": 1,
+        "format_version": version,
         "top_inset_fraction": 0.07,
         "bottom_inset_fraction": 0.09,
         "width_m": 0.44,
-        "measured_on": "an older build",
     }
-    (tmp_path / CALIBRATION_FILE).write_text(json.dumps(body))
+    return json.dumps(body | changes)
+
+
+def test_a_version_1_file_without_insets_by_height_is_still_read(tmp_path: Path) -> None:
+    (tmp_path / CALIBRATION_FILE).write_text(_file(1, measured_on="an older build"))
     cal = read_box_calibration(tmp_path)
     assert cal == BoxCalibration(0.07, 0.09, 0.44, "an older build")
     assert cal.bias().at(0.3) == cal.bias().at(0.9) == (0.07, 0.09)
@@ -121,82 +125,15 @@ def test_the_models_insets_by_height_give_way_to_an_inset_the_configuration_sets
             json.dumps({"format": "escort-robot-box-calibration", "format_version": 9}),
             "format_version 9",
         ),
+        (_file(1, top_inset_fraction="0.07"), "top_inset_fraction must be a number"),
+        (_file(1, top_inset_fraction=0.5), "box bias fractions must be in [-0.25, 0.4)"),
+        (_file(1, widht=1), "unknown keys widht"),
         (
-            json.dumps(
-                {
-                    "format": "escort-robot-box-calibration",
-                    "format_version": 1,
-                    "top_inset_fraction": "0.07",
-                    "bottom_inset_fraction": 0.09,
-                    "width_m": 0.44,
-                }
-            ),
-            "top_inset_fraction must be a number",
-        ),
-        (
-            json.dumps(
-                {
-                    "format": "escort-robot-box-calibration",
-                    "format_version": 1,
-                    "top_inset_fraction": 0.5,
-                    "bottom_inset_fraction": 0.09,
-                    "width_m": 0.44,
-                }
-            ),
-            "box bias fractions must be in [-0.25, 0.4)",
-        ),
-        (
-            json.dumps(
-                {
-                    "format": "escort-robot-box-calibration",
-                    "format_version": 1,
-                    "top_inset_fraction": 0.07,
-                    "bottom_inset_fraction": 0.09,
-                    "width_m": 0.44,
-                    "widht": 1,
-                }
-            ),
-            "unknown keys widht",
-        ),
-        (
-            json.dumps(
-                {
-                    "format": "escort-robot-box-calibration",
-                    "format_version": 2,
-                    "top_inset_fraction": 0.07,
-                    "bottom_inset_fraction": 0.09,
-                    "width_m": 0.44,
-                    "insets_by_height": [[0.3, 0.0, 0.0], [0.5, "x", 0.1]],
-                }
-            ),
+            _file(2, insets_by_height=[[0.3, 0.0, 0.0], [0.5, "x", 0.1]]),
             "insets_by_height[1] must be [height, top, bottom]",
         ),
-        (
-            json.dumps(
-                {
-                    "format": "escort-robot-box-calibration",
-                    "format_version": 2,
-                    "top_inset_fraction": 0.07,
-                    "bottom_inset_fraction": 0.09,
-                    "width_m": 0.44,
-                    "insets_by_height": [[0.5, 0.0, 0.0], [0.3, 0.0, 0.0]],
-                }
-            ),
-            "ascending",
-        ),
-        (
-            json.dumps(
-                {
-                    "format": "escort-robot-box-calibration",
-                    "format_version": 2,
-                    "top_inset_fraction": 0.07,
-                    "bottom_inset_fraction": 0.09,
-                    "width_m": 0.44,
-                    "insets_by_height": {"0.3": [0.0, 0.0]},
-                }
-            ),
-            "insets_by_height must be a list",
-        ),
+        (_file(2, insets_by_height=[[0.5, 0.0, 0.0], [0.3, 0.0, 0.0]]), "ascending"),
+        (_file(2, insets_by_height={"0.3": [0.0, 0.0]}), "insets_by_height must be a list"),
     ],
 )
 def test_a_bad_calibration_file_is_one_line_naming_it(
