@@ -312,8 +312,9 @@ def test_a_reset_leaves_the_schedule_to_the_network_thread(fake_store) -> None:
     perception.reset()
     assert perception._real_pending is in_flight and perception._passes == 3  # untouched
     assert _seen_frame(perception.detect(_frame(9), scheduled=True)) == 9  # its own boxes
-    in_flight.result()
-    assert tagger.seen[:3] == [0, 1, 2] and 9 in tagger.seen
+    # frame 2's run is dropped: cancelled if it had not started, else finished and unused
+    assert in_flight.cancelled() or in_flight.done()
+    assert [k for k in tagger.seen if k != 2] == [0, 1, 9]
 
 
 def test_the_schedule_is_validated() -> None:
