@@ -3,7 +3,8 @@
 Each subcommand lives in ``escort_robot.commands.<name>`` and exposes
 ``register(subparsers)``, which adds its parser and sets ``func`` to a callable
 taking the parsed namespace and returning the exit code. Bad user input is reported
-as one clear message and exit code 2, never a traceback.
+as one clear message and exit code 2, never a traceback; an operating-system error a
+command did not handle (a path it cannot write) as one line and exit code 1.
 """
 
 from __future__ import annotations
@@ -68,6 +69,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # What the option checks (commands/outputs.py) could not foresee: a file system
+        # refusing a write, a full disk. One line naming the path; the trace with -v.
+        logging.getLogger(__name__).debug("%s failed", args.command, exc_info=True)
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"escort-robot {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_file
 
 
 def machine_info() -> dict[str, Any]:
@@ -43,7 +44,7 @@ def register(sub: Any) -> None:
     bsub.required = True
 
     control = bsub.add_parser("control", help="control tick cost and loop jitter at 100 Hz")
-    control.add_argument("--json", dest="json_out", type=Path, help="write results here")
+    control.add_argument("--json", dest="json_out", type=output_file, help="write results here")
     control.add_argument("--seconds", type=float, default=10.0, help="real-time run length")
     control.add_argument("--rate-hz", type=float, default=100.0)
     control.add_argument(
@@ -55,14 +56,14 @@ def register(sub: Any) -> None:
     control.set_defaults(func=run_control)
 
     render = bsub.add_parser("render", help="synthetic-world rendering speed on one core")
-    render.add_argument("--json", dest="json_out", type=Path)
+    render.add_argument("--json", dest="json_out", type=output_file)
     render.add_argument("--frames", type=int, default=300)
     render.set_defaults(func=run_render)
 
     perception = bsub.add_parser(
         "perception", help="joint network vs a two-stage pipeline: per-frame latency, fps"
     )
-    perception.add_argument("--json", dest="json_out", type=Path, help="write results here")
+    perception.add_argument("--json", dest="json_out", type=output_file, help="write results here")
     perception.add_argument(
         "--model",
         help="model folder, or 'default' for the shipped one (default: random weights of the "
@@ -85,7 +86,7 @@ def register(sub: Any) -> None:
     runtime.add_argument(
         "--camera", required=True, metavar="SPEC", help="e.g. mock://?fps=30, file://clip.mp4"
     )
-    runtime.add_argument("--json", dest="json_out", type=Path)
+    runtime.add_argument("--json", dest="json_out", type=output_file)
     runtime.add_argument("--seconds", type=float, default=10.0, help="real-time run length")
     runtime.add_argument(
         "--perception-ms", type=float, default=30.0, help="CPU burnt per frame by the stand-in"

@@ -17,6 +17,7 @@ import re
 from pathlib import Path
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_folder
 
 _SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
 
@@ -49,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         ),
     )
     render.add_argument(
-        "--out", required=True, type=Path, metavar="DIR", help="new or empty folder"
+        "--out", required=True, type=output_folder, metavar="DIR", help="new or empty folder"
     )
     render.add_argument(
         "--sequences", required=True, type=int, metavar="N", help="number of sequences"
@@ -101,7 +102,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
             "sizes, cameras or identity ranges, and an escortee in two splits."
         ),
     )
-    merge.add_argument("--out", required=True, type=Path, metavar="DIR", help="new or empty folder")
+    merge.add_argument(
+        "--out", required=True, type=output_folder, metavar="DIR", help="new or empty folder"
+    )
     merge.add_argument(
         "sources", nargs="+", type=Path, metavar="SRC", help="dataset folders (manifest.json)"
     )
@@ -123,7 +126,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         ),
     )
     label.add_argument("--input", required=True, type=Path, help="video, image folder or .mcap")
-    label.add_argument("--out", required=True, type=Path, metavar="DIR", help="new or empty folder")
+    label.add_argument(
+        "--out", required=True, type=output_folder, metavar="DIR", help="new or empty folder"
+    )
     label.add_argument(
         "--teacher",
         default=None,

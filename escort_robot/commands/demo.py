@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from escort_robot.commands.outputs import output_folder
 from escort_robot.commands.sim import execute, network_perception
 from escort_robot.shipped import resolve_model
 
@@ -16,7 +17,9 @@ def register(sub: Any) -> None:
         "demo",
         help="a closed-loop escort through a crowded mall: video, timeline, summary, recording",
     )
-    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="default: runs/demo")
+    parser.add_argument(
+        "--out", type=output_folder, default=Path("runs/demo"), help="default: runs/demo"
+    )
     parser.add_argument("--model", type=Path, help="model folder (default: the shipped model)")
     parser.add_argument("--no-video", action="store_true", help="skip video.mp4 (faster)")
     parser.set_defaults(func=run)

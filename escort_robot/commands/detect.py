@@ -25,12 +25,13 @@ from typing import Any
 import numpy as np
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_folder
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("detect", help="people in each frame of a video / image folder / MCAP")
     p.add_argument("--input", type=Path, required=True, help="video file, image folder or .mcap")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=output_folder, required=True, help="output folder")
     p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
     p.add_argument("--every", type=int, default=1, help="every Nth frame (default 1)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after N frames")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_file
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +29,9 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--data", type=Path, required=True, help="dataset folder (manifest.json)")
     p.add_argument("--model", type=Path, required=True, help="model folder (model.json)")
-    p.add_argument("--json", dest="json_out", type=Path, required=True, help="write results here")
+    p.add_argument(
+        "--json", dest="json_out", type=output_file, required=True, help="write results here"
+    )
     p.add_argument("--plots", type=Path, help="folder for the confusion-matrix PNG")
     p.add_argument("--split", default="test", choices=("train", "dev", "test"))
     p.add_argument("--backend", default="auto", choices=("auto", "torch", "onnx", "onnx-int8"))

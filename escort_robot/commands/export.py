@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_folder
 
 
 def register(sub: Any) -> None:
@@ -29,7 +30,7 @@ def register(sub: Any) -> None:
     p.add_argument("--detector", type=Path, help="a `train detector` run (with --reid, --action)")
     p.add_argument("--reid", type=Path, help="a `train reid` run")
     p.add_argument("--action", type=Path, help="a `train action` run")
-    p.add_argument("--out", type=Path, required=True, help="output model folder")
+    p.add_argument("--out", type=output_folder, required=True, help="output model folder")
     p.add_argument("--no-int8", action="store_true", help="skip dynamic int8 quantisation")
     p.add_argument("--data", type=Path, help="dataset: measure int8 accuracy against torch")
     p.add_argument("--split", default="dev", choices=("train", "dev", "test"))

@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_file, output_folder
 from escort_robot.config import Config
 from escort_robot.config_load import ConfigError, load_config
 
@@ -39,7 +40,7 @@ def register(sub: Any) -> None:
         metavar="KEY=VALUE",
         help="change one setting, e.g. escort.stop_detection.hold_s=1.0 (repeatable)",
     )
-    rp.add_argument("--json", dest="json_out", type=Path, help="write the full report here")
+    rp.add_argument("--json", dest="json_out", type=output_file, help="write the full report here")
     rp.add_argument(
         "--max-differences", type=int, default=10, help="differences to print (default 10)"
     )
@@ -47,7 +48,9 @@ def register(sub: Any) -> None:
 
     rep = sub.add_parser("report", help="timeline plot and summary of a recording")
     rep.add_argument("file", type=Path, help="an MCAP recording")
-    rep.add_argument("--out", type=Path, required=True, help="folder for timeline.png, summary")
+    rep.add_argument(
+        "--out", type=output_folder, required=True, help="folder for timeline.png, summary"
+    )
     rep.set_defaults(func=run_report)
 
     group = sub.add_parser("recording", help="tools for recording files (recover)")

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_file
 
 if TYPE_CHECKING:
     from escort_robot.config import CameraMount, Config
@@ -72,7 +73,7 @@ def register(sub: Any) -> None:
         default="model",
         help="model (needs --model) or scripted: sees nobody, the robot stays stopped",
     )
-    parser.add_argument("--record", type=Path, metavar="FILE", help="record the run to MCAP")
+    parser.add_argument("--record", type=output_file, metavar="FILE", help="record the run to MCAP")
     parser.add_argument(
         "--record-ros2",
         action="store_true",

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_file, output_folder
 from escort_robot.config_load import ConfigError, load_config
 
 VIDEO_WH = (640, 360)
@@ -34,7 +35,9 @@ def register(sub: Any) -> None:
         "--perception", choices=("oracle", "network"), default="oracle", help="default: oracle"
     )
     parser.add_argument("--model", type=Path, help="model folder for --perception network")
-    parser.add_argument("--out", type=Path, help="write summary.json, commands.csv, timeline.png")
+    parser.add_argument(
+        "--out", type=output_folder, help="write summary.json, commands.csv, timeline.png"
+    )
     parser.add_argument(
         "--seed",
         type=int,
@@ -61,7 +64,7 @@ def register(sub: Any) -> None:
         "folder), seed by seed, and say whether the difference is more than chance",
     )
     parser.add_argument("--video", action="store_true", help="also write video.mp4 with overlays")
-    parser.add_argument("--record", type=Path, help="record the run to this MCAP file")
+    parser.add_argument("--record", type=output_file, help="record the run to this MCAP file")
     parser.add_argument(
         "--resume",
         action="store_true",

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
+from escort_robot.commands.outputs import output_folder
 from escort_robot.training.feature_names import ACTION_FEATURES, EXTRA_FEATURES, FEATURES
 
 log = logging.getLogger(__name__)
@@ -108,7 +109,9 @@ def register(sub: Any) -> None:
         "report", help="curves (vs CPU-minutes) and a table of finished or running runs"
     )
     report.add_argument("runs", nargs="+", type=Path, help="`train ... --out` folders")
-    report.add_argument("--out", type=Path, required=True, help="folder for the PNG and table")
+    report.add_argument(
+        "--out", type=output_folder, required=True, help="folder for the PNG and table"
+    )
     report.add_argument("--name", default="training-curves", help="file stem (default %(default)s)")
     report.set_defaults(func=run_report)
 
@@ -156,7 +159,7 @@ def _common(p: argparse.ArgumentParser, steps: int, batch: int, lr: float, eval_
         help="sequences per split to render (0: the task's default)",
     )
     p.add_argument("--size", default="320x192", help="model input WxH (default 320x192)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=output_folder, required=True, help="output folder")
     p.add_argument("--steps", type=int, default=steps, help=f"optimizer steps (default {steps})")
     if batch:
         p.add_argument("--batch-size", type=int, default=batch, help=f"per process ({batch})")
