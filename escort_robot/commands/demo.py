@@ -17,9 +17,7 @@ def register(sub: Any) -> None:
         "demo",
         help="a closed-loop escort through a crowded mall: video, timeline, summary, recording",
     )
-    parser.add_argument(
-        "--out", type=output_folder, default=Path("runs/demo"), help="default: runs/demo"
-    )
+    parser.add_argument("--out", type=output_folder, default="runs/demo", help="default: runs/demo")
     parser.add_argument("--model", type=Path, help="model folder (default: the shipped model)")
     parser.add_argument("--no-video", action="store_true", help="skip video.mp4 (faster)")
     parser.set_defaults(func=run)
