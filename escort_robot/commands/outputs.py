@@ -22,18 +22,24 @@ from pathlib import Path
 def output_folder(text: str) -> Path:
     """argparse ``type=`` for a folder a command creates (if needed) and writes into."""
     path = _path(text)
-    if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: is a file, not a folder")
-    _check_writable_ancestor(path, text)
+    try:
+        if path.exists() and not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text}: is a file, not a folder")
+        _check_writable_ancestor(path, text)
+    except OSError as exc:  # a folder on the way this process may not even look into
+        raise argparse.ArgumentTypeError(f"{text}: {exc.strerror or exc}") from None
     return path
 
 
 def output_file(text: str) -> Path:
     """argparse ``type=`` for a file a command writes (its folder created if needed)."""
     path = _path(text)
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: is a folder, not a file")
-    _check_writable_ancestor(path.parent, text)
+    try:
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text}: is a folder, not a file")
+        _check_writable_ancestor(path.parent, text)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{text}: {exc.strerror or exc}") from None
     return path
 
 

@@ -95,3 +95,17 @@ def test_an_os_error_no_check_foresaw_is_one_line_and_exit_1(
     assert err.strip() == (
         "escort-robot config: error: No space left on device: /media/robot/runs/summary.json"
     )
+
+
+def test_a_folder_that_cannot_be_looked_into_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def denied(self: Path, *args: object, **kwargs: object) -> bool:
+        raise PermissionError(errno.EACCES, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "exists", denied)
+    monkeypatch.setattr(Path, "is_dir", denied)
+    with pytest.raises(argparse.ArgumentTypeError, match="Permission denied"):
+        output_folder(str(tmp_path / "runs"))
+    with pytest.raises(argparse.ArgumentTypeError, match="Permission denied"):
+        output_file(str(tmp_path / "out.json"))
