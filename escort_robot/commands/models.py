@@ -169,15 +169,16 @@ def _calibrate_in_closed_loop(args: argparse.Namespace, model: Path) -> int:
     from tqdm import tqdm
 
     from escort_robot.evaluation.box_calibration import Measured
+    from escort_robot.sim.fuzz import check_draw
     from escort_robot.sim.loop_calibration import (
+        MAX_ESCORTS,
         RENDER_WH,
-        check_draw,
         measure_in_closed_loop,
     )
     from escort_robot.sim.network_perception import NetworkPerceptionError
 
     try:
-        check_draw(args.sim, args.seed, args.jobs)
+        check_draw(args.sim, args.seed, args.jobs, "--sim", MAX_ESCORTS)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     print(

@@ -227,7 +227,7 @@ def run_fuzz(args: argparse.Namespace) -> int:
     """--fuzz N: N drawn escorts, each checked against the invariants."""
     from tqdm import tqdm
 
-    from escort_robot.sim.fuzz import MAX_ESCORTS, fuzz
+    from escort_robot.sim.fuzz import MAX_ESCORTS, check_draw, fuzz
     from escort_robot.sim.fuzz_resume import Previous, ResumeError
 
     clashing = [
@@ -249,13 +249,13 @@ def run_fuzz(args: argparse.Namespace) -> int:
             f"--fuzz draws its own escorts (venue included): {', '.join(clashing)} is for "
             "a scenario"
         )
-    if not 1 <= args.fuzz <= MAX_ESCORTS:
-        raise UsageError(f"--fuzz {args.fuzz}: must be in [1, {MAX_ESCORTS}]")
-    if args.jobs < 1:
-        raise UsageError(f"--jobs {args.jobs}: must be >= 1")
+    seed = 0 if args.seed is None else args.seed
+    try:
+        check_draw(args.fuzz, seed, args.jobs, "--fuzz", MAX_ESCORTS)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     if args.resume and args.out is None:
         raise UsageError("--resume continues the fuzz in --out DIR: give --out")
-    seed = 0 if args.seed is None else args.seed
     model = None
     if args.perception == "network":
         from escort_robot.shipped import resolve_model

@@ -138,6 +138,18 @@ def gap_errors(rows: list[dict[str, Any]]) -> dict[str, float | int | None]:
     }
 
 
+def check_draw(n: int, seed: int, jobs: int, option: str, most: int) -> None:
+    """ValueError, one line naming the option, for a number of drawn escorts (``option``,
+    at most ``most``), a seed or a number of jobs out of range: the fuzz's and the
+    closed-loop calibration's (sim.loop_calibration)."""
+    if not 1 <= n <= most:
+        raise ValueError(f"{option} {n}: must be in [1, {most}]")
+    if seed < 0:
+        raise ValueError(f"--seed {seed}: must be >= 0")
+    if jobs < 1:
+        raise ValueError(f"--jobs {jobs}: must be >= 1")
+
+
 def failed_row(spec: FuzzSpec, error: BaseException) -> dict[str, Any]:
     """A run that raised: a result of the fuzz (counted as a violation of everything)."""
     scenario = draw_scenario(spec.seed, spec.index)
@@ -172,12 +184,7 @@ def fuzz(
     finished runs are kept, only the missing ones run. Without it an existing fuzz.json
     is not overwritten. Either way a ResumeError is raised before any run starts;
     ``on_start(previous)`` is called once the runs to do are known."""
-    if not 1 <= n <= MAX_ESCORTS:
-        raise ValueError(f"N = {n}: must be in [1, {MAX_ESCORTS}]")
-    if seed < 0:
-        raise ValueError(f"seed {seed}: must be >= 0")
-    if jobs < 1:
-        raise ValueError(f"jobs = {jobs}: must be >= 1")
+    check_draw(n, seed, jobs, "--fuzz", MAX_ESCORTS)
     previous = None
     # Which code and model ran these escorts (sim.code_fingerprint): a resume checks it.
     fingerprint = code_fingerprint(resolve_model(model) if perception == "network" else None)

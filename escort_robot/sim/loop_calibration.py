@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from escort_robot.sim.fuzz import one_thread_worker
+from escort_robot.sim.fuzz import check_draw, one_thread_worker
 from escort_robot.tracking.calibration import BoxTally, LabelledPerson
 from escort_robot.tracking.geometry import RearCamera
 from escort_robot.types import BoxPx
@@ -73,16 +73,6 @@ def tally_escort(job: LoopJob) -> BoxTally:
     return tally
 
 
-def check_draw(n: int, seed: int, jobs: int) -> None:
-    """ValueError, one line naming the option, for an n, seed or jobs out of range."""
-    if not 1 <= n <= MAX_ESCORTS:
-        raise ValueError(f"--sim {n}: must be in [1, {MAX_ESCORTS}]")
-    if seed < 0:
-        raise ValueError(f"--seed {seed}: must be >= 0")
-    if jobs < 1:
-        raise ValueError(f"--jobs {jobs}: must be >= 1")
-
-
 def measure_in_closed_loop(
     n: int,
     seed: int,
@@ -94,7 +84,7 @@ def measure_in_closed_loop(
     """Escorts 0..n-1 drawn from ``seed``, their tallies merged; ``on_done(index)`` as
     each finishes. ValueError for an n, seed or jobs out of range. ``oracle``: perceived
     by the oracle instead (boxes on the labels: a calibration of zero insets)."""
-    check_draw(n, seed, jobs)
+    check_draw(n, seed, jobs, "--sim", MAX_ESCORTS)
     specs = [LoopJob(seed, i, model, oracle) for i in range(n)]
     total: BoxTally | None = None
 
