@@ -64,6 +64,12 @@ def register(sub: Any) -> None:
         default=1000,
         help="--synthetic: render fresh training sequences every this many steps (0: never)",
     )
+    det.add_argument(
+        "--freeze-backbone",
+        action="store_true",
+        help="with --init: train the dense head alone, the init's backbone unchanged, so its "
+        "ReID and action heads still fit (a venue detector; docs/venue-adaptation.md)",
+    )
     det.add_argument("--no-augment", action="store_true", help="no flips or lighting jitter")
     det.add_argument(
         "--zoom", type=float, default=0.0, help="scale jitter: zoom by 1/(1+Z)..1+Z (default 0)"

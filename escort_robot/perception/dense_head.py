@@ -104,6 +104,9 @@ class DenseTargets:
     boxes_px: torch.Tensor  # [B, 4, H, W] xyxy of the box a cell regresses (input pixels)
     ltrb_cells: torch.Tensor  # [B, 4, H, W] the same box as distances from the cell centre
     box_weight: torch.Tensor  # [B, H, W]; each person's cells sum to 1, others 0
+    # [B, 1, H, W] bool: cells whose heat is neither a peak nor background (their centre
+    # lies in a doubtful pseudo-label's box); None: no such cell
+    ignore: torch.Tensor | None = None
 
 
 class DensePersonHead(nn.Module):
@@ -247,12 +250,15 @@ def encode_targets(
     input_size_hw: tuple[int, int],
     map_hw: tuple[int, int],
     stride_px: int,
+    ignore_xyxy: Sequence[torch.Tensor] | None = None,
 ) -> DenseTargets:
     """Training targets from each image's person boxes ([N_i, 4] xyxy, normalised).
 
     Each person puts an elliptical Gaussian on the heatmap, peaked (exactly 1) at the
     cell holding its centre; heat is the maximum over people. A cell regresses the
     box whose Gaussian is largest there, if the cell centre lies inside that box.
+    ``ignore_xyxy`` ([K_i, 4] normalised, per image): cells whose centre lies in one of
+    these boxes are left out of the heatmap loss, unless they are a person's peak.
     """
     h_cells, w_cells = map_hw
     device = boxes_xyxy[0].device if boxes_xyxy else torch.device("cpu")
@@ -286,7 +292,23 @@ def encode_targets(
         )
         weight[b] = w / per_person[owner].clamp(min=1e-9)
     ltrb = torch.cat((centres - boxes_map[:, :2], boxes_map[:, 2:] - centres), 1) / stride_px
-    return DenseTargets(heatmap=heat, boxes_px=boxes_map, ltrb_cells=ltrb, box_weight=weight)
+    ignore = None
+    if ignore_xyxy is not None and any(k.numel() for k in ignore_xyxy):
+        ignore = torch.zeros(batch, 1, h_cells, w_cells, dtype=torch.bool, device=device)
+        for b, boxes in enumerate(ignore_xyxy):
+            if boxes.numel() == 0:
+                continue
+            px = boxes.to(device=device, dtype=torch.float32).reshape(-1, 4) * scale
+            inside = (
+                (centres[0] >= px[:, 0, None, None])
+                & (centres[0] <= px[:, 2, None, None])
+                & (centres[1] >= px[:, 1, None, None])
+                & (centres[1] <= px[:, 3, None, None])
+            )  # [K, H, W]
+            ignore[b, 0] = inside.any(0) & (heat[b, 0] < 1.0)
+    return DenseTargets(
+        heatmap=heat, boxes_px=boxes_map, ltrb_cells=ltrb, box_weight=weight, ignore=ignore
+    )
 
 
 def _gaussians(
@@ -305,11 +327,16 @@ def _gaussians(
 
 
 def focal_heatmap_loss(
-    heat_logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, beta: float = 4.0
+    heat_logits: torch.Tensor,
+    target: torch.Tensor,
+    alpha: float = 2.0,
+    beta: float = 4.0,
+    ignore: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """CenterNet's penalty-reduced focal loss, summed and divided by the number of peaks.
 
-    pos (target == 1): -(1 - p)^alpha log p;  elsewhere: -(1 - y)^beta p^alpha log(1 - p).
+    pos (target == 1): -(1 - p)^alpha log p;  elsewhere: -(1 - y)^beta p^alpha log(1 - p);
+    cells in ``ignore`` ([B, 1, H, W] bool) add nothing.
     """
     logits = heat_logits.float()
     p = logits.sigmoid()
@@ -318,8 +345,10 @@ def focal_heatmap_loss(
     pos = target >= 1.0
     pos_loss = -((1 - p) ** alpha) * log_p
     neg_loss = -((1 - target) ** beta) * (p**alpha) * log_not_p
-    total = torch.where(pos, pos_loss, neg_loss).sum()
-    return total / pos.sum().clamp(min=1)
+    per_cell = torch.where(pos, pos_loss, neg_loss)
+    if ignore is not None:
+        per_cell = torch.where(ignore & ~pos, torch.zeros_like(per_cell), per_cell)
+    return per_cell.sum() / pos.sum().clamp(min=1)
 
 
 def giou_box_loss(ltrb_cells: torch.Tensor, targets: DenseTargets, stride_px: int) -> torch.Tensor:
@@ -345,6 +374,6 @@ def dense_loss(
     out: DenseOutput, targets: DenseTargets, box_weight: float = 5.0, heat_weight: float = 1.0
 ) -> DenseLoss:
     """TTFNet's weighting: heatmap 1, GIoU 5."""
-    heat = focal_heatmap_loss(out.heat_logits, targets.heatmap)
+    heat = focal_heatmap_loss(out.heat_logits, targets.heatmap, ignore=targets.ignore)
     box = giou_box_loss(out.ltrb_cells, targets, out.stride_px)
     return DenseLoss(total=heat_weight * heat + box_weight * box, heatmap=heat, box=box)

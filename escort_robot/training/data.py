@@ -3,14 +3,15 @@
 Every frame dataset here yields what ``escort_robot.world.torch_datasets.EscortFrames``
 yields: ``(image [3, H, W] float in [0, 1], target)`` with ``target`` holding
 ``boxes`` [N, 4] pixel xyxy, ``identities`` [N] long, ``is_escortee`` [N] bool,
-``visible_fraction`` [N], ``action`` (long) and ``gap_m`` (float). A real dataset
-written in the same on-disk format trains with no change.
+``visible_fraction`` [N], ``action`` (long) and ``gap_m`` (float), and, for
+pseudo-labelled footage, ``doubtful`` [N] bool. A real dataset written in the same
+on-disk format trains with no change.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import torch
@@ -49,15 +50,29 @@ class FrameBatch:
     visible_fraction: list[torch.Tensor]  # B x [N_i]
     actions: torch.Tensor  # [B] long
     gap_m: torch.Tensor  # [B]
+    # B x [N_i] bool: people one teacher found (pseudo-labels); empty: none doubtful
+    doubtful: list[torch.Tensor] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.images.shape[0])
 
+    def is_doubtful(self, b: int) -> torch.Tensor:
+        """[N_b] bool: people neither found nor missed (docs/dataset-format.md)."""
+        if not self.doubtful:
+            return torch.zeros(self.boxes[b].shape[0], dtype=torch.bool)
+        return self.doubtful[b]
+
     def hard(self, b: int) -> torch.Tensor:
-        """[N_b] bool: people too hidden or too small to ask a detector for."""
+        """[N_b] bool: people too hidden or too small to ask a detector for, or doubtful."""
         boxes = self.boxes[b]
         height = boxes[:, 3] - boxes[:, 1]
-        return (self.visible_fraction[b] < MIN_VISIBLE_FRACTION) | (height < MIN_HEIGHT_FRACTION)
+        small = (self.visible_fraction[b] < MIN_VISIBLE_FRACTION) | (height < MIN_HEIGHT_FRACTION)
+        return small | self.is_doubtful(b)
+
+    def ignored_boxes(self, b: int) -> torch.Tensor:
+        """[K, 4] boxes whose heat training leaves alone: the doubtful people's. A
+        person one teacher saw may be one, so neither a peak nor background there."""
+        return self.boxes[b][self.is_doubtful(b)]
 
     def training_boxes(self, b: int) -> torch.Tensor:
         """[K, 4] the boxes the detector is trained to find in frame b."""
@@ -77,6 +92,7 @@ def collate_frames(
     """Stack frames, resized (bilinear, antialiased) to ``size_hw``; boxes normalised by
     each frame's own size, so resizing needs no box arithmetic."""
     images, boxes, ids, esc, vis, actions, gaps = [], [], [], [], [], [], []
+    doubtful: list[torch.Tensor] = []
     for image, target in items:
         if image.ndim != 3 or image.shape[0] != 3:
             raise ValueError(f"a frame must be [3, H, W], got {list(image.shape)}")
@@ -96,6 +112,7 @@ def collate_frames(
         vis.append(torch.as_tensor(target.get("visible_fraction", [1.0] * n), dtype=torch.float32))
         actions.append(_as_long(target.get("action", 0)))
         gaps.append(torch.as_tensor(float(target.get("gap_m", 0.0))))
+        doubtful.append(torch.as_tensor(target.get("doubtful", [False] * n), dtype=torch.bool))
     return FrameBatch(
         images=torch.stack(images),
         boxes=boxes,
@@ -104,6 +121,7 @@ def collate_frames(
         visible_fraction=vis,
         actions=torch.stack(actions),
         gap_m=torch.stack(gaps),
+        doubtful=doubtful if any(bool(d.any()) for d in doubtful) else [],
     )
 
 

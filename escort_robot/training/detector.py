@@ -98,6 +98,10 @@ class DetectorConfig:
     set_weight: float = 1.0
     init: str = ""  # our checkpoint (file or folder) or a Hugging Face YOLOS folder
     keep_layers: int = 0  # > 0 with init: keep the init's first N encoder layers (0: all)
+    # Train the dense head alone on the init's backbone, left exactly as it was: the
+    # patch tokens the ReID head was trained on stay the same, so a venue detector can
+    # ship with the init's ReID and action heads unchanged (docs/venue-adaptation.md).
+    freeze_backbone: bool = False
 
     def backbone_spec(self) -> YolosSpec:
         return YolosSpec(
@@ -124,6 +128,12 @@ class PersonDetector(nn.Module):
             )
         self.backbone = backbone
         self.head = head
+
+    def train(self, mode: bool = True) -> PersonDetector:
+        super().train(mode)
+        if not any(p.requires_grad for p in self.backbone.parameters()):
+            self.backbone.eval()  # a frozen backbone (freeze_backbone) stays as it was
+        return self
 
     def forward(self, images_rgb01: torch.Tensor) -> tuple[YolosOutput, DenseOutput]:
         out = self.backbone(normalise_pixels(images_rgb01))
@@ -184,6 +194,7 @@ def build_detector(config: DetectorConfig) -> PersonDetector:
         raise CheckpointError(
             init, "not a Hugging Face YOLOS folder, a training folder or a backbone checkpoint"
         )
+    init_layers = backbone.spec.num_layers
     if init is not None and config.keep_layers:
         if config.keep_layers > backbone.spec.num_layers:
             raise CheckpointError(
@@ -193,6 +204,9 @@ def build_detector(config: DetectorConfig) -> PersonDetector:
             )
         backbone = backbone.with_depth(config.keep_layers)
     stem = backbone.spec.conv_stem_width
+    frozen_changed = backbone.spec.num_layers != init_layers or (
+        bool(config.stem_width) and stem != config.stem_width
+    )
     if config.stem_width and stem != config.stem_width:
         if stem:
             raise CheckpointError(
@@ -211,7 +225,18 @@ def build_detector(config: DetectorConfig) -> PersonDetector:
         head = load_dense_head(init / "dense_head.safetensors")
         if backbone.spec.fine_channels and not head.spec.fine_channels:
             head = head.with_fine_channels(backbone.spec.fine_channels)
-    return PersonDetector(backbone.train(), head)
+    if not config.freeze_backbone:
+        return PersonDetector(backbone.train(), head)
+    if init is None:
+        raise ValueError("--freeze-backbone needs --init: a random backbone has nothing to keep")
+    if frozen_changed:
+        raise ValueError(
+            f"--freeze-backbone keeps {init}'s backbone whole ({init_layers} layers, stem "
+            f"{stem}): leave out --depth and --stem-width, or give the init's own"
+        )
+    for p in backbone.parameters():
+        p.requires_grad_(False)
+    return PersonDetector(backbone.eval(), head)
 
 
 def detector_losses(
@@ -225,7 +250,8 @@ def detector_losses(
     size_hw = (int(images.shape[-2]), int(images.shape[-1]))
     boxes = [batch.training_boxes(b).to(device) for b in range(len(batch))]
     map_hw = (int(dense.heat_logits.shape[-2]), int(dense.heat_logits.shape[-1]))
-    targets = encode_targets(boxes, size_hw, map_hw, dense.stride_px)
+    ignore = [batch.ignored_boxes(b).to(device) for b in range(len(batch))]
+    targets = encode_targets(boxes, size_hw, map_hw, dense.stride_px, ignore)
     d = dense_loss(dense, targets)
     total = config.dense_weight * d.total
     parts = {"heat": float(d.heatmap.detach()), "giou": float(d.box.detach())}

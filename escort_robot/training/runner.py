@@ -132,6 +132,7 @@ def _detector(
         zoom=args.zoom,
         init=str(args.init) if args.init else "",
         keep_layers=(args.depth or 0) if args.init else 0,
+        freeze_backbone=args.freeze_backbone,
     )
     train = _source(args, "train", size_hw, "detector", ctx.rank)
     dev = _source(args, "dev", size_hw, "detector") if ctx.is_main else None

@@ -141,9 +141,10 @@ def _dataset_split(root: Path, split: str) -> FrameSource:
     if not (root / "manifest.json").is_file():
         raise FileNotFoundError(f"--data {root}: no manifest.json (not a dataset folder)")
     try:
-        # Reads the manifest and every annotation once. Frames whose pseudo-labels are
-        # doubtful (docs/dataset-format.md) are left out: neither people nor background.
-        frames = EscortFrames(root, split, skip_doubtful=True)
+        # Reads the manifest and every annotation once. A doubtful pseudo-label
+        # (docs/dataset-format.md) is neither a person nor background: training leaves
+        # the heat under its box alone, so the crowd frames that hold one still train.
+        frames = EscortFrames(root, split)
     except DatasetFormatError as exc:
         raise ValueError(str(exc)) from exc
     names = frames.manifest.sequences_in(split)

@@ -103,7 +103,13 @@ class EscortFrames(Dataset[tuple[torch.Tensor, Target]]):
         name, frame = self._index[i]
         image = load_frame(self.root, name, frame)
         speed = frame.robot.speed_mps if frame.robot is not None else None
-        return image_tensor(image), target_from_labels(frame.to_labels(), speed)
+        target = target_from_labels(frame.to_labels(), speed)
+        doubtful = [p.doubtful for p in frame.people if p.box is not None]
+        if any(doubtful):
+            # [N] in the order of target["boxes"]: pseudo-labelled people one teacher
+            # found, neither found nor missed (training ignores the heat under them).
+            target["doubtful"] = torch.tensor(doubtful, dtype=torch.bool)
+        return image_tensor(image), target
 
 
 class EscortSequences(Dataset[dict[str, object]]):
