@@ -17,11 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 from escort_robot.cli import UsageError
 from escort_robot.commands.outputs import output_folder
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: Any) -> None:
@@ -91,7 +94,33 @@ def run_export(args: argparse.Namespace) -> int:
             )
     except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from exc
+    report["box_calibration"] = _carry_box_calibration(args.model, args.out)
     text = json.dumps(report, indent=2)
     (args.out / "export.json").write_text(text + "\n")
     print(text)
     return 0
+
+
+def _carry_box_calibration(model: Path | None, out: Path) -> str | None:
+    """Copy the model folder's box calibration: the same weights draw the same boxes,
+    and without it the tracker would range with the configuration's defaults. A model
+    assembled from training runs has new boxes, so none is carried: say how to measure
+    one."""
+    import shutil
+
+    from escort_robot.tracking.calibration import CALIBRATION_FILE
+
+    src = None if model is None else Path(model) / CALIBRATION_FILE
+    if src is not None and src.is_file():
+        if src.resolve() != (Path(out) / CALIBRATION_FILE).resolve():
+            shutil.copyfile(src, Path(out) / CALIBRATION_FILE)
+        return CALIBRATION_FILE
+    log.warning(
+        "%s has no %s: the tracker ranges its boxes with the configuration's tracking.* "
+        "insets; measure them with `escort-robot models calibrate-boxes --model %s --sim 16 "
+        "--write`",
+        out,
+        CALIBRATION_FILE,
+        out,
+    )
+    return None

@@ -216,3 +216,27 @@ def test_export_sets_the_decoding_and_changes_no_weight(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="person_score"):
         args = _export_args(model=source, out=tmp_path / "bad2", no_int8=True, person_score=0)
         args.func(args)
+
+
+def test_export_carries_the_box_calibration_of_the_same_weights(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from escort_robot.tracking.calibration import CALIBRATION_FILE, read_box_calibration
+
+    source = tmp_path / "source"
+    write_model_dir(source, random_parts(TINY, features=FEATURES, window=8, seed=5))
+    shipped = Path(__file__).parents[2] / "escort_robot" / "models" / "default" / CALIBRATION_FILE
+    (source / CALIBRATION_FILE).write_bytes(shipped.read_bytes())
+    out = tmp_path / "model"
+    args = _export_args(model=source, out=out, no_int8=True, nms_iou=0.5)
+    assert args.func(args) == 0
+    assert read_box_calibration(out) == read_box_calibration(source)  # the tracker ranges alike
+    assert json.loads((out / "export.json").read_text())["box_calibration"] == CALIBRATION_FILE
+    # new weights from training runs draw new boxes: none carried, and the fix is named
+    runs = {name: source for name in ("detector", "reid", "action")}
+    fresh = tmp_path / "fresh"
+    with caplog.at_level("WARNING"):
+        args = _export_args(out=fresh, no_int8=True, **runs)
+        assert args.func(args) == 0
+    assert not (fresh / CALIBRATION_FILE).exists()
+    assert "models calibrate-boxes" in caplog.text
