@@ -110,10 +110,10 @@ def _carry_box_calibration(model: Path | None, out: Path) -> str | None:
 
     from escort_robot.tracking.calibration import CALIBRATION_FILE
 
-    src = None if model is None else Path(model) / CALIBRATION_FILE
+    src, dst = (None if model is None else model / CALIBRATION_FILE), out / CALIBRATION_FILE
     if src is not None and src.is_file():
-        if src.resolve() != (Path(out) / CALIBRATION_FILE).resolve():
-            shutil.copyfile(src, Path(out) / CALIBRATION_FILE)
+        if src.resolve() != dst.resolve():
+            shutil.copyfile(src, dst)
         return CALIBRATION_FILE
     log.warning(
         "%s has no %s: the tracker ranges its boxes with the configuration's tracking.* "

@@ -275,12 +275,8 @@ def encode_targets(
         px = boxes.to(device=device, dtype=torch.float32) * scale  # [N, 4]
         gauss = _gaussians(px, centres, stride_px, map_hw)  # [N, H, W]
         heat[b, 0] = gauss.max(0).values
-        inside = (
-            (centres[0] >= px[:, 0, None, None])
-            & (centres[0] <= px[:, 2, None, None])
-            & (centres[1] >= px[:, 1, None, None])
-            & (centres[1] <= px[:, 3, None, None])
-        ) | (gauss >= 1.0)  # [N, H, W]; the centre cell always regresses its box
+        # [N, H, W]; the centre cell always regresses its box
+        inside = _centres_inside(px, centres) | (gauss >= 1.0)
         owned = torch.where(inside, gauss, torch.zeros_like(gauss))
         best, owner = owned.max(0)  # [H, W]
         has_box = best > BOX_TARGET_MIN_HEAT
@@ -299,15 +295,20 @@ def encode_targets(
             if boxes.numel() == 0:
                 continue
             px = boxes.to(device=device, dtype=torch.float32).reshape(-1, 4) * scale
-            inside = (
-                (centres[0] >= px[:, 0, None, None])
-                & (centres[0] <= px[:, 2, None, None])
-                & (centres[1] >= px[:, 1, None, None])
-                & (centres[1] <= px[:, 3, None, None])
-            )  # [K, H, W]
-            ignore[b, 0] = inside.any(0) & (heat[b, 0] < 1.0)
+            ignore[b, 0] = _centres_inside(px, centres).any(0) & (heat[b, 0] < 1.0)
     return DenseTargets(
         heatmap=heat, boxes_px=boxes_map, ltrb_cells=ltrb, box_weight=weight, ignore=ignore
+    )
+
+
+def _centres_inside(px: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """[N, 4] xyxy px, [2, H, W] cell centres -> [N, H, W]: the cell's centre is in the box."""
+    x, y = centres[0], centres[1]
+    return (
+        (x >= px[:, 0, None, None])
+        & (x <= px[:, 2, None, None])
+        & (y >= px[:, 1, None, None])
+        & (y <= px[:, 3, None, None])
     )
 
 

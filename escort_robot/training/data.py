@@ -11,7 +11,7 @@ on-disk format trains with no change.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import torch
@@ -50,29 +50,24 @@ class FrameBatch:
     visible_fraction: list[torch.Tensor]  # B x [N_i]
     actions: torch.Tensor  # [B] long
     gap_m: torch.Tensor  # [B]
-    # B x [N_i] bool: people one teacher found (pseudo-labels); empty: none doubtful
-    doubtful: list[torch.Tensor] = field(default_factory=list)
+    # B x [N_i] bool: people one teacher found (pseudo-labels), neither found nor
+    # missed (docs/dataset-format.md)
+    doubtful: list[torch.Tensor]
 
     def __len__(self) -> int:
         return int(self.images.shape[0])
-
-    def is_doubtful(self, b: int) -> torch.Tensor:
-        """[N_b] bool: people neither found nor missed (docs/dataset-format.md)."""
-        if not self.doubtful:
-            return torch.zeros(self.boxes[b].shape[0], dtype=torch.bool)
-        return self.doubtful[b]
 
     def hard(self, b: int) -> torch.Tensor:
         """[N_b] bool: people too hidden or too small to ask a detector for, or doubtful."""
         boxes = self.boxes[b]
         height = boxes[:, 3] - boxes[:, 1]
         small = (self.visible_fraction[b] < MIN_VISIBLE_FRACTION) | (height < MIN_HEIGHT_FRACTION)
-        return small | self.is_doubtful(b)
+        return small | self.doubtful[b]
 
     def ignored_boxes(self, b: int) -> torch.Tensor:
         """[K, 4] boxes whose heat training leaves alone: the doubtful people's. A
         person one teacher saw may be one, so neither a peak nor background there."""
-        return self.boxes[b][self.is_doubtful(b)]
+        return self.boxes[b][self.doubtful[b]]
 
     def training_boxes(self, b: int) -> torch.Tensor:
         """[K, 4] the boxes the detector is trained to find in frame b."""
@@ -121,7 +116,7 @@ def collate_frames(
         visible_fraction=vis,
         actions=torch.stack(actions),
         gap_m=torch.stack(gaps),
-        doubtful=doubtful if any(bool(d.any()) for d in doubtful) else [],
+        doubtful=doubtful,
     )
 
 
