@@ -4,7 +4,7 @@
                                 [--frames-per-sequence N] [--fps F] [--quality Q]
                                 [--splits train,dev,test] [--max-per-split N]
     escort-robot dataset merge --out DIR SRC [SRC ...] [--copy]
-    escort-robot dataset label --input VIDEO|FOLDER|MCAP --out DIR [--teacher NAME[,NAME]]
+    escort-robot dataset label --input VIDEO|FOLDER|MCAP --out DIR [--teacher NAME[,NAME...]]
                                [--split train|dev|test] [--test-fraction F] [--every N]
 
 The format is documented in docs/dataset-format.md (escort_robot.world.dataset_format).
@@ -119,8 +119,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="real footage -> a dataset, people boxed by the fetched teachers",
         description=(
             "Pseudo-label a team's own footage (a video, an image folder or a recording) "
-            "with the real-image detectors fetched by `escort-robot models fetch`: two "
-            "teachers fused (a box both found is a person, one only is doubtful), "
+            "with the real-image detectors fetched by `escort-robot models fetch`: the "
+            "teachers fused (a box at least --agree-min of them found is a person, one "
+            "fewer found is doubtful), "
             "identities kept along time by an IoU tracker, doubtful people and frames "
             "marked. The dataset has people labels only (docs/venue-adaptation.md)."
         ),
@@ -150,6 +151,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         type=float,
         default=0.7,
         help="one teacher: from this score a box is not doubtful (0.7)",
+    )
+    label.add_argument(
+        "--agree-min",
+        type=int,
+        default=2,
+        help="several teachers: a box this many found is a person (default 2)",
     )
     label.add_argument("--threads", type=int, default=None)
     label.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -251,6 +258,7 @@ def run_label(args: argparse.Namespace) -> int:
     try:
         config = LabelConfig(
             sure_score=args.sure_score,
+            agree_min=args.agree_min,
             sequence_frames=args.sequence_frames,
             split=args.split,
             test_fraction=args.test_fraction,

@@ -283,9 +283,81 @@ def _convert_tfjs_centernet(member: Path, out: Path) -> dict[str, float]:
     return {**parity, "probe_detections": int(got.shape[1])}
 
 
+NANODET_SIZE = 416
+
+
+def _convert_tfjs_nanodet(member: Path, out: Path) -> dict[str, float]:
+    """TFJS graph model (NanoDet, raw head outputs) -> ONNX of any input size; returns
+    parity figures.
+
+    The graph's shapes are all relative (upsampling by scales, reshapes to [1, C, -1]),
+    so the converted graph's fixed 416x416 input is made symbolic: the robot feeds frames
+    letterboxed to their own aspect (416x256 for 16:9), not padded to a square. Parity is
+    checked on the square probe (the size TensorFlow's graph is fixed at), and the graph
+    must also run at 416x256."""
+    tf, tf2onnx = _import_converters()
+    import cv2
+    import onnx
+
+    from escort_robot.perception.teachers import (
+        NANODET_INPUT,
+        NANODET_OUTPUTS,
+        NanoDetPersonDetector,
+    )
+    from escort_robot.perception.tfjs_graph import TfjsError, graph_def_from_tfjs
+
+    try:
+        graph_def = graph_def_from_tfjs(member)
+    except (TfjsError, OSError, ValueError, KeyError) as exc:
+        raise SupplyError(f"{member.name}: not a readable TFJS graph model ({exc})") from exc
+    model, _ = tf2onnx.convert.from_graph_def(
+        graph_def, input_names=[NANODET_INPUT], output_names=list(NANODET_OUTPUTS), opset=OPSET
+    )
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    dims[2].dim_param, dims[3].dim_param = "height", "width"
+    for output in model.graph.output:
+        output.type.tensor_type.shape.dim[1].dim_param = "cells"
+    del model.graph.value_info[:]  # inferred at 416x416; ORT infers them again
+    onnx.save(model, str(out))
+    size = (NANODET_SIZE, NANODET_SIZE)
+    bgr = np.ascontiguousarray(probe_image()[0][..., ::-1])
+    image = NanoDetPersonDetector.normalise(cv2.resize(bgr, size))
+    with tf.compat.v1.Session(graph=tf.Graph()) as sess:
+        tf.import_graph_def(graph_def, name="")
+        ref = sess.run(list(NANODET_OUTPUTS), {NANODET_INPUT: image})
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    got = session.run(list(NANODET_OUTPUTS), {NANODET_INPUT: image})
+    scores = max(float(np.abs(r - g).max()) for r, g in zip(ref[:3], got[:3], strict=True))
+    # The distributions' logits compared as the box sides they decode to, in fractions
+    # of the input (the other detectors' parity is on boxes in the same units).
+    sides = max(
+        float(np.abs(_expected_sides(r) - _expected_sides(g)).max() * stride / NANODET_SIZE)
+        for r, g, stride in zip(ref[3:], got[3:], (8, 16, 32), strict=True)
+    )
+    parity = {"max_abs_scores": scores, "max_abs_boxes": sides}
+    _check_parity(out, parity)
+    wide = np.zeros((1, 3, 256, NANODET_SIZE), np.float32)
+    try:
+        session.run(list(NANODET_OUTPUTS), {NANODET_INPUT: wide})
+    except Exception as exc:  # onnxruntime raises its own untyped errors
+        raise SupplyError(f"{out}: the converted NanoDet does not run at 416x256 ({exc})") from exc
+    return {**parity, "probe_cells": int(got[0].shape[1])}
+
+
+def _expected_sides(logits: np.ndarray) -> np.ndarray:
+    """[1, cells, 4 * bins] distribution logits -> [cells, 4] expected distances in bins."""
+    d = logits[0].reshape(logits.shape[1], 4, -1).astype(np.float64)
+    p = np.exp(d - d.max(axis=-1, keepdims=True))
+    p /= p.sum(axis=-1, keepdims=True)
+    return np.asarray((p * np.arange(d.shape[-1])).sum(axis=-1))
+
+
 CONVERTERS: dict[str, Callable[[Path, Path], dict[str, float]]] = {
     "tf-frozen-graph": _convert_frozen_graph,
     "tfjs-centernet": _convert_tfjs_centernet,
+    "tfjs-nanodet": _convert_tfjs_nanodet,
 }
 
 

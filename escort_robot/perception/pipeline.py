@@ -54,13 +54,13 @@ from escort_robot.perception.engine import (
 from escort_robot.perception.export import ModelParts, read_model_dir
 from escort_robot.perception.imaging import shrink_area
 from escort_robot.perception.real_detector import (
-    OnnxPersonDetector,
     PrimaryVote,
     dense_only_factor,
     fuse_boxes,
 )
 from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.supply import SupplyError
+from escort_robot.perception.teachers import PersonDetector, real_detector_for
 from escort_robot.perception.yolos import YolosOutput, normalise_pixels
 from escort_robot.tracking.associator import Associator, AssociatorConfig, SubjectChoice
 from escort_robot.tracking.gallery import AppearanceGallery
@@ -208,6 +208,8 @@ class FrameDetections:
     started_s: float  # timer reading when the frame arrived
     # [N] bool: the box is the real-image detector's (None: it did not run)
     from_real: torch.Tensor | None = None
+    # [N] bool: both detectors found this person (None: the real detector did not run)
+    shared: torch.Tensor | None = None
 
     def above(self, min_score: float) -> FrameDetections:
         """Only the people scoring at least ``min_score``."""
@@ -219,6 +221,7 @@ class FrameDetections:
             scores=self.scores[keep],
             vectors=self.vectors[keep],
             from_real=self.from_real[keep] if self.from_real is not None else None,
+            shared=self.shared[keep] if self.shared is not None else None,
         )
 
 
@@ -311,13 +314,13 @@ class EscortPerception:
             self._beside = ThreadPoolExecutor(1, thread_name_prefix="real-detector")
 
     @staticmethod
-    def _real_detector(parts: ModelParts, config: PipelineConfig) -> OnnxPersonDetector | None:
+    def _real_detector(parts: ModelParts, config: PipelineConfig) -> PersonDetector | None:
         if parts.real_detector is None or config.real_detector == "off":
             if config.real_detector == "on":
                 raise ValueError("real_detector 'on': this model folder names no real_detector")
             return None
         try:
-            return OnnxPersonDetector.fetched(parts.real_detector, threads=config.threads or 1)
+            return real_detector_for(parts.real_detector, threads=config.threads or 1)
         except SupplyError as exc:
             if config.real_detector == "on":
                 raise ValueError(str(exc)) from exc
@@ -442,10 +445,11 @@ class EscortPerception:
         the person enrolled (None: nobody).
 
         With the real-image detector fused, the enrolled box also casts the first
-        ``vote_min`` votes of :class:`PrimaryVote`: an escortee whom only the dense head
-        sees (the synthetic world, or a scene the real detector is blind to) is followed
-        on the dense head's boxes from the first frame, instead of waiting for matches
-        that the real detector's lead would hold back."""
+        ``vote_min`` votes of :class:`PrimaryVote`: an escortee whom the dense head sees
+        (alone, or with the real detector: the synthetic world, or a scene the real
+        detector is blind to) is followed on the dense head's boxes from the first frame,
+        instead of waiting for matches that the real detector's lead would hold back; one
+        only the real detector found gives it the lead."""
         given = None
         if box is not None:
             given = torch.tensor([box.x1_px, box.y1_px, box.x2_px, box.y2_px])
@@ -453,8 +457,12 @@ class EscortPerception:
         if index is not None:
             self.associator.enrol(self._embed(found.vectors[index : index + 1])[0])
             if found.from_real is not None and self.vote is not None:
+                # A person both detectors found is enrolled on the dense head's lead: the
+                # model's own boxes, the ones its ReID and action heads learnt on. Matches
+                # that only the real detector finds hand it the lead within a few frames.
+                alone = bool(found.from_real[index]) and not self._shared(found, index)
                 for _ in range(self.vote.spec.vote_min):
-                    self.vote.record(bool(found.from_real[index]))
+                    self.vote.record(alone)
         return index
 
     def process(
@@ -536,7 +544,7 @@ class EscortPerception:
     def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""
         score = self.person_score if min_score is None else min_score
-        boxes_n, scores, vectors, from_real = self._people(net, score)
+        boxes_n, scores, vectors, from_real, shared = self._people(net, score)
         return FrameDetections(
             boxes_n,
             boxes_n * net.scale_px,
@@ -547,6 +555,7 @@ class EscortPerception:
             net.scale_px,
             net.started_s,
             from_real,
+            shared,
         )
 
     def finish(
@@ -573,7 +582,7 @@ class EscortPerception:
         t1 = self.timer()
         choice = self._choose(found.boxes_px, found.vectors, predicted_box, frame_index)
         if choice.index is not None and found.from_real is not None and self.vote is not None:
-            self.vote.record(bool(found.from_real[choice.index]))
+            self.vote.record(bool(found.from_real[choice.index]), self._shared(found, choice.index))
         t2 = self.timer()
         probs = None
         if self.enrolled:
@@ -690,22 +699,23 @@ class EscortPerception:
 
     def _people(
         self, net: NetworkPass, min_score: float
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """(boxes [N, 4] normalised xyxy, scores [N], ReID person vectors [N, d], from the
-        real-image detector [N] bool or None)."""
+        real-image detector [N] bool or None, found by both detectors [N] bool or None)."""
         out, heat, ltrb, cfg = net.out, net.heat, net.ltrb, self.config
         if heat is None or ltrb is None:
             found = people_from_tokens(out, 0, min_score)
             keep = found.scores.argsort(descending=True)[: cfg.max_people]
-            return found.boxes_xyxy[keep], found.scores[keep], found.vectors[keep].float(), None
+            vectors = found.vectors[keep].float()
+            return found.boxes_xyxy[keep], found.scores[keep], vectors, None, None
         assert self.parts.dense_head is not None
         spec = self.parts.dense_head.spec
         det = decode_maps(
             heat, ltrb, self.input_size_hw, spec.stride_px, min_score, cfg.max_people, spec.nms_iou
         )[0]
-        boxes, scores, from_real = det.boxes_xyxy, det.scores, None
+        boxes, scores, from_real, shared = det.boxes_xyxy, det.scores, None, None
         if net.real is not None and self.parts.real_detector is not None:
-            boxes, scores, from_real = fuse_boxes(
+            boxes, scores, from_real, shared = fuse_boxes(
                 *net.real,
                 boxes,
                 scores,
@@ -715,12 +725,21 @@ class EscortPerception:
                 self.primary_detector,
             )
             keep = scores >= min_score
-            boxes, scores, from_real = boxes[keep], scores[keep], from_real[keep]
+            boxes, scores, from_real, shared = (
+                boxes[keep],
+                scores[keep],
+                from_real[keep],
+                shared[keep],
+            )
         with torch.no_grad():
             vectors = person_vectors(
                 out, boxes, images_rgb01=net.rgb01, spec=self.parts.reid_features
             )
-        return boxes, scores, vectors, from_real
+        return boxes, scores, vectors, from_real, shared
+
+    @staticmethod
+    def _shared(found: FrameDetections, index: int) -> bool:
+        return found.shared is not None and bool(found.shared[index])
 
     def _embed(self, vectors: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():

@@ -109,8 +109,11 @@ class PrimaryVote:
         self.spec = spec
         self._dense_only: deque[bool] = deque(maxlen=spec.vote_frames)
 
-    def record(self, subject_from_real: bool) -> None:
-        self._dense_only.append(not subject_from_real)
+    def record(self, subject_from_real: bool, shared: bool = False) -> None:
+        """One match of the escortee: on a box of the real detector or the dense head;
+        a person both found (``shared``) says nothing about which one sees them."""
+        if not shared:
+            self._dense_only.append(not subject_from_real)
 
     def reset(self) -> None:
         self._dense_only.clear()
@@ -213,9 +216,10 @@ def fuse_boxes(
     person_score: float,
     max_people: int,
     primary: str = "real",
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """One person list from both detectors (module docstring): boxes [N, 4], scores [N],
-    from_real [N] bool.
+    from_real [N] bool (the box is the real detector's), shared [N] bool (both detectors
+    found this person).
 
     Boxes of both overlapping (IoU >= merge_iou) are one person, and the ``primary``
     detector's box is kept. With ``primary`` "real" (the default: a robot meets real
@@ -238,18 +242,26 @@ def fuse_boxes(
     if primary not in ("real", "dense"):
         raise ValueError(f"primary {primary!r}: 'real' or 'dense'")
     overlap = None
+    real_shared = torch.zeros(real_boxes.shape[0], dtype=torch.bool)
+    dense_shared = torch.zeros(dense_boxes.shape[0], dtype=torch.bool)
     if dense_boxes.numel() and real_boxes.numel():
         overlap = pairwise_iou(dense_boxes, real_boxes)[0]  # [Nd, Nr]
+        real_shared = overlap.max(dim=0).values >= spec.merge_iou
+        dense_shared = overlap.max(dim=1).values >= spec.merge_iou
     if primary == "real":
         if overlap is not None:
-            new = overlap.max(dim=1).values < spec.merge_iou
-            new &= ~holds_a_person(dense_boxes, real_boxes, spec.group_min_height)
+            new = ~dense_shared & ~holds_a_person(dense_boxes, real_boxes, spec.group_min_height)
             dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
+            dense_shared = dense_shared[new]
         dense_scores = dense_scores * dense_only_factor(spec, person_score)
     else:
         if overlap is not None:
-            new = overlap.max(dim=0).values < spec.merge_iou  # real boxes nobody dense covers
-            real_boxes, real_scores = real_boxes[new], real_scores[new]
+            new = ~real_shared  # real boxes nobody dense covers
+            real_boxes, real_scores, real_shared = (
+                real_boxes[new],
+                real_scores[new],
+                real_shared[new],
+            )
         real_scores = real_scores * only_factor(spec.real_only_score, person_score)
     boxes = torch.cat((real_boxes.reshape(-1, 4), dense_boxes.reshape(-1, 4)))
     scores = torch.cat((real_scores.reshape(-1), dense_scores.reshape(-1)))
@@ -259,5 +271,6 @@ def fuse_boxes(
             torch.zeros(dense_scores.numel(), dtype=torch.bool),
         )
     )
+    shared = torch.cat((real_shared, dense_shared))
     order = scores.argsort(descending=True)[:max_people]
-    return boxes[order], scores[order], from_real[order]
+    return boxes[order], scores[order], from_real[order], shared[order]

@@ -1,12 +1,13 @@
 """Real footage -> a dataset in the escort format, labelled by teachers, not by hand.
 
-``escort-robot dataset label --teacher NAME[,NAME] --input VIDEO|FOLDER|MCAP --out DIR``
+``escort-robot dataset label --teacher NAME[,NAME...] --input VIDEO|FOLDER|MCAP --out DIR``
 (:mod:`escort_robot.commands.dataset`) runs :func:`label_footage`:
 
 1. every frame through each teacher (real-image detectors fetched by ``models fetch``);
-2. **two teachers** are fused box by box (greedy, IoU >= ``agree_iou``): a box both found
-   is a person (the mean of the two boxes); a box only one found is *doubtful*. With
-   **one teacher**, its boxes from ``sure_score`` are people and those between its own
+2. **several teachers** are fused box by box (greedy, IoU >= ``agree_iou``): a box at
+   least ``agree_min`` (2) of them found is a person (the mean of their boxes); a box
+   fewer found is *doubtful*. With two, a box both found is a person. With **one
+   teacher**, its boxes from ``sure_score`` are people and those between its own
    threshold and ``sure_score`` are doubtful;
 3. identities are kept along time by an IoU tracker (Hungarian assignment of boxes to
    tracks, IoU >= ``track_iou``); a track seen in fewer than ``min_track_frames`` frames
@@ -44,6 +45,7 @@ IDENTITY_SPAN = 400_000_000
 @dataclass(frozen=True)
 class LabelConfig:
     agree_iou: float = 0.5  # two teachers' boxes this close are one person
+    agree_min: int = 2  # several teachers: a person this many found is sure
     sure_score: float = 0.7  # one teacher: a box from this score is not doubtful
     track_iou: float = 0.3  # a box continues a track from this IoU with its last box
     max_track_gap_frames: int = 5  # a track unseen this long ends
@@ -61,7 +63,7 @@ class LabelConfig:
                 raise ValueError(f"{name} = {v}: must be in [0, 1]")
         if self.split not in IDENTITY_BASE:
             raise ValueError(f"split {self.split!r}: choose train, dev or test")
-        for name in ("max_track_gap_frames", "min_track_frames", "sequence_frames"):
+        for name in ("agree_min", "max_track_gap_frames", "min_track_frames", "sequence_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)}: must be >= 1")
         if not 1 <= self.jpeg_quality <= 100:
@@ -79,33 +81,45 @@ class LabelledBox:
 def fuse_teachers(
     found: Sequence[tuple[torch.Tensor, torch.Tensor]], config: LabelConfig
 ) -> list[tuple[torch.Tensor, float, bool]]:
-    """Each teacher's (boxes [N, 4], scores [N]) -> [(box [4], score, doubtful)]."""
+    """Each teacher's (boxes [N, 4], scores [N]) -> [(box [4], score, doubtful)].
+
+    One teacher: its boxes from ``sure_score`` are sure. Several: each teacher's boxes
+    join the people found so far, greedily, best IoU first (IoU with the mean box of a
+    person's boxes so far, from ``agree_iou``; a person takes one box of each teacher);
+    a person at least ``agree_min`` teachers found is sure, with the mean of their boxes
+    and the best score. Two teachers: a box both found is sure, as before."""
     if len(found) == 1:
         boxes, scores = found[0]
         return [
             (b, float(s), float(s) < config.sure_score) for b, s in zip(boxes, scores, strict=True)
         ]
-    if len(found) != 2:
-        raise ValueError(f"fusing {len(found)} teachers: one or two are supported")
-    (a, sa), (b, sb) = found
+    if not found:
+        raise ValueError("fusing no teachers")
+    people: list[list[tuple[torch.Tensor, float]]] = []  # per person: (box, score) each
+    for boxes, scores in found:
+        free = set(range(boxes.shape[0]))
+        if people and boxes.numel():
+            means = torch.stack([torch.stack([b for b, _ in p]).mean(dim=0) for p in people])
+            iou = pairwise_iou(boxes, means)[0]  # [N, people]
+            taken: set[int] = set()
+            # Greedy on IoU, best pairs first: the standard way to match two box lists.
+            for flat in iou.flatten().argsort(descending=True).tolist():
+                i, j = divmod(flat, iou.shape[1])
+                if float(iou[i, j]) < config.agree_iou:
+                    break
+                if i not in free or j in taken:
+                    continue
+                free.discard(i)
+                taken.add(j)
+                people[j].append((boxes[i], float(scores[i])))
+        people.extend([(boxes[i], float(scores[i]))] for i in sorted(free))
+    need = min(config.agree_min, len(found))
     out: list[tuple[torch.Tensor, float, bool]] = []
-    used_a: set[int] = set()
-    used_b: set[int] = set()
-    if a.numel() and b.numel():
-        iou = pairwise_iou(a, b)[0]  # [Na, Nb]
-        # Greedy on IoU, best pairs first: the standard way to match two box lists.
-        for flat in iou.flatten().argsort(descending=True).tolist():
-            i, j = divmod(flat, iou.shape[1])
-            if float(iou[i, j]) < config.agree_iou:
-                break
-            if i in used_a or j in used_b:
-                continue
-            used_a.add(i)
-            used_b.add(j)
-            out.append(((a[i] + b[j]) / 2, max(float(sa[i]), float(sb[j])), False))
-    out.extend((a[i], float(sa[i]), True) for i in range(a.shape[0]) if i not in used_a)
-    out.extend((b[j], float(sb[j]), True) for j in range(b.shape[0]) if j not in used_b)
-    return out
+    for person in people:
+        box = torch.stack([b for b, _ in person]).mean(dim=0)
+        out.append((box, max(s for _, s in person), len(person) < need))
+    # Sure people first, in the order they were found (the two-teacher order of before).
+    return [p for p in out if not p[2]] + [p for p in out if p[2]]
 
 
 @dataclass

@@ -77,10 +77,11 @@ def test_fusion_drops_dense_duplicates_and_demotes_dense_only_boxes() -> None:
     real = torch.tensor([[0.1, 0.1, 0.3, 0.9]])
     dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.6, 0.2, 0.8, 0.8], [0.0, 0.0, 0.1, 0.1]])
     dense_scores = torch.tensor([0.9, 0.6, 0.4])
-    boxes, scores, from_real = fuse_boxes(
+    boxes, scores, from_real, shared = fuse_boxes(
         real, torch.tensor([0.8]), dense, dense_scores, spec, 0.3, 10
     )
     assert from_real.tolist() == [True, False, False]
+    assert shared.tolist() == [True, False, False]  # both found the first person
     # the first dense box is the real one's person: one box for them, the real one's
     assert boxes.shape == (3, 4)
     assert boxes[0].tolist() == pytest.approx(real[0].tolist())
@@ -95,7 +96,7 @@ def test_a_dense_box_around_a_group_the_real_detector_boxed_is_no_extra_person()
     spec = RealDetectorSpec(dense_only_score=0.5)
     walkers = torch.tensor([[0.38, 0.38, 0.48, 0.80], [0.47, 0.33, 0.56, 0.79]])
     group = torch.tensor([[0.33, 0.03, 0.54, 0.96]])
-    boxes, _, from_real = fuse_boxes(
+    boxes, _, from_real, _ = fuse_boxes(
         walkers, torch.tensor([0.9, 0.8]), group, torch.tensor([0.9]), spec, 0.3, 10
     )
     assert from_real.tolist() == [True, True]
@@ -103,14 +104,14 @@ def test_a_dense_box_around_a_group_the_real_detector_boxed_is_no_extra_person()
     # is kept: the far person is much shorter than the box that holds them.
     close = torch.tensor([[0.30, 0.00, 0.70, 1.00]])
     far = torch.tensor([[0.55, 0.40, 0.60, 0.60]])
-    boxes, _, from_real = fuse_boxes(
+    boxes, _, from_real, _ = fuse_boxes(
         far, torch.tensor([0.9]), close, torch.tensor([0.9]), spec, 0.3, 10
     )
     assert from_real.tolist() == [True, False]
     assert boxes[1].tolist() == pytest.approx(close[0].tolist())
     # ... and so is a dense box beside the walkers, holding neither of them.
     beside = torch.tensor([[0.60, 0.03, 0.80, 0.96]])
-    _, _, from_real = fuse_boxes(
+    _, _, from_real, _ = fuse_boxes(
         walkers, torch.tensor([0.9, 0.8]), beside, torch.tensor([0.9]), spec, 0.3, 10
     )
     assert from_real.tolist() == [True, True, False]
@@ -121,13 +122,14 @@ def test_when_the_dense_head_leads_its_boxes_win_and_keep_their_heat() -> None:
     real = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.1, 0.7, 0.5], [0.8, 0.1, 0.9, 0.5]])
     dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.0, 0.0, 0.1, 0.1]])
     real_scores, dense_scores = torch.tensor([0.8, 0.7, 0.5]), torch.tensor([0.9, 0.4])
-    boxes, scores, from_real = fuse_boxes(
+    boxes, scores, from_real, shared = fuse_boxes(
         real, real_scores, dense, dense_scores, spec, 0.3, 10, "dense"
     )
     # the dense box for the shared person, with its heat; the dense-only box's heat as it
     # is; a real-only box demoted, 0.7 -> 0.35 (kept by the 0.3 threshold), 0.5 -> 0.25 (not)
     assert scores.tolist() == pytest.approx([0.9, 0.4, 0.35, 0.25])
     assert from_real.tolist() == [False, False, True, True]
+    assert shared.tolist() == [True, False, False, False]
     assert boxes[0].tolist() == pytest.approx(dense[0].tolist())
     assert int((scores >= 0.3).sum()) == 3
 
@@ -151,6 +153,19 @@ def test_the_detector_the_escortee_is_seen_by_leads() -> None:
     assert vote.primary == "real"
     vote.reset()
     assert vote.primary == "real"
+
+
+def test_an_escortee_both_detectors_see_casts_no_vote() -> None:
+    """A real-image detector that sees half the rendered people (NanoDet) must not take the
+    lead from the dense head, which sees all of them: a shared box says nothing about
+    which detector the escortee depends on; the matches only one of them found decide."""
+    vote = PrimaryVote(RealDetectorSpec(vote_frames=10, vote_min=4))
+    for _ in range(20):
+        vote.record(subject_from_real=True, shared=True)
+    assert vote.primary == "real"  # no votes yet: the default
+    for k in range(20):  # half shared, half the dense head's alone
+        vote.record(subject_from_real=k % 2 == 0, shared=k % 2 == 0)
+    assert vote.primary == "dense"
 
 
 def test_pipeline_fuses_the_fetched_detector_into_people(fake_store) -> None:
@@ -344,3 +359,37 @@ def test_an_escortee_only_the_dense_head_sees_is_enrolled_from_its_own_heat_and_
     perception.reset()
     assert perception.enrol(_image())
     assert perception.primary_detector == "real"
+
+
+class DenseSides(DensePersonHead):
+    """A dense head that finds one person at a cell with the given sides (in cells)."""
+
+    def __init__(self, row: int, col: int, ltrb: tuple[float, ...], logit: float) -> None:
+        super().__init__(DenseHeadSpec(in_size=TINY.hidden_size, patch_size=TINY.patch_size))
+        self.row, self.col, self.ltrb, self.logit = row, col, ltrb, logit
+
+    def forward(self, patch_tokens: torch.Tensor, fine: torch.Tensor | None = None) -> DenseOutput:
+        b, gh, gw, _ = patch_tokens.shape
+        heat = torch.full((b, 1, 2 * gh, 2 * gw), -10.0)
+        ltrb = torch.ones(b, 4, 2 * gh, 2 * gw)
+        heat[:, 0, self.row, self.col] = self.logit
+        ltrb[:, :, self.row, self.col] = torch.tensor(self.ltrb)
+        return DenseOutput(heat_logits=heat, ltrb_cells=ltrb, stride_px=8)
+
+
+def test_an_escortee_both_detectors_see_is_enrolled_on_the_dense_heads_lead(fake_store) -> None:
+    """A real detector that also sees rendered people (NanoDet sees half of them) must
+    not hold the dense head's boxes of the synthetic world's escortee back from the first
+    frame: a person both found is enrolled on the dense head's lead."""
+    # The real box x 10-30, y 8-64 of the 96x64 input; the dense cell (4, 2) at stride 8
+    # is centred at (20, 36): sides of 1.25 and 3.5 cells draw the same box.
+    fake_store([[8 / 64, 10 / 96, 1.0, 30 / 96]], [0.9])
+    parts = random_parts(TINY, features=FEATURES, window=8, seed=0)
+    parts.dense_head = DenseSides(4, 2, (1.25, 3.5, 1.25, 3.5), 3.0)
+    parts.real_detector = RealDetectorSpec()
+    perception = EscortPerception(parts, PipelineConfig(real_detector="on"))
+    found = perception.detect(_image(64, 96))
+    assert found.boxes_px.shape[0] == 1 and found.shared is not None and bool(found.shared[0])
+    assert perception.primary_detector == "real"
+    assert perception.enrol(_image(64, 96))
+    assert perception.primary_detector == "dense"

@@ -29,6 +29,27 @@ def test_two_teachers_agreeing_is_a_person_one_alone_is_doubtful() -> None:
     assert sum(doubtful for _, _, doubtful in fused) == 2
 
 
+def test_three_teachers_a_person_two_found_is_sure_one_alone_doubtful() -> None:
+    a = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.5, 0.5, 0.6, 0.7]])
+    b = torch.tensor([[0.8, 0.1, 0.9, 0.5]])
+    c = torch.tensor([[0.11, 0.1, 0.32, 0.9], [0.81, 0.1, 0.9, 0.52], [0.0, 0.0, 0.05, 0.1]])
+    found = [(a, torch.tensor([0.9, 0.5])), (b, torch.tensor([0.8])), (c, torch.ones(3) * 0.6)]
+    fused = fuse_teachers(found, LabelConfig())
+    sure = sorted((box[0].item(), score) for box, score, doubtful in fused if not doubtful)
+    # a and c on the left person, b and c on the right one; a's second box and c's third
+    # were each found once.
+    assert sure == [
+        (pytest.approx(0.105), pytest.approx(0.9)),
+        (pytest.approx(0.805), pytest.approx(0.8)),
+    ]
+    assert sum(doubtful for _, _, doubtful in fused) == 2
+    # All three must agree: only nobody here.
+    strict = fuse_teachers(found, LabelConfig(agree_min=3))
+    assert all(doubtful for _, _, doubtful in strict) and len(strict) == 4
+    with pytest.raises(ValueError, match="agree_min"):
+        LabelConfig(agree_min=0)
+
+
 def test_one_teacher_is_sure_only_from_the_sure_score() -> None:
     boxes = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.5, 0.5, 0.6, 0.7]])
     fused = fuse_teachers([(boxes, torch.tensor([0.9, 0.5]))], LabelConfig(sure_score=0.7))
