@@ -46,7 +46,7 @@ def register(sub: Any) -> None:
         type=int,
         default=None,
         help="torch / ORT threads (default: the configuration's perception.threads, 1, as "
-        "the robot runs; ORT's own pool beside SSDLite's thread oversubscribes 2 cores)",
+        "the robot runs; ORT's own pool beside the real detector's thread oversubscribes 2 cores)",
     )
     p.add_argument(
         "--boxes",

@@ -319,9 +319,20 @@ class EscortPerception:
             if config.real_detector == "on":
                 raise ValueError("real_detector 'on': this model folder names no real_detector")
             return None
+        spec = parts.real_detector
         try:
-            return real_detector_for(parts.real_detector, threads=config.threads or 1)
+            return real_detector_for(spec, threads=config.threads or 1)
         except SupplyError as exc:
+            if spec.fallback:
+                try:
+                    found = real_detector_for(
+                        replace(spec, name=spec.fallback), threads=config.threads or 1
+                    )
+                except SupplyError:
+                    pass
+                else:
+                    log.warning("real_detector: %s; running %s instead", exc, spec.fallback)
+                    return found
             if config.real_detector == "on":
                 raise ValueError(str(exc)) from exc
             log.warning(

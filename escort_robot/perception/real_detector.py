@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from escort_robot.perception.box_ops import box_area, pairwise_intersection, pairwise_iou
-from escort_robot.perception.supply import fetched_path
+from escort_robot.perception.supply import CATALOGUE, fetched_path
 
 INPUT = "image_tensor:0"
 OUTPUTS = ("detection_boxes:0", "detection_scores:0", "detection_classes:0", "num_detections:0")
@@ -48,6 +48,8 @@ class RealDetectorSpec:
     """How the real-image detector is read and fused (model.json's ``real_detector``)."""
 
     name: str = "ssdlite-person"  # the fetched network (supply.CATALOGUE)
+    # Run instead when ``name`` is not fetched (with a warning); "" for none.
+    fallback: str = ""
     min_score: float = 0.4  # a real-detector box from this score is a person
     # A box only the dense head found needs this heat (the dense head's own threshold is
     # lower): measured on real and synthetic frames, docs/real-footage.md.
@@ -88,6 +90,14 @@ class RealDetectorSpec:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"real_detector.{name} = {v}: must be in [0, 1]")
+        for key in ("name", "fallback"):
+            value = getattr(self, key)
+            if (value or key == "name") and value not in CATALOGUE:
+                known = ", ".join(sorted(CATALOGUE))
+                raise ValueError(
+                    f"real_detector.{key} = {value!r}: not a network this "
+                    f"project fetches (known: {known})"
+                )
         if self.input_max_side_px < 32:
             raise ValueError(f"real_detector.input_max_side_px = {self.input_max_side_px}")
 

@@ -393,3 +393,26 @@ def test_an_escortee_both_detectors_see_is_enrolled_on_the_dense_heads_lead(fake
     assert perception.primary_detector == "real"
     assert perception.enrol(_image(64, 96))
     assert perception.primary_detector == "dense"
+
+
+def test_a_missing_detector_falls_back_to_the_one_named_beside_it(fake_store, caplog) -> None:
+    """model.json names NanoDet with SSDLite as its fallback: a robot whose setup could
+    fetch only SSDLite (no npm client) still sees real people, and says so."""
+    fake_store(BOXES, SCORES, CLASSES)  # ssdlite-person only
+    parts = random_parts(TINY, features=FEATURES, window=8, seed=0)
+    parts.real_detector = RealDetectorSpec(name="nanodet-coco", fallback="ssdlite-person")
+    with caplog.at_level(logging.WARNING):
+        perception = EscortPerception(parts, PipelineConfig(real_detector="on"))
+    assert isinstance(perception.real_detector, OnnxPersonDetector)
+    assert "nanodet-coco" in caplog.text and "running ssdlite-person instead" in caplog.text
+    # Neither fetched: "on" refuses, naming the fetch of the one asked for.
+    parts.real_detector = RealDetectorSpec(name="nanodet-coco", fallback="centernet-coco")
+    with pytest.raises(ValueError, match="models fetch nanodet-coco"):
+        EscortPerception(parts, PipelineConfig(real_detector="on"))
+
+
+def test_a_real_detector_outside_the_catalogue_is_refused_when_read() -> None:
+    with pytest.raises(ValueError, match=r"real_detector\.name = 'yolo9'"):
+        RealDetectorSpec.from_json({"name": "yolo9"})
+    with pytest.raises(ValueError, match=r"real_detector\.fallback"):
+        RealDetectorSpec.from_json({"name": "nanodet-coco", "fallback": "ssd"})
