@@ -35,7 +35,7 @@ from escort_robot.perception.checkpoint import (
     save_checkpoint,
 )
 from escort_robot.perception.dense_head import DenseHeadSpec, DensePersonHead
-from escort_robot.perception.real_detector import RealDetectorSpec
+from escort_robot.perception.real_detector import DEFAULT_REAL_DETECTOR, RealDetectorSpec
 from escort_robot.perception.reid import DEFAULT_THRESHOLD, ReidHead, ReidHeadSpec
 from escort_robot.perception.yolos import YolosBackbone
 from escort_robot.perception.yolos_spec import YolosSpec
@@ -309,7 +309,8 @@ def assemble_model_dir(
         "parts": names,
     }
     if "dense_head" in names:
-        meta["real_detector"] = asdict(_real_detector_of(Path(detector_dir)) or RealDetectorSpec())
+        real = _real_detector_of(Path(detector_dir)) or DEFAULT_REAL_DETECTOR
+        meta["real_detector"] = asdict(real)
     if input_size_hw is not None:
         meta["input_size_hw"] = list(input_size_hw)
     (root / MODEL_FILE).write_text(json.dumps(meta, indent=2) + "\n")

@@ -1,27 +1,25 @@
 """A real-image person detector (ONNX) beside the synthetic-trained dense head.
 
 The shipped dense head learnt people from this project's renders only; on real footage
-it finds about a third of the people and boxes bollards. A COCO-style detector trained
-on photographs (fetched and converted by ``escort-robot models fetch``, see
-:mod:`supply`) finds real people but misses most rendered ones (measured: recall 0.10 at
-score 0.5 on the synthetic test split). The default model therefore runs both on every
-frame and fuses their boxes (:func:`fuse_boxes`): the union, de-duplicated by IoU, the
-real detector's box kept where both found someone (its boxes are tighter on real
-people), and a box that only the dense head found kept only from a stricter heat
+it finds about a third of the people and boxes bollards. A COCO-trained detector
+(fetched and converted by ``escort-robot models fetch``, see :mod:`supply`; NanoDet by
+default, SSDLite its fallback, :data:`DEFAULT_REAL_DETECTOR`) finds real people but
+misses many rendered ones. The default model therefore runs both on every frame and
+fuses their boxes (:func:`fuse_boxes`): the union, de-duplicated by IoU, the real
+detector's box kept where both found someone (its boxes are tighter on real people),
+and a box that only the dense head found kept only from a stricter heat
 (``dense_only_score``), which removes the dense head's false boxes on real scenes.
 
 Which detector leads is decided per escort (:class:`PrimaryVote`): while the escortee's
 boxes mostly come from the dense head alone -- the synthetic world, whose rendered people
 the real detector misses, or a real scene it is blind to -- the dense head leads and its
 boxes keep their own heat; otherwise (and before anyone is matched) the real detector
-leads. Measured (docs/real-footage.md): on real footage the dense head's false boxes
-fall from 1.2-11.8 to 0.02-0.19 a frame at dense_only_score 0.7, while on the synthetic
-test split that threshold would lose half the escortee's boxes.
+leads. A person both found casts no vote. Measured in docs/real-footage.md.
 
-The graph's interface is the TensorFlow Object Detection API's: ``image_tensor`` uint8
-[1, H, W, 3] RGB of any size -> ``detection_boxes`` [1, K, 4] (y1, x1, y2, x2 in [0, 1]),
-``detection_scores`` [1, K], ``detection_classes`` [1, K] (1 = person),
-``num_detections`` [1].
+Each network is read by its own reader
+(:func:`~escort_robot.perception.teachers.real_detector_for`): SSDLite has the TensorFlow
+Object Detection API's interface (:class:`OnnxPersonDetector`), NanoDet its GFL head
+(:class:`~escort_robot.perception.teachers.NanoDetPersonDetector`).
 """
 
 from __future__ import annotations
@@ -38,6 +36,9 @@ import torch
 from escort_robot.perception.box_ops import box_area, pairwise_intersection, pairwise_iou
 from escort_robot.perception.supply import CATALOGUE, fetched_path
 
+# The TensorFlow Object Detection API's interface (SSDLite): ``image_tensor`` uint8
+# [1, H, W, 3] RGB of any size -> ``detection_boxes`` [1, K, 4] (y1, x1, y2, x2 in [0, 1]),
+# ``detection_scores`` [1, K], ``detection_classes`` [1, K] (1 = person), ``num_detections``.
 INPUT = "image_tensor:0"
 OUTPUTS = ("detection_boxes:0", "detection_scores:0", "detection_classes:0", "num_detections:0")
 PERSON_CLASS = 1
@@ -110,6 +111,11 @@ class RealDetectorSpec:
         if unknown:
             raise ValueError(f"real_detector: unknown keys {sorted(unknown)}")
         return cls(**data)
+
+
+# What the shipped model names (escort_robot/perception/models/*/model.json), and what a
+# model assembled from training runs gets when its runs name no real detector.
+DEFAULT_REAL_DETECTOR = RealDetectorSpec(name="nanodet-coco", fallback="ssdlite-person")
 
 
 class PrimaryVote:

@@ -176,6 +176,9 @@ def test_export_command_assembles_three_training_runs(tmp_path: Path) -> None:
     assert report["parity_fp32"]["heat_prob"] <= PARITY_ATOL["heat_prob"]
     perception = EscortPerception.load(out, PipelineConfig(backend="onnx", threads=1))
     assert perception.input_size_hw == TINY.image_size_hw
+    # Runs name no real-image detector: the model gets the shipped model's choice.
+    spec = json.loads((out / "model.json").read_text())["real_detector"]
+    assert (spec["name"], spec["fallback"]) == ("nanodet-coco", "ssdlite-person")
 
 
 def test_export_command_refuses_mixed_or_missing_sources(tmp_path: Path) -> None:
