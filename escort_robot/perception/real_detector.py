@@ -113,7 +113,7 @@ class RealDetectorSpec:
         return cls(**data)
 
 
-# What the shipped model names (escort_robot/perception/models/*/model.json), and what a
+# What the shipped model names (escort_robot/models/default/model.json), and what a
 # model assembled from training runs gets when its runs name no real detector.
 DEFAULT_REAL_DETECTOR = RealDetectorSpec(name="nanodet-coco", fallback="ssdlite-person")
 
