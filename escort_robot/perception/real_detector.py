@@ -71,8 +71,13 @@ class RealDetectorSpec:
     dense_lead_fraction: float = 0.5
     vote_frames: int = 30
     vote_min: int = 5
-    input_max_side_px: int = 640  # frames are shrunk to this before the graph (it resizes
-    # to 300x300 itself; a 1080p frame through the graph's own resize costs more)
+    input_max_side_px: int = 640  # SSDLite: frames are shrunk to this before the graph (it
+    # resizes to 300x300 itself; a 1080p frame through the graph's own resize costs more)
+    # NanoDet: the frame is scaled so that its long side is this many pixels (a multiple of
+    # 32; 416, the size it shipped at). 512 holds a distant person that 416 loses (a
+    # corridor's 40-55 px walker: recall 0.786 -> 0.952) at about 1.3x the time, and in a
+    # dense crowd reads other boxes than labels made at 416 hold (docs/real-footage.md).
+    input_long_side_px: int = 416
 
     def __post_init__(self) -> None:
         if not 1 <= self.vote_min <= self.vote_frames:
@@ -101,6 +106,11 @@ class RealDetectorSpec:
                 )
         if self.input_max_side_px < 32:
             raise ValueError(f"real_detector.input_max_side_px = {self.input_max_side_px}")
+        side = self.input_long_side_px
+        if not 32 <= side <= 1280 or side % 32:
+            raise ValueError(
+                f"real_detector.input_long_side_px = {side}: a multiple of 32 in 32..1280"
+            )
 
     @classmethod
     def from_json(cls, data: object) -> RealDetectorSpec:

@@ -246,7 +246,15 @@ def real_detector_for(
     spec: RealDetectorSpec, threads: int | None = None, store: Path | None = None
 ) -> PersonDetector:
     """The robot's real-image detector (model.json's ``real_detector``): the network
-    ``spec.name``, read with the spec's score (and, for the SSD, its input size)."""
-    if upstream(spec.name).converter == "tf-frozen-graph":
+    ``spec.name``, read with the spec's score and input size."""
+    converter = upstream(spec.name).converter
+    if converter == "tf-frozen-graph":
         return OnnxPersonDetector.fetched(spec, threads, store)
+    if converter == "tfjs-nanodet":
+        return NanoDetPersonDetector(
+            fetched_path(spec.name, store),
+            min_score=spec.min_score,
+            threads=threads,
+            long_side_px=spec.input_long_side_px,
+        )
     return detector_for(spec.name, spec.min_score, threads, store)

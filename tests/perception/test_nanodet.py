@@ -38,10 +38,15 @@ def _sides(*bins: int) -> np.ndarray:
     return logits.reshape(-1)
 
 
-def fake_nanodet_graph(path: Path, cells: list[tuple[int, int, int, int, float, tuple]]) -> Path:
-    """NanoDet's interface at a 416x256 input, its answer fixed whatever the image: each
-    cell is (stride index, row, column, class, score, bins of the four sides)."""
-    h, w = CANVAS_HW
+def fake_nanodet_graph(
+    path: Path,
+    cells: list[tuple[int, int, int, int, float, tuple]],
+    canvas_hw: tuple[int, int] = CANVAS_HW,
+) -> Path:
+    """NanoDet's interface at a 416x256 (or ``canvas_hw``) input, its answer fixed whatever
+    the image: each cell is (stride index, row, column, class, score, bins of the four
+    sides)."""
+    h, w = canvas_hw
     outputs, initial = [], []
     for k, stride in enumerate((8, 16, 32)):
         gw, n = w // stride, (h // stride) * (w // stride)
@@ -140,6 +145,25 @@ def test_the_robot_reads_the_detector_model_json_names(fake_store) -> None:
     assert nanodet(FRAME)[0].shape == (0, 4)  # the spec's score applies: 0.9 < 0.95
     ssd = real_detector_for(RealDetectorSpec(name="ssdlite-person"))
     assert isinstance(ssd, OnnxPersonDetector)
+
+
+def test_model_json_sets_the_size_nanodet_reads_the_frame_at(fake_store) -> None:
+    """``input_long_side_px`` 512: a 320x180 frame is read at 512x288 (scale 1.6), so the
+    same cell is a smaller part of the frame than at 416."""
+    folder = fake_store([[0.25, 0.25, 0.75, 0.5]], [0.8]).parent.parent / NAME
+    folder.mkdir()
+    onnx_path = fake_nanodet_graph(folder / ONNX_FILE, [PERSON], canvas_hw=(288, 512))
+    (folder / SOURCE_FILE).write_text(
+        json.dumps({"name": NAME, "onnx_sha256": sha256_of(onnx_path)})
+    )
+    det = real_detector_for(RealDetectorSpec.from_json({"name": NAME, "input_long_side_px": 512}))
+    boxes, scores = det(FRAME)
+    expected = _canvas_box(10, 20, 8, PERSON[5]) / 1.6 / np.array([320, 180, 320, 180])
+    np.testing.assert_allclose(boxes[0].numpy(), expected, atol=1e-5)
+    assert float(scores[0]) == pytest.approx(0.9)
+    for bad in (400, 16, 2048):
+        with pytest.raises(ValueError, match=f"input_long_side_px = {bad}"):
+            RealDetectorSpec.from_json({"name": NAME, "input_long_side_px": bad})
 
 
 def test_tfjs_int64_constants_stored_as_int32_run_in_tensorflow(tmp_path: Path) -> None:
