@@ -292,7 +292,11 @@ def _write_atomically(path: Path, text: str) -> None:
 
 
 def one_thread_worker() -> None:
-    """Worker set-up: one OpenCV thread each, so the jobs share the cores."""
+    """Worker set-up: one OpenCV thread each, so the jobs share the cores; the worker
+    ends with the fuzz (cores.die_with_parent)."""
     import cv2
 
+    from escort_robot.cores import die_with_parent
+
+    die_with_parent()
     cv2.setNumThreads(1)

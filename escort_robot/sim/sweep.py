@@ -228,9 +228,14 @@ def failed_row(seed: int, error: BaseException) -> dict[str, Any]:
 
 
 def _single_threaded() -> None:
-    """Worker set-up: one torch / OpenCV thread each, so jobs share the cores."""
+    """Worker set-up: one torch / OpenCV thread each, so jobs share the cores; the worker
+    ends with the sweep (cores.die_with_parent)."""
     import cv2
     import torch
+
+    from escort_robot.cores import die_with_parent
+
+    die_with_parent()
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
