@@ -101,6 +101,18 @@ def register(sub: Any) -> None:
         "real-image detector every perception.real_detector_every_frames frames, its boxes "
         "one frame late); default: both detectors on every frame (the detector itself)",
     )
+    p.add_argument(
+        "--review",
+        type=Path,
+        metavar="DIR",
+        help="--people: write every --review-every-th frame of each sequence with its boxes "
+        "coloured by how they counted (found, on a doubtful person, false, missed) and "
+        "review.json listing the false boxes, to tell a false box from a person the "
+        "labels lack",
+    )
+    p.add_argument(
+        "--review-every", type=int, default=25, help="--review: every Nth frame (default 25)"
+    )
     p.set_defaults(func=run_eval)
 
 
@@ -122,6 +134,9 @@ def run_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"--data {args.data}: no manifest.json (not a dataset folder)")
     if args.people or _people_only(args.data, args.split):
         return run_people_eval(args)
+    if args.review is not None:
+        raise UsageError("--review draws person detection: it needs --people (or footage "
+                         "labelled by dataset label)")  # fmt: skip
     try:
         config = _pipeline_config(args)
         perception = EscortPerception.load(args.model, config)
@@ -144,9 +159,12 @@ def run_eval(args: argparse.Namespace) -> int:
             plots_dir=args.plots,
             box_calibration=read_box_calibration(args.model),
         )
-    except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
+    except (CheckpointError, DatasetFormatError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from exc
     result["model"] = str(args.model)
+    if args.review is not None:
+        result["review"] = str(args.review)
+        log.info("review pictures and review.json in %s", args.review)
     result["venue"] = args.venue
     text = json.dumps(result, indent=2)
     args.json_out.write_text(text + "\n")
@@ -178,6 +196,8 @@ def run_people_eval(args: argparse.Namespace) -> int:
 
     if args.every < 1:
         raise UsageError(f"--every {args.every}: must be >= 1")
+    if args.review_every < 1:
+        raise UsageError(f"--review-every {args.review_every}: must be >= 1")
     if args.as_robot and args.every != 1:
         raise UsageError(f"--as-robot takes every frame in order, not --every {args.every}")
     try:
@@ -196,10 +216,15 @@ def run_people_eval(args: argparse.Namespace) -> int:
             every=args.every,
             start_sequence=perception.forget_frames,
             progress=(lambda it: tqdm(it, unit="frame", desc="eval")) if args.progress else None,
+            review=args.review,
+            review_every=args.review_every,
         )
-    except (CheckpointError, DatasetFormatError, ValueError, FileNotFoundError) as exc:
+    except (CheckpointError, DatasetFormatError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from exc
     result["model"] = str(args.model)
+    if args.review is not None:
+        result["review"] = str(args.review)
+        log.info("review pictures and review.json in %s", args.review)
     result["real_detector"] = perception.uses_real_detector
     result["schedule"] = (
         f"as the robot runs: every {perception.config.real_detector_every_frames} frame(s), "

@@ -1,6 +1,7 @@
 """Overlays on a camera frame: every person's box, the escortee highlighted, a HUD.
 
-Shared by the simulator's video, the demo and the operator view.
+Shared by the simulator's video, the demo and the operator view; :func:`draw_review`
+is `escort-robot eval --review`'s picture of how a frame's detections counted.
 """
 
 from __future__ import annotations
@@ -125,3 +126,55 @@ class VideoSink:
         if self._writer is not None:
             self._writer.release()
             self._writer = None
+
+
+# eval --review: how each detection counted against the labels (evaluation/people.py)
+REVIEW_BGR: dict[str, tuple[int, int, int]] = {
+    "hit": (60, 200, 60),  # green: a sure person found
+    "doubtful": (0, 200, 255),  # amber: on a doubtful person, not counted
+    "false": (0, 0, 255),  # red, numbered: counted as a false box
+    "missed": (255, 0, 255),  # magenta: a sure person nobody found
+    "label": (150, 150, 150),  # grey: a doubtful person's label
+}
+
+
+def draw_review(
+    image_bgr: np.ndarray,
+    boxes: list[list[float]],
+    kinds: list[str],
+    missed: list[list[float]],
+    doubtful: list[list[float]],
+) -> np.ndarray:
+    """A copy of the frame with the doubtful labels (grey), the sure people missed
+    (magenta), and each detection coloured by ``kinds`` ("hit", "doubtful", "false"); the
+    false boxes numbered 1.. in the order given, a legend in the top-left corner."""
+    out = image_bgr.copy()
+    thick = max(1, round(max(out.shape[:2]) / 640))
+
+    def rect(box: list[float], colour: tuple[int, int, int], width: int) -> None:
+        x1, y1, x2, y2 = (round(v) for v in box)
+        cv2.rectangle(out, (x1, y1), (x2, y2), colour, width)
+
+    for box in doubtful:
+        rect(box, REVIEW_BGR["label"], 1)
+    for box in missed:
+        rect(box, REVIEW_BGR["missed"], 2 * thick)
+    number = 0
+    for box, kind in zip(boxes, kinds, strict=True):
+        if kind not in ("hit", "doubtful", "false"):
+            raise ValueError(f"detection kind {kind!r}: expected hit, doubtful or false")
+        rect(box, REVIEW_BGR[kind], 2 * thick if kind == "false" else thick)
+        if kind == "false":
+            number += 1
+            x, y = round(box[0]) + 2, max(round(box[1]) + 14 * thick, 12)
+            cv2.putText(
+                out, str(number), (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * thick,
+                REVIEW_BGR["false"], 2 * thick,
+            )  # fmt: skip
+    legend = "green found  amber on doubtful  red false (numbered)  magenta missed  grey doubtful"
+    cv2.rectangle(out, (0, 0), (min(out.shape[1], 560 * thick), 18 * thick), (0, 0, 0), -1)
+    cv2.putText(
+        out, legend, (4, 13 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (255, 255, 255),
+        thick,
+    )  # fmt: skip
+    return out

@@ -124,3 +124,54 @@ def test_eval_runs_on_the_configurations_threads_unless_told(tmp_path) -> None:
     venue.write_text("perception:\n  threads: 2\n")
     assert _pipeline_config(args(None, venue)).threads == 2
     assert _pipeline_config(args(4, venue)).threads == 4
+
+
+def test_review_draws_how_each_box_counted_and_lists_the_false_ones(tmp_path) -> None:
+    """A team looks at the frames to tell a false box from a person the labels lack."""
+    import cv2
+
+    from escort_robot.evaluation.people import evaluate_people
+    from escort_robot.viz.overlay import REVIEW_BGR
+
+    data = _dataset(tmp_path / "ds")  # 4 frames of 160x120, one sure person on the left
+    found = [16.0, 12.0, 48.0, 108.0]  # on the person
+    false = [100.0, 20.0, 140.0, 100.0]  # on nobody
+
+    def detect(image):
+        return torch.tensor([found, false]), torch.tensor([0.9, 0.8])
+
+    review = tmp_path / "review"
+    result = evaluate_people(detect, 0.5, data, "test", review=review, review_every=2)
+    assert result["false_boxes_per_frame"] == 1.0
+    listed = json.loads((review / "review.json").read_text())
+    assert [f["frame"] for f in listed["frames"]] == [0, 2]  # every 2nd frame
+    first = listed["frames"][0]
+    assert first["hits"] == 1 and first["missed_people"] == []
+    assert first["false_boxes"] == [[*false, 0.8]]
+    picture = cv2.imread(str(review / first["image"]))
+    assert picture.shape == (120, 160, 3)
+    # each box's left edge, halfway down, in its colour: red false, green found
+    assert tuple(picture[60, 100]) == REVIEW_BGR["false"]
+    assert tuple(picture[60, 16]) == REVIEW_BGR["hit"]
+
+
+def test_review_of_a_missed_person_and_bad_review_flags(tmp_path, capsys) -> None:
+    import cv2
+
+    from escort_robot.evaluation.people import evaluate_people
+    from escort_robot.viz.overlay import REVIEW_BGR
+
+    data = _dataset(tmp_path / "ds")
+    review = tmp_path / "review"
+    evaluate_people(
+        lambda image: (torch.zeros(0, 4), torch.zeros(0)), 0.5, data, "test", review=review
+    )
+    listed = json.loads((review / "review.json").read_text())
+    (frame,) = listed["frames"]  # every 25th: the first of 4
+    assert frame["false_boxes"] == [] and len(frame["missed_people"]) == 1
+    x1, y1, _, y2 = (round(v) for v in frame["missed_people"][0])
+    picture = cv2.imread(str(review / frame["image"]))
+    assert tuple(picture[(y1 + y2) // 2, x1]) == REVIEW_BGR["missed"]
+    args = ["eval", "--data", str(data), "--model", "escort_robot/models/default"]
+    assert main([*args, "--review-every", "0", "--json", str(tmp_path / "a.json")]) == 2
+    assert "--review-every 0" in capsys.readouterr().err
