@@ -151,8 +151,7 @@ def evaluate_people(
     ap = average_precision(dets, truths, MATCH_IOU)
     if review is not None:
         (review / "review.json").write_text(
-            json.dumps({"operating_score": operating_score, "frames": reviewed}, indent=1)
-            + "\n"
+            json.dumps({"operating_score": operating_score, "frames": reviewed}, indent=1) + "\n"
         )
     n = len(todo)
     ms = np.array(times) * 1000
