@@ -214,7 +214,11 @@ def label_footage(
         if size is None:
             size = (w, h)
         elif size != (w, h):
-            raise ValueError(f"frame {k} is {w}x{h}, the first was {size[0]}x{size[1]}")
+            raise ValueError(
+                f"frame {k} of the input (counting from 0) is {w}x{h}, the first was "
+                f"{size[0]}x{size[1]}: a labelled dataset's frames share one size; label "
+                "footage of each size into its own folder"
+            )
         scale = torch.tensor([w, h, w, h], dtype=torch.float32)
         # The teachers label the pixels the dataset keeps: the JPEG, decoded as training
         # and evaluation will read it. A person the decoded video scores at the teacher's

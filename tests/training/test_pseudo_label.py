@@ -137,6 +137,20 @@ def test_the_teachers_label_the_pixels_the_dataset_keeps(tmp_path: Path) -> None
     assert not np.array_equal(seen[0], noisy[0][2])  # JPEG changed the noise: a real test
 
 
+def test_footage_whose_frame_size_changes_is_refused_naming_both_sizes(tmp_path) -> None:
+    def teacher(image: np.ndarray):
+        return torch.zeros(0, 4), torch.zeros(0)
+
+    frames = [
+        (0, 0.0, np.zeros((120, 160, 3), np.uint8)),
+        (1, 0.1, np.zeros((90, 160, 3), np.uint8)),
+    ]
+    with pytest.raises(
+        ValueError, match=r"frame 1 of the input .* is 160x90, the first was 160x120"
+    ):
+        label_footage(frames, {"fake": teacher}, tmp_path / "ds", 10.0, LabelConfig())
+
+
 def test_label_command_refuses_without_teachers_and_on_a_used_folder(tmp_path, capsys) -> None:
     out = tmp_path / "ds"
     assert main(["dataset", "label", "--input", str(REAL_CLIP), "--out", str(out)]) == 2
