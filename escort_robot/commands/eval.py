@@ -105,13 +105,16 @@ def register(sub: Any) -> None:
         "--review",
         type=Path,
         metavar="DIR",
-        help="--people: write every --review-every-th frame of each sequence with its boxes "
-        "coloured by how they counted (found, on a doubtful person, false, missed) and "
-        "review.json listing the false boxes, to tell a false box from a person the "
-        "labels lack",
+        help="--people: write every --review-every-th evaluated frame of each sequence "
+        "with its boxes coloured by how they counted (found, on a doubtful person, false, "
+        "missed) and review.json listing the false boxes, to tell a false box from a "
+        "person the labels lack",
     )
     p.add_argument(
-        "--review-every", type=int, default=25, help="--review: every Nth frame (default 25)"
+        "--review-every",
+        type=int,
+        default=25,
+        help="--review: every Nth evaluated frame (default 25)",
     )
     p.set_defaults(func=run_eval)
 
