@@ -9,6 +9,7 @@ the model store; whether a machine has run that must not change what a test sees
 test therefore starts with an empty store (ESCORT_ROBOT_MODELS), so the dense head runs
 alone, unless it asks for the real store with the ``fetched_models`` fixture (skipped
 where nothing was fetched) or installs a fake detector (tests/perception/conftest.py).
+``fetched_network`` checks one fetched network against the catalogue.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from escort_robot.perception.supply import (
+    CATALOGUE,
     ONNX_FILE,
     SOURCE_FILE,
     STORE_ENV,
@@ -45,6 +47,26 @@ def fetched_models(monkeypatch) -> Path:
         pytest.skip("the real-image detector is not fetched (escort-robot models fetch)")
     monkeypatch.setenv(STORE_ENV, str(_REAL_STORE))
     return _REAL_STORE
+
+
+@pytest.fixture
+def fetched_network():
+    """``check(name)``: the machine's real model store holds the network ``name`` (else
+    the test is skipped), fetched from the catalogue's archive and member, its ONNX
+    graph matching TensorFlow within 1e-3; returns the store."""
+
+    def check(name: str) -> Path:
+        if not is_fetched(name, _REAL_STORE):
+            pytest.skip(f"{name} is not fetched (escort-robot models fetch {name})")
+        source = json.loads((_REAL_STORE / name / SOURCE_FILE).read_text())
+        up = CATALOGUE[name]
+        assert source["archive_sha256"] == up.archive_sha256
+        assert source["member_sha256"] == up.member_sha256
+        parity = source["parity"]
+        assert max(parity["max_abs_scores"], parity["max_abs_boxes"]) <= 1e-3
+        return _REAL_STORE
+
+    return check
 
 
 def fake_ssd_graph(

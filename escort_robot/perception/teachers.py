@@ -60,10 +60,7 @@ class CenterNetPersonDetector:
         nms_iou: float = 0.5,
         letterbox: bool = True,
     ) -> None:
-        if not 0.0 <= min_score <= 1.0 or not 0.0 < nms_iou <= 1.0:
-            raise ValueError(
-                f"min_score {min_score} must be in [0, 1], nms_iou {nms_iou} in (0, 1]"
-            )
+        _check_thresholds(min_score, nms_iou)
         self.path = path
         self.min_score = min_score
         self.nms_iou = nms_iou
@@ -141,10 +138,7 @@ class NanoDetPersonDetector:
         nms_iou: float = 0.6,
         long_side_px: int = 416,
     ) -> None:
-        if not 0.0 <= min_score <= 1.0 or not 0.0 < nms_iou <= 1.0:
-            raise ValueError(
-                f"min_score {min_score} must be in [0, 1], nms_iou {nms_iou} in (0, 1]"
-            )
+        _check_thresholds(min_score, nms_iou)
         if long_side_px < 32 or long_side_px % 32:
             raise ValueError(f"long_side_px {long_side_px}: a multiple of 32 is needed")
         self.path = path
@@ -211,6 +205,12 @@ class NanoDetPersonDetector:
         return torch.from_numpy(np.ascontiguousarray(xyxy)), torch.from_numpy(
             np.ascontiguousarray(score[order])
         )
+
+
+def _check_thresholds(min_score: float, nms_iou: float) -> None:
+    """A reader's score and NMS overlap, or ValueError naming both."""
+    if not 0.0 <= min_score <= 1.0 or not 0.0 < nms_iou <= 1.0:
+        raise ValueError(f"min_score {min_score} must be in [0, 1], nms_iou {nms_iou} in (0, 1]")
 
 
 def _nms(xyxy_px: np.ndarray, scores: np.ndarray, min_score: float, iou: float) -> np.ndarray:

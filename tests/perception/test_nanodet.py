@@ -12,7 +12,6 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from escort_robot.perception import supply
 from escort_robot.perception.real_detector import OnnxPersonDetector, RealDetectorSpec
 from escort_robot.perception.supply import ONNX_FILE, SOURCE_FILE, sha256_of
 from escort_robot.perception.teachers import (
@@ -193,18 +192,11 @@ def test_tfjs_int64_constants_stored_as_int32_run_in_tensorflow(tmp_path: Path) 
     assert got.shape == (2, 3)
 
 
-_REAL_STORE = supply.store_dir()  # read at import, before the suite empties the store
-
-
-def test_fetched_nanodet_matches_the_catalogue_and_sees_nobody_on_a_blank_wall() -> None:
-    if not supply.is_fetched(NAME, _REAL_STORE):
-        pytest.skip(f"{NAME} is not fetched (escort-robot models fetch {NAME})")
-    source = json.loads((_REAL_STORE / NAME / SOURCE_FILE).read_text())
-    up = supply.CATALOGUE[NAME]
-    assert source["archive_sha256"] == up.archive_sha256
-    assert source["member_sha256"] == up.member_sha256
-    assert max(source["parity"]["max_abs_scores"], source["parity"]["max_abs_boxes"]) <= 1e-3
-    det = real_detector_for(RealDetectorSpec(name=NAME), threads=1, store=_REAL_STORE)
+def test_fetched_nanodet_matches_the_catalogue_and_sees_nobody_on_a_blank_wall(
+    fetched_network,
+) -> None:
+    store = fetched_network(NAME)
+    det = real_detector_for(RealDetectorSpec(name=NAME), threads=1, store=store)
     for hw in ((432, 768), (480, 640), (720, 1280)):  # 16:9, 4:3: canvases of other sizes
         boxes, scores = det(np.full((*hw, 3), 128, dtype=np.uint8))
         assert boxes.shape == (0, 4) and scores.shape == (0,)

@@ -326,18 +326,12 @@ def test_detector_for_an_unfetched_or_altered_teacher_names_the_fetch(tmp_path: 
 
 # --- the real network, where this machine has fetched it ------------------------------
 
-_REAL_STORE = supply.store_dir()  # read at import, before the suite empties the store
 
-
-def test_fetched_centernet_matches_the_catalogue_and_sees_nobody_on_a_blank_wall() -> None:
-    if not supply.is_fetched(NAME, _REAL_STORE):
-        pytest.skip(f"{NAME} is not fetched (escort-robot models fetch {NAME})")
-    source = json.loads((_REAL_STORE / NAME / SOURCE_FILE).read_text())
-    up = supply.CATALOGUE[NAME]
-    assert source["archive_sha256"] == up.archive_sha256
-    assert source["member_sha256"] == up.member_sha256
-    assert max(source["parity"]["max_abs_scores"], source["parity"]["max_abs_boxes"]) <= 1e-3
-    det = detector_for(NAME, min_score=0.4, threads=1, store=_REAL_STORE)
+def test_fetched_centernet_matches_the_catalogue_and_sees_nobody_on_a_blank_wall(
+    fetched_network,
+) -> None:
+    store = fetched_network(NAME)
+    det = detector_for(NAME, min_score=0.4, threads=1, store=store)
     boxes, scores = det(np.full((432, 768, 3), 128, dtype=np.uint8))
     assert boxes.shape == (0, 4) and scores.shape == (0,)
 
