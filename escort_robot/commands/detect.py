@@ -10,7 +10,9 @@ Writes ``DIR/detections.json``::
      "input": ..., "model": ..., "real_detector": true, "summary": {...}}
 
 and the frames with their boxes drawn: ``DIR/annotated.mp4`` for a video or a
-recording, ``DIR/frames/<name>`` for an image folder. This is how a team checks the
+recording, ``DIR/frames/<name>`` for an image folder. An image file or a recorded frame
+that will not decode is left out, named with a warning and listed in the report's
+``skipped`` (name -> why); its index has no entry in ``frames``. This is how a team checks the
 robot's eyes at their venue before it drives.
 """
 
@@ -79,7 +81,9 @@ def run_detect(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a folder")
     try:
-        footage = open_footage(args.input, every=args.every, max_frames=args.max_frames)
+        footage = open_footage(
+            args.input, every=args.every, max_frames=args.max_frames, skip_bad=True
+        )
         config = PipelineConfig(
             backend=args.backend,
             threads=args.threads,
@@ -97,10 +101,15 @@ def run_detect(args: argparse.Namespace) -> int:
     writer: Any = None
     frame_dir = args.out / "frames"
     times: list[float] = []
+    warned = 0
     try:
-        for frame in tqdm(
+        bar = tqdm(
             footage, total=footage.count, unit="frame", disable=args.no_progress, desc="detect"
-        ):
+        )
+        for frame in bar:
+            for name in list(footage.skipped)[warned:]:
+                tqdm.write(f"warning: {args.input}: {name}: {footage.skipped[name]}; skipped")
+            warned = len(footage.skipped)
             t0 = time.perf_counter()
             found = perception.detect(frame.image_bgr)
             times.append(time.perf_counter() - t0)
@@ -136,6 +145,7 @@ def run_detect(args: argparse.Namespace) -> int:
             "people_per_frame_mean": float(np.mean(counts)) if counts else 0.0,
             "ms_per_frame_p50": float(np.percentile(ms, 50)),
             "ms_per_frame_p95": float(np.percentile(ms, 95)),
+            "skipped": len(footage.skipped),
         }
         report = {
             "input": str(args.input),
@@ -146,10 +156,15 @@ def run_detect(args: argparse.Namespace) -> int:
             "every": args.every,
             "summary": summary,
             "frames": frames,
+            "skipped": dict(footage.skipped),
         }
         (args.out / "detections.json").write_text(json.dumps(report) + "\n")
+    for name in list(footage.skipped)[warned:]:  # after the last frame read
+        print(f"warning: {args.input}: {name}: {footage.skipped[name]}; skipped")
+    skipped = f", {len(footage.skipped)} skipped (see 'skipped')" if footage.skipped else ""
     print(
-        f"{summary['frames']} frames, {summary['people_per_frame_mean']:.2f} people a frame, "
+        f"{summary['frames']} frames{skipped}, "
+        f"{summary['people_per_frame_mean']:.2f} people a frame, "
         f"{summary['ms_per_frame_p50']:.1f} ms a frame (p50); real-image detector "
         f"{'on' if perception.uses_real_detector else 'OFF'}; wrote {args.out}/detections.json"
     )

@@ -3,13 +3,16 @@
 ``escort-robot detect`` and ``escort-robot dataset label`` read their ``--input`` with
 :func:`open_footage`; every problem is a :class:`FootageError` naming the input and
 what was wrong with it (missing, not a video, an empty folder, a recording without
-camera frames, a frame that will not decode).
+camera frames, a frame that will not decode). With ``skip_bad`` (``detect``: each frame
+stands alone) an image file or a recorded frame that will not decode is left out and
+listed in :attr:`Footage.skipped` instead, and reading goes on; ``dataset label`` keeps
+the error, since a hole in a sequence breaks identities along time.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -38,15 +41,23 @@ class Footage:
     fps: float
     count: int | None  # frames, where the input says (a video's own count may be off)
     _frames: Iterator[FootageFrame]
+    # With skip_bad: the frames left out, name -> why (filled while iterating).
+    skipped: dict[str, str] = field(default_factory=dict)
 
     def __iter__(self) -> Iterator[FootageFrame]:
         return self._frames
 
 
 def open_footage(
-    path: Path | str, every: int = 1, max_frames: int | None = None, default_fps: float = 30.0
+    path: Path | str,
+    every: int = 1,
+    max_frames: int | None = None,
+    default_fps: float = 30.0,
+    skip_bad: bool = False,
 ) -> Footage:
-    """Footage of a video, an image folder or an MCAP recording (its camera frames)."""
+    """Footage of a video, an image folder or an MCAP recording (its camera frames).
+    ``skip_bad``: leave out an image or recorded frame that will not decode (listed in
+    ``skipped``) instead of raising; an error still when none decodes."""
     p = Path(path)
     if every < 1:
         raise FootageError(f"--every {every}: must be >= 1")
@@ -57,9 +68,11 @@ def open_footage(
         if not files:
             raise FootageError(f"{p}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
         files = files[::every][:max_frames]
-        return Footage(p, "folder", default_fps / every, len(files), _folder(files, default_fps))
+        footage = Footage(p, "folder", default_fps / every, len(files), iter(()))
+        footage._frames = _folder(p, files, default_fps, footage.skipped if skip_bad else None)
+        return footage
     if p.suffix.lower() == ".mcap":
-        return _mcap(p, every, max_frames)
+        return _mcap(p, every, max_frames, skip_bad)
     capture = cv2.VideoCapture(str(p))
     if not capture.isOpened():
         raise FootageError(f"{p}: not a video OpenCV can open (or an unsupported format)")
@@ -71,12 +84,19 @@ def open_footage(
     return Footage(p, "video", fps / every, count, _video(p, capture, fps, every, max_frames))
 
 
-def _folder(files: list[Path], fps: float) -> Iterator[FootageFrame]:
+def _folder(
+    p: Path, files: list[Path], fps: float, skipped: dict[str, str] | None
+) -> Iterator[FootageFrame]:
     for i, f in enumerate(files):
         image = cv2.imread(str(f), cv2.IMREAD_COLOR)
         if image is None:
-            raise FootageError(f"{f}: not a decodable image")
+            if skipped is None:
+                raise FootageError(f"{f}: not a decodable image")
+            skipped[f.name] = "not a decodable image"
+            continue
         yield FootageFrame(i, i / fps, image, f.name)
+    if skipped is not None and len(skipped) == len(files):
+        raise FootageError(f"{p}: none of its {len(files)} images decodes")
 
 
 def _video(
@@ -98,7 +118,7 @@ def _video(
         capture.release()
 
 
-def _mcap(p: Path, every: int, max_frames: int | None) -> Footage:
+def _mcap(p: Path, every: int, max_frames: int | None, skip_bad: bool) -> Footage:
     from escort_robot.recording.reader import RecordingReadError, read_recording
 
     try:
@@ -111,13 +131,21 @@ def _mcap(p: Path, every: int, max_frames: int | None) -> Footage:
     span = frames[-1].stamp_s - frames[0].stamp_s
     fps = (len(frames) - 1) / span if len(frames) > 1 and span > 0 else 30.0 / every
 
+    footage = Footage(p, "mcap", fps, len(frames), iter(()))
+
     def gen() -> Iterator[FootageFrame]:
         t0 = frames[0].stamp_s
         for i, frame in enumerate(frames):
             try:
                 image = frame.image()
             except ValueError as exc:
-                raise FootageError(f"{p}: frame {i}: {exc}") from exc
+                if not skip_bad:
+                    raise FootageError(f"{p}: frame {i}: {exc}") from exc
+                footage.skipped[str(i)] = str(exc)
+                continue
             yield FootageFrame(i, frame.stamp_s - t0, image, str(i))
+        if skip_bad and len(footage.skipped) == len(frames):
+            raise FootageError(f"{p}: none of its {len(frames)} camera frames decodes")
 
-    return Footage(p, "mcap", fps, len(frames), gen())
+    footage._frames = gen()
+    return footage

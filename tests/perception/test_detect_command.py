@@ -103,10 +103,30 @@ def test_bad_inputs_are_one_line_and_keep_what_was_detected(tmp_path, fake_store
     notvideo.write_text("not a video")
     assert main(["detect", "--input", str(notvideo), "--out", str(out)]) == 2
     assert "notes.mp4" in capsys.readouterr().err
-    # a corrupt image after two good ones: an error naming it, the two kept
-    folder = _folder(tmp_path / "broken", 2)
-    (folder / "0002.jpg").write_bytes(b"\xff\xd8 garbage")
-    args = ["detect", "--input", str(folder), "--out", str(out), "--no-progress"]
-    assert main(args) == 2
-    assert "0002.jpg" in capsys.readouterr().err
-    assert sorted(_detections(out)["frames"]) == ["0", "1"]
+    # nothing in the folder decodes: an error naming the folder
+    rotten = tmp_path / "rotten"
+    rotten.mkdir()
+    (rotten / "a.jpg").write_bytes(b"\xff\xd8 garbage")
+    assert main(["detect", "--input", str(rotten), "--out", str(out), "--no-progress"]) == 2
+    assert "none of its 1 images decodes" in capsys.readouterr().err
+
+
+def test_a_corrupt_image_is_skipped_named_and_the_rest_detected(
+    tmp_path, fake_store, capsys
+) -> None:
+    fake_store(PERSON, [0.9])
+    folder = _folder(tmp_path / "broken", 4)
+    (folder / "0001.jpg").write_bytes(b"\xff\xd8 garbage")
+    out = tmp_path / "out"
+    assert main(["detect", "--input", str(folder), "--out", str(out), "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert "0001.jpg: not a decodable image; skipped" in captured.out + captured.err
+    report = _detections(out)
+    assert sorted(report["frames"]) == ["0", "2", "3"]  # indices stay the input's positions
+    assert report["skipped"] == {"0001.jpg": "not a decodable image"}
+    assert report["summary"]["skipped"] == 1
+    assert sorted(p.name for p in (out / "frames").iterdir()) == [
+        "0000.jpg",
+        "0002.jpg",
+        "0003.jpg",
+    ]
