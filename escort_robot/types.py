@@ -87,6 +87,9 @@ class PersonDetection:
     score: float  # detector confidence in [0, 1]
     reid_distance: float | None = None  # L2 distance of its embedding to the reference
     identity: int | None = None  # ground truth, only in simulation / labelled data
+    # The real-image detector's box of this person (``box`` itself where that detector's
+    # box was kept), when it found them: the tracker ranges by it (docs/tracking.md).
+    real_box: BoxPx | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -57,6 +57,7 @@ from escort_robot.perception.real_detector import (
     PrimaryVote,
     dense_only_factor,
     fuse_boxes,
+    real_partners,
 )
 from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.supply import SupplyError
@@ -210,6 +211,18 @@ class FrameDetections:
     from_real: torch.Tensor | None = None
     # [N] bool: both detectors found this person (None: the real detector did not run)
     shared: torch.Tensor | None = None
+    # [N, 4] the real-image detector's box of each person, normalised (its own box, or
+    # the one overlapping a dense box at merge_iou or more); NaN rows where it has none
+    real_boxes_n: torch.Tensor | None = None
+
+    def real_box_px(self, index: int) -> BoxPx | None:
+        """The real-image detector's box of person ``index`` in input pixels (None: none)."""
+        if self.real_boxes_n is None:
+            return None
+        row = self.real_boxes_n[index]
+        if not bool(torch.isfinite(row).all()):
+            return None
+        return BoxPx(*(float(v) for v in (row * self.scale_px).tolist()))
 
     def above(self, min_score: float) -> FrameDetections:
         """Only the people scoring at least ``min_score``."""
@@ -222,6 +235,7 @@ class FrameDetections:
             vectors=self.vectors[keep],
             from_real=self.from_real[keep] if self.from_real is not None else None,
             shared=self.shared[keep] if self.shared is not None else None,
+            real_boxes_n=self.real_boxes_n[keep] if self.real_boxes_n is not None else None,
         )
 
 
@@ -556,6 +570,11 @@ class EscortPerception:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""
         score = self.person_score if min_score is None else min_score
         boxes_n, scores, vectors, from_real, shared = self._people(net, score)
+        real_boxes_n = None
+        if from_real is not None and net.real is not None and self.parts.real_detector:
+            real_boxes_n = real_partners(
+                boxes_n, from_real, net.real[0], self.parts.real_detector.merge_iou
+            )
         return FrameDetections(
             boxes_n,
             boxes_n * net.scale_px,
@@ -567,6 +586,7 @@ class EscortPerception:
             net.started_s,
             from_real,
             shared,
+            real_boxes_n,
         )
 
     def finish(
@@ -609,6 +629,7 @@ class EscortPerception:
                 box=BoxPx(*(float(v) for v in found.boxes_px[i].tolist())),
                 score=float(found.scores[i]),
                 reid_distance=float(choice.distances[i]) if choice.distances.numel() else None,
+                real_box=found.real_box_px(i),
             )
             for i in range(found.boxes_px.shape[0])
         )

@@ -233,6 +233,28 @@ def holds_a_person(
     return ((common / area >= inside) & tall).any(dim=1)
 
 
+def real_partners(
+    boxes: torch.Tensor, from_real: torch.Tensor, real_boxes: torch.Tensor, merge_iou: float
+) -> torch.Tensor:
+    """[N, 4]: for each fused box, the real-image detector's box of the same person: the
+    box itself where it is the real detector's, else the real box overlapping it most at
+    ``merge_iou`` or more; a NaN row where the real detector has none. The tracker ranges
+    a person by this box where it and the fused box both show the feet
+    (docs/tracking.md, "The real detector's box for range")."""
+    out = torch.full((boxes.shape[0], 4), float("nan"))
+    if not boxes.numel():
+        return out
+    out[from_real] = boxes[from_real]
+    dense = ~from_real
+    if real_boxes.numel() and bool(dense.any()):
+        iou = pairwise_iou(boxes[dense], real_boxes)[0]  # [Nd, Nr]
+        best, which = iou.max(dim=1)
+        rows = torch.nonzero(dense).flatten()
+        hit = best >= merge_iou
+        out[rows[hit]] = real_boxes[which[hit]]
+    return out
+
+
 def fuse_boxes(
     real_boxes: torch.Tensor,
     real_scores: torch.Tensor,

@@ -179,7 +179,10 @@ class NetworkFramePerception:
 
         def identify(d: PersonDetection) -> PersonDetection:
             identity = label_identity(d.box, labels)
-            return PersonDetection(_scaled(d.box, scale), d.score, d.reid_distance, identity)
+            real = _scaled(d.real_box, scale) if d.real_box is not None else None
+            return PersonDetection(
+                _scaled(d.box, scale), d.score, d.reid_distance, identity, real_box=real
+            )
 
         people = tuple(identify(d) for d in obs.people)
         subject = identify(obs.subject) if obs.subject is not None else None

@@ -300,6 +300,11 @@ class RearCamera:
         bottom = box.y2_px >= self.height_px - near
         return (box.x1_px <= m, top, box.x2_px >= self.width_px - m, bottom)
 
+    def feet_in_view(self, box: BoxPx) -> bool:
+        """The box's bottom edge is clear of the image's bottom band: it is ranged by
+        where the feet meet the floor (the floor or fused method)."""
+        return not self._cut(box)[3]
+
     def _person_rows(self, depth_m: float, person_height_m: float) -> tuple[float, float]:
         """(head row, feet row) of a person ``depth_m`` behind the camera (unbiased)."""
         x_m = self.offset_x_m - max(depth_m, 0.05)

@@ -29,6 +29,13 @@ the head-row range of a box cut at the feet, and the height range fused with the
 range, are this person's rather than an average adult's. Until then, and after
 :meth:`reset`, ``tracking.person_height_m``.
 
+The real-image detector's box. Where perception reports the real-image detector's box
+of the subject (``PersonDetection.real_box``: the kept box itself, or the one overlapping
+the dense head's) and both boxes show the feet, the range comes from that box with no
+insets: on the escorts of the network fuzz its whole boxes range the escortee truer than
+the dense head's calibrated ones, while a box cut by the border ranges better as the
+dense head draws it (docs/tracking.md, "The real detector's box for range").
+
 Measurement noise, robot frame: range std σ_r = max(range_noise_fraction · range,
 geometry's sigma hint) along the camera->person ray, ``lateral_noise_m`` across it;
 rotated into the world frame by (yaw + ray angle): R = Rot Diag(σ_r², σ_l²) Rotᵀ.
@@ -63,14 +70,14 @@ from escort_robot.tracking.action_filter import (
     HmmActionFilter,
 )
 from escort_robot.tracking.calibration import BoxCalibration, box_bias
-from escort_robot.tracking.geometry import GeometryError, RearCamera
+from escort_robot.tracking.geometry import BoxBias, GeometryError, RearCamera
 from escort_robot.tracking.kalman import (
     Moments,
     PositionFilter,
     PositionPrediction,
     predict_position,
 )
-from escort_robot.types import BoxPx, Estimate, Observation, Odometry
+from escort_robot.types import BoxPx, Estimate, Observation, Odometry, PersonDetection
 
 Array = NDArray[np.float64]
 
@@ -114,6 +121,13 @@ class SubjectTracker:
         # The configuration's tracking.box_* keys, else the model's measured calibration.
         self.camera = RearCamera.from_mount(
             camera, box_bias(tracking, box_calibration), tracking.bottom_cut_band_fraction
+        )
+        # The real-image detector's boxes, ranged where they and the kept box show the
+        # feet: no insets (its boxes are tight on head and feet; module docstring).
+        self.real_camera = RearCamera.from_mount(
+            camera,
+            BoxBias(0.0, 0.0, self.camera.box_bias.width_m),
+            tracking.bottom_cut_band_fraction,
         )
         self.max_perception_age_s = max_perception_age_s
         # Read by estimate() every tick: looked up once (the configuration is frozen).
@@ -244,13 +258,27 @@ class SubjectTracker:
             if d is not None and math.isfinite(d) and d > 0.0:
                 xy = self.camera.position_from_distance(box, d, self.person_height_m)
                 return xy, 0.0
-            x, y, sigma = self.camera.ground_position_from_box(
+            camera, box = self._range_box(obs.subject)
+            x, y, sigma = camera.ground_position_from_box(
                 box, self.person_height_m, self.tracking.range_offset_m
             )
             return (x, y), sigma
         except GeometryError:
             self.unusable_boxes += 1
             return None
+
+    def _range_box(self, subject: PersonDetection) -> tuple[RearCamera, BoxPx]:
+        """The camera model and box the subject is ranged with (module docstring): the
+        real-image detector's box of them where it and the kept box both show the feet,
+        else the kept box with the model's calibration."""
+        real = subject.real_box
+        if (
+            real is not None
+            and self.real_camera.feet_in_view(real)
+            and self.camera.feet_in_view(subject.box)
+        ):
+            return self.real_camera, real
+        return self.camera, subject.box
 
     def _coast(self, stamp_s: float) -> None:
         if self._filter.initialised:
