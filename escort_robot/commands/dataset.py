@@ -303,4 +303,6 @@ def run_label(args: argparse.Namespace) -> int:
         f"doubtful; {report.doubtful_frames} doubtful frame(s); teachers "
         f"{', '.join(report.teachers)}"
     )
+    if footage.ended_early:
+        print(f"warning: {args.input}: {footage.ended_early}; labelled what decoded")
     return 0

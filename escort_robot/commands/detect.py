@@ -157,10 +157,13 @@ def run_detect(args: argparse.Namespace) -> int:
             "summary": summary,
             "frames": frames,
             "skipped": dict(footage.skipped),
+            "ended_early": footage.ended_early,
         }
         (args.out / "detections.json").write_text(json.dumps(report) + "\n")
     for name in list(footage.skipped)[warned:]:  # after the last frame read
         print(f"warning: {args.input}: {name}: {footage.skipped[name]}; skipped")
+    if footage.ended_early:
+        print(f"warning: {args.input}: {footage.ended_early}")
     skipped = f", {len(footage.skipped)} skipped (see 'skipped')" if footage.skipped else ""
     print(
         f"{summary['frames']} frames{skipped}, "

@@ -43,6 +43,8 @@ class Footage:
     _frames: Iterator[FootageFrame]
     # With skip_bad: the frames left out, name -> why (filled while iterating).
     skipped: dict[str, str] = field(default_factory=dict)
+    # A video that stopped decoding before the frame count its header gives: why.
+    ended_early: str | None = None
 
     def __iter__(self) -> Iterator[FootageFrame]:
         return self._frames
@@ -81,7 +83,9 @@ def open_footage(
     count = None if total <= 0 else len(range(0, total, every))
     if count is not None and max_frames is not None:
         count = min(count, max_frames)
-    return Footage(p, "video", fps / every, count, _video(p, capture, fps, every, max_frames))
+    footage = Footage(p, "video", fps / every, count, iter(()))
+    footage._frames = _video(p, capture, fps, every, max_frames, total, footage)
+    return footage
 
 
 def _folder(
@@ -100,7 +104,13 @@ def _folder(
 
 
 def _video(
-    p: Path, capture: cv2.VideoCapture, fps: float, every: int, max_frames: int | None
+    p: Path,
+    capture: cv2.VideoCapture,
+    fps: float,
+    every: int,
+    max_frames: int | None,
+    total: int,
+    footage: Footage,
 ) -> Iterator[FootageFrame]:
     try:
         index = read = 0
@@ -109,6 +119,12 @@ def _video(
             if not ok or image is None:
                 if read == 0:
                     raise FootageError(f"{p}: the video has no decodable frame")
+                # A header's count may be off by a frame or two; more is a cut-off file.
+                if total - read > 2:
+                    footage.ended_early = (
+                        f"the video stopped decoding after frame {read - 1} of the "
+                        f"{total} its header gives (cut off or damaged)"
+                    )
                 return
             if read % every == 0:
                 yield FootageFrame(index, read / fps, image, str(index))

@@ -44,3 +44,27 @@ def test_skip_bad_still_refuses_a_folder_where_nothing_decodes(tmp_path) -> None
     footage = open_footage(_folder(tmp_path / "f", 2, bad=(0, 1)), skip_bad=True)
     with pytest.raises(FootageError, match="none of its 2 images decodes"):
         list(footage)
+
+
+def _video(path: Path, n: int) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 10.0, (64, 48))
+    rng = np.random.default_rng(0)
+    for _ in range(n):
+        writer.write(rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8))
+    writer.release()
+    return path
+
+
+def test_a_video_cut_off_says_where_it_stopped_and_a_whole_one_does_not(tmp_path) -> None:
+    whole = open_footage(_video(tmp_path / "v.avi", 30))
+    assert len(list(whole)) == 30 and whole.ended_early is None
+    data = (tmp_path / "v.avi").read_bytes()
+    (tmp_path / "cut.avi").write_bytes(data[: len(data) // 2])
+    cut = open_footage(tmp_path / "cut.avi")
+    read = len(list(cut))
+    assert 0 < read < 30
+    assert cut.ended_early is not None
+    assert f"after frame {read - 1} of the 30" in cut.ended_early
+    # stopping at --max-frames is not a cut-off video
+    short = open_footage(tmp_path / "v.avi", max_frames=5)
+    assert len(list(short)) == 5 and short.ended_early is None
