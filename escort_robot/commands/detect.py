@@ -102,14 +102,19 @@ def run_detect(args: argparse.Namespace) -> int:
     frame_dir = args.out / "frames"
     times: list[float] = []
     warned = 0
+
+    def warn_skipped(write: Any) -> None:  # the frames left out since the last call
+        nonlocal warned
+        for name in list(footage.skipped)[warned:]:
+            write(f"warning: {args.input}: {name}: {footage.skipped[name]}; skipped")
+        warned = len(footage.skipped)
+
     try:
         bar = tqdm(
             footage, total=footage.count, unit="frame", disable=args.no_progress, desc="detect"
         )
         for frame in bar:
-            for name in list(footage.skipped)[warned:]:
-                tqdm.write(f"warning: {args.input}: {name}: {footage.skipped[name]}; skipped")
-            warned = len(footage.skipped)
+            warn_skipped(tqdm.write)
             t0 = time.perf_counter()
             found = perception.detect(frame.image_bgr)
             times.append(time.perf_counter() - t0)
@@ -160,8 +165,7 @@ def run_detect(args: argparse.Namespace) -> int:
             "ended_early": footage.ended_early,
         }
         (args.out / "detections.json").write_text(json.dumps(report) + "\n")
-    for name in list(footage.skipped)[warned:]:  # after the last frame read
-        print(f"warning: {args.input}: {name}: {footage.skipped[name]}; skipped")
+    warn_skipped(print)  # those after the last frame read
     if footage.ended_early:
         print(f"warning: {args.input}: {footage.ended_early}")
     skipped = f", {len(footage.skipped)} skipped (see 'skipped')" if footage.skipped else ""

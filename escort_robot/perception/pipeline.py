@@ -57,7 +57,6 @@ from escort_robot.perception.real_detector import (
     PrimaryVote,
     dense_only_factor,
     fuse_boxes,
-    real_partners,
 )
 from escort_robot.perception.reid import choose_reference_person
 from escort_robot.perception.supply import SupplyError
@@ -569,12 +568,7 @@ class EscortPerception:
     def people_in(self, net: NetworkPass, min_score: float | None = None) -> FrameDetections:
         """Steps 2-3 on a network pass: the people in it and their person vectors."""
         score = self.person_score if min_score is None else min_score
-        boxes_n, scores, vectors, from_real, shared = self._people(net, score)
-        real_boxes_n = None
-        if from_real is not None and net.real is not None and self.parts.real_detector:
-            real_boxes_n = real_partners(
-                boxes_n, from_real, net.real[0], self.parts.real_detector.merge_iou
-            )
+        boxes_n, scores, vectors, from_real, shared, real_boxes_n = self._people(net, score)
         return FrameDetections(
             boxes_n,
             boxes_n * net.scale_px,
@@ -731,23 +725,32 @@ class EscortPerception:
 
     def _people(
         self, net: NetworkPass, min_score: float
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    ) -> tuple[
+        torch.Tensor,
+        torch.Tensor,
+        torch.Tensor,
+        torch.Tensor | None,
+        torch.Tensor | None,
+        torch.Tensor | None,
+    ]:
         """(boxes [N, 4] normalised xyxy, scores [N], ReID person vectors [N, d], from the
-        real-image detector [N] bool or None, found by both detectors [N] bool or None)."""
+        real-image detector [N] bool or None, found by both detectors [N] bool or None,
+        the real-image detector's box of each [N, 4] or None: fuse_boxes's real_of)."""
         out, heat, ltrb, cfg = net.out, net.heat, net.ltrb, self.config
         if heat is None or ltrb is None:
             found = people_from_tokens(out, 0, min_score)
             keep = found.scores.argsort(descending=True)[: cfg.max_people]
             vectors = found.vectors[keep].float()
-            return found.boxes_xyxy[keep], found.scores[keep], vectors, None, None
+            return found.boxes_xyxy[keep], found.scores[keep], vectors, None, None, None
         assert self.parts.dense_head is not None
         spec = self.parts.dense_head.spec
         det = decode_maps(
             heat, ltrb, self.input_size_hw, spec.stride_px, min_score, cfg.max_people, spec.nms_iou
         )[0]
-        boxes, scores, from_real, shared = det.boxes_xyxy, det.scores, None, None
+        boxes, scores = det.boxes_xyxy, det.scores
+        from_real = shared = real_of = None
         if net.real is not None and self.parts.real_detector is not None:
-            boxes, scores, from_real, shared = fuse_boxes(
+            boxes, scores, from_real, shared, real_of = fuse_boxes(
                 *net.real,
                 boxes,
                 scores,
@@ -757,17 +760,18 @@ class EscortPerception:
                 self.primary_detector,
             )
             keep = scores >= min_score
-            boxes, scores, from_real, shared = (
+            boxes, scores, from_real, shared, real_of = (
                 boxes[keep],
                 scores[keep],
                 from_real[keep],
                 shared[keep],
+                real_of[keep],
             )
         with torch.no_grad():
             vectors = person_vectors(
                 out, boxes, images_rgb01=net.rgb01, spec=self.parts.reid_features
             )
-        return boxes, scores, vectors, from_real, shared
+        return boxes, scores, vectors, from_real, shared, real_of
 
     @staticmethod
     def _shared(found: FrameDetections, index: int) -> bool:

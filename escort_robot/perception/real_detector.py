@@ -233,28 +233,6 @@ def holds_a_person(
     return ((common / area >= inside) & tall).any(dim=1)
 
 
-def real_partners(
-    boxes: torch.Tensor, from_real: torch.Tensor, real_boxes: torch.Tensor, merge_iou: float
-) -> torch.Tensor:
-    """[N, 4]: for each fused box, the real-image detector's box of the same person: the
-    box itself where it is the real detector's, else the real box overlapping it most at
-    ``merge_iou`` or more; a NaN row where the real detector has none. The tracker ranges
-    a person by this box where it and the fused box both show the feet
-    (docs/tracking.md, "The real detector's box for range")."""
-    out = torch.full((boxes.shape[0], 4), float("nan"))
-    if not boxes.numel():
-        return out
-    out[from_real] = boxes[from_real]
-    dense = ~from_real
-    if real_boxes.numel() and bool(dense.any()):
-        iou = pairwise_iou(boxes[dense], real_boxes)[0]  # [Nd, Nr]
-        best, which = iou.max(dim=1)
-        rows = torch.nonzero(dense).flatten()
-        hit = best >= merge_iou
-        out[rows[hit]] = real_boxes[which[hit]]
-    return out
-
-
 def fuse_boxes(
     real_boxes: torch.Tensor,
     real_scores: torch.Tensor,
@@ -264,10 +242,13 @@ def fuse_boxes(
     person_score: float,
     max_people: int,
     primary: str = "real",
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """One person list from both detectors (module docstring): boxes [N, 4], scores [N],
     from_real [N] bool (the box is the real detector's), shared [N] bool (both detectors
-    found this person).
+    found this person), real_of [N, 4] (the real detector's box of this person: the box
+    itself where it is the real detector's, else the real box overlapping it most at
+    ``merge_iou`` or more; a NaN row where it has none; the tracker ranges by it,
+    docs/tracking.md, "The real detector's box for range").
 
     Boxes of both overlapping (IoU >= merge_iou) are one person, and the ``primary``
     detector's box is kept. With ``primary`` "real" (the default: a robot meets real
@@ -292,15 +273,18 @@ def fuse_boxes(
     overlap = None
     real_shared = torch.zeros(real_boxes.shape[0], dtype=torch.bool)
     dense_shared = torch.zeros(dense_boxes.shape[0], dtype=torch.bool)
+    dense_real_of = torch.full((dense_boxes.shape[0], 4), float("nan"))
     if dense_boxes.numel() and real_boxes.numel():
         overlap = pairwise_iou(dense_boxes, real_boxes)[0]  # [Nd, Nr]
         real_shared = overlap.max(dim=0).values >= spec.merge_iou
-        dense_shared = overlap.max(dim=1).values >= spec.merge_iou
+        best, which = overlap.max(dim=1)
+        dense_shared = best >= spec.merge_iou
+        dense_real_of[dense_shared] = real_boxes[which[dense_shared]]
     if primary == "real":
         if overlap is not None:
             new = ~dense_shared & ~holds_a_person(dense_boxes, real_boxes, spec.group_min_height)
             dense_boxes, dense_scores = dense_boxes[new], dense_scores[new]
-            dense_shared = dense_shared[new]
+            dense_shared, dense_real_of = dense_shared[new], dense_real_of[new]
         dense_scores = dense_scores * dense_only_factor(spec, person_score)
     else:
         if overlap is not None:
@@ -320,5 +304,6 @@ def fuse_boxes(
         )
     )
     shared = torch.cat((real_shared, dense_shared))
+    real_of = torch.cat((real_boxes.reshape(-1, 4), dense_real_of.reshape(-1, 4)))
     order = scores.argsort(descending=True)[:max_people]
-    return boxes[order], scores[order], from_real[order], shared[order]
+    return boxes[order], scores[order], from_real[order], shared[order], real_of[order]

@@ -228,9 +228,11 @@ def detector_for(
     min_score: float = 0.4,
     threads: int | None = None,
     store: Path | None = None,
+    long_side_px: int = 416,
 ) -> PersonDetector:
     """The fetched network ``name`` (supply.CATALOGUE), checksum verified, as a reader
-    of persons. SupplyError (naming the fetch command) when it is not fetched."""
+    of persons (NanoDet at ``long_side_px``). SupplyError (naming the fetch command)
+    when it is not fetched."""
     up = upstream(name)
     path = fetched_path(name, store)
     if up.converter == "tf-frozen-graph":
@@ -238,7 +240,9 @@ def detector_for(
     if up.converter == "tfjs-centernet":
         return CenterNetPersonDetector(path, min_score=min_score, threads=threads)
     if up.converter == "tfjs-nanodet":
-        return NanoDetPersonDetector(path, min_score=min_score, threads=threads)
+        return NanoDetPersonDetector(
+            path, min_score=min_score, threads=threads, long_side_px=long_side_px
+        )
     raise ValueError(f"{name}: no reader for converter {up.converter!r}")
 
 
@@ -247,14 +251,6 @@ def real_detector_for(
 ) -> PersonDetector:
     """The robot's real-image detector (model.json's ``real_detector``): the network
     ``spec.name``, read with the spec's score and input size."""
-    converter = upstream(spec.name).converter
-    if converter == "tf-frozen-graph":
+    if upstream(spec.name).converter == "tf-frozen-graph":
         return OnnxPersonDetector.fetched(spec, threads, store)
-    if converter == "tfjs-nanodet":
-        return NanoDetPersonDetector(
-            fetched_path(spec.name, store),
-            min_score=spec.min_score,
-            threads=threads,
-            long_side_px=spec.input_long_side_px,
-        )
-    return detector_for(spec.name, spec.min_score, threads, store)
+    return detector_for(spec.name, spec.min_score, threads, store, spec.input_long_side_px)

@@ -77,7 +77,7 @@ def test_fusion_drops_dense_duplicates_and_demotes_dense_only_boxes() -> None:
     real = torch.tensor([[0.1, 0.1, 0.3, 0.9]])
     dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.6, 0.2, 0.8, 0.8], [0.0, 0.0, 0.1, 0.1]])
     dense_scores = torch.tensor([0.9, 0.6, 0.4])
-    boxes, scores, from_real, shared = fuse_boxes(
+    boxes, scores, from_real, shared, _ = fuse_boxes(
         real, torch.tensor([0.8]), dense, dense_scores, spec, 0.3, 10
     )
     assert from_real.tolist() == [True, False, False]
@@ -96,7 +96,7 @@ def test_a_dense_box_around_a_group_the_real_detector_boxed_is_no_extra_person()
     spec = RealDetectorSpec(dense_only_score=0.5)
     walkers = torch.tensor([[0.38, 0.38, 0.48, 0.80], [0.47, 0.33, 0.56, 0.79]])
     group = torch.tensor([[0.33, 0.03, 0.54, 0.96]])
-    boxes, _, from_real, _ = fuse_boxes(
+    boxes, _, from_real, _, _ = fuse_boxes(
         walkers, torch.tensor([0.9, 0.8]), group, torch.tensor([0.9]), spec, 0.3, 10
     )
     assert from_real.tolist() == [True, True]
@@ -104,14 +104,14 @@ def test_a_dense_box_around_a_group_the_real_detector_boxed_is_no_extra_person()
     # is kept: the far person is much shorter than the box that holds them.
     close = torch.tensor([[0.30, 0.00, 0.70, 1.00]])
     far = torch.tensor([[0.55, 0.40, 0.60, 0.60]])
-    boxes, _, from_real, _ = fuse_boxes(
+    boxes, _, from_real, _, _ = fuse_boxes(
         far, torch.tensor([0.9]), close, torch.tensor([0.9]), spec, 0.3, 10
     )
     assert from_real.tolist() == [True, False]
     assert boxes[1].tolist() == pytest.approx(close[0].tolist())
     # ... and so is a dense box beside the walkers, holding neither of them.
     beside = torch.tensor([[0.60, 0.03, 0.80, 0.96]])
-    _, _, from_real, _ = fuse_boxes(
+    _, _, from_real, _, _ = fuse_boxes(
         walkers, torch.tensor([0.9, 0.8]), beside, torch.tensor([0.9]), spec, 0.3, 10
     )
     assert from_real.tolist() == [True, True, False]
@@ -122,7 +122,7 @@ def test_when_the_dense_head_leads_its_boxes_win_and_keep_their_heat() -> None:
     real = torch.tensor([[0.1, 0.1, 0.3, 0.9], [0.6, 0.1, 0.7, 0.5], [0.8, 0.1, 0.9, 0.5]])
     dense = torch.tensor([[0.11, 0.1, 0.31, 0.88], [0.0, 0.0, 0.1, 0.1]])
     real_scores, dense_scores = torch.tensor([0.8, 0.7, 0.5]), torch.tensor([0.9, 0.4])
-    boxes, scores, from_real, shared = fuse_boxes(
+    boxes, scores, from_real, shared, _ = fuse_boxes(
         real, real_scores, dense, dense_scores, spec, 0.3, 10, "dense"
     )
     # the dense box for the shared person, with its heat; the dense-only box's heat as it

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from escort_robot.config_load import load_config
-from escort_robot.perception.real_detector import real_partners
+from escort_robot.perception.real_detector import RealDetectorSpec, fuse_boxes
 from escort_robot.tracking.calibration import BoxCalibration
 from escort_robot.tracking.geometry import RearCamera
 from escort_robot.tracking.tracker import SubjectTracker
@@ -59,17 +59,22 @@ def test_a_box_cut_at_the_feet_is_ranged_as_the_kept_box_draws_it() -> None:
     assert _tracked_gap(cut, real) == _tracked_gap(cut, None)
 
 
-def test_real_partners_pairs_each_box_with_the_real_detectors_box_of_that_person() -> None:
-    boxes = torch.tensor(
-        [[0.10, 0.10, 0.30, 0.90], [0.50, 0.20, 0.60, 0.80], [0.80, 0.30, 0.90, 0.70]]
-    )
-    from_real = torch.tensor([True, False, False])
+def test_fusion_pairs_each_box_with_the_real_detectors_box_of_that_person() -> None:
+    spec = RealDetectorSpec(merge_iou=0.5)
     real = torch.tensor([[0.10, 0.10, 0.30, 0.90], [0.51, 0.22, 0.61, 0.83]])
-    out = real_partners(boxes, from_real, real, merge_iou=0.5)
-    assert torch.equal(out[0], boxes[0])  # its own box
-    assert torch.equal(out[1], real[1])  # the overlapping real box
-    assert all(math.isnan(float(v)) for v in out[2])  # nobody the real detector found
-    assert real_partners(torch.zeros(0, 4), torch.zeros(0, dtype=torch.bool), real, 0.5).shape == (
-        0,
-        4,
+    dense = torch.tensor([[0.50, 0.20, 0.60, 0.80], [0.80, 0.30, 0.90, 0.70]])
+    boxes, _, from_real, _, real_of = fuse_boxes(
+        real, torch.tensor([0.9, 0.8]), dense, torch.tensor([0.95, 0.7]), spec, 0.3, 10, "dense"
     )
+    rows = zip(boxes, from_real, real_of, strict=True)
+    by_box = {tuple(b.tolist()): (bool(r), o) for b, r, o in rows}
+    first_real = by_box[tuple(real[0].tolist())]
+    assert first_real[0] and torch.equal(first_real[1], real[0])  # its own box
+    dense_paired = by_box[tuple(dense[0].tolist())]
+    assert torch.equal(dense_paired[1], real[1])  # the overlapping real box
+    alone = by_box[tuple(dense[1].tolist())]
+    assert all(math.isnan(float(v)) for v in alone[1])  # nobody the real detector found
+    _, _, _, _, none = fuse_boxes(
+        torch.zeros(0, 4), torch.zeros(0), dense, torch.tensor([0.95, 0.7]), spec, 0.3, 10
+    )
+    assert none.shape == (2, 4) and bool(torch.isnan(none).all())
